@@ -1,0 +1,83 @@
+"""The history of one closed-loop simulation: what the runner stores and the metrics read.
+
+Stored as ``<run_dir>/histories/<scenario_id>/`` with one Parquet file per table and a
+``meta.json``. Every table has an integer ``tick`` column (0 = scenario start, 0.1 s apart).
+
+- ``ego``: tick, x, y, heading, speed, acceleration, steering, yaw_rate (box centre)
+- ``expert``: the same columns for the logged ego over the same ticks
+- ``agents``: tick, id, kind, x, y, heading, speed, length, width (every other object, as
+  simulated: logged in non-reactive mode, SUMO-driven in reactive mode)
+- ``lights``: tick, from_lane, via_lane, to_lane, state (one row per signalised link and tick)
+- ``planner``: tick, plan_time_s (wall time of each ``plan`` call)
+- ``meta.json``: scenario id/type, map id, net file, route edges, ego length/width, agents mode
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+EGO_COLUMNS = ["tick", "x", "y", "heading", "speed", "acceleration", "steering", "yaw_rate"]
+AGENT_COLUMNS = ["tick", "id", "kind", "x", "y", "heading", "speed", "length", "width"]
+LIGHT_COLUMNS = ["tick", "from_lane", "via_lane", "to_lane", "state"]
+PLANNER_COLUMNS = ["tick", "plan_time_s"]
+
+TABLES = ("ego", "expert", "agents", "lights", "planner")
+
+
+@dataclass
+class SimulationHistory:
+    scenario_id: str
+    scenario_type: str
+    map_id: str
+    net_file: str
+    route_edges: tuple[str, ...]
+    ego_length: float
+    ego_width: float
+    ego: pd.DataFrame
+    expert: pd.DataFrame
+    agents: pd.DataFrame
+    lights: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=LIGHT_COLUMNS))
+    planner: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=PLANNER_COLUMNS))
+    agents_mode: str = "non-reactive"
+    dt: float = 0.1
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def save(self, directory: str | Path) -> Path:
+        """Write atomically: to a temporary folder, then rename (a kill leaves no half entry)."""
+        directory = Path(directory)
+        tmp = directory.with_name(directory.name + f".tmp{os.getpid()}")
+        tmp.mkdir(parents=True, exist_ok=True)
+        for name in TABLES:
+            getattr(self, name).to_parquet(tmp / f"{name}.parquet", index=False)
+        meta = {
+            "scenario_id": self.scenario_id, "scenario_type": self.scenario_type,
+            "map_id": self.map_id, "net_file": self.net_file, "route_edges": list(self.route_edges),
+            "ego_length": self.ego_length, "ego_width": self.ego_width,
+            "agents_mode": self.agents_mode, "dt": self.dt, "extra": self.extra,
+        }
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+        if directory.exists():
+            import shutil
+
+            shutil.rmtree(directory)
+        os.replace(tmp, directory)
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path) -> SimulationHistory:
+        directory = Path(directory)
+        meta = json.loads((directory / "meta.json").read_text())
+        tables = {name: pd.read_parquet(directory / f"{name}.parquet") for name in TABLES}
+        return cls(
+            scenario_id=meta["scenario_id"], scenario_type=meta["scenario_type"],
+            map_id=meta["map_id"], net_file=meta["net_file"],
+            route_edges=tuple(meta["route_edges"]), ego_length=meta["ego_length"],
+            ego_width=meta["ego_width"], agents_mode=meta.get("agents_mode", "non-reactive"),
+            dt=meta.get("dt", 0.1), extra=meta.get("extra", {}), **tables,
+        )

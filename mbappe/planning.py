@@ -1,0 +1,85 @@
+"""The planner protocol (like nuPlan's AbstractPlanner) and loading planners by name."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Protocol, runtime_checkable
+
+from mbappe.errors import MbappeError
+from mbappe.types import Observation, PlannerContext, Trajectory
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A planner: ``initialize`` once per scenario, then ``plan`` every 0.1 s tick."""
+
+    name: str
+
+    def initialize(self, context: PlannerContext) -> None: ...
+
+    def plan(self, observation: Observation) -> Trajectory: ...
+
+
+# Built-in planners: name -> "module:Class". Options come from ``--planner-opt key=value`` and
+# are passed to the constructor as keyword arguments (strings are converted by ``parse_options``).
+BUILTIN_PLANNERS: dict[str, str] = {
+    "log_replay": "mbappe.planners.log_replay:LogReplayPlanner",
+    "constant_velocity": "mbappe.planners.constant_velocity:ConstantVelocityPlanner",
+    "idm": "mbappe.planners.idm:IDMPlanner",
+    "mbappe": "mbappe.planners.mbappe_planner:MbappePlanner",
+}
+
+
+def _convert(value: str) -> Any:
+    low = value.lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    if low in ("none", "null"):
+        return None
+    for cast in (int, float):
+        try:
+            return cast(value)
+        except ValueError:
+            pass
+    return value
+
+
+def parse_options(pairs: list[str] | None) -> dict[str, Any]:
+    """``["simulations=128", "prior=both"]`` -> ``{"simulations": 128, "prior": "both"}``."""
+    options: dict[str, Any] = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise MbappeError(f"planner option '{pair}' is not of the form key=value")
+        key, value = pair.split("=", 1)
+        options[key.strip().replace("-", "_")] = _convert(value.strip())
+    return options
+
+
+def resolve_planner_class(name: str) -> type:
+    """A built-in name or a dotted path ``package.module:Class``."""
+    target = BUILTIN_PLANNERS.get(name, name)
+    if ":" not in target:
+        known = ", ".join(sorted(BUILTIN_PLANNERS))
+        raise MbappeError(f"unknown planner '{name}' (built-in: {known}; or give package.module:Class)")
+    module_name, class_name = target.split(":", 1)
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise MbappeError(f"planner '{name}': cannot import module '{module_name}': {exc}") from exc
+    try:
+        return getattr(module, class_name)
+    except AttributeError as exc:
+        raise MbappeError(f"planner '{name}': module '{module_name}' has no '{class_name}'") from exc
+
+
+def make_planner(name: str, options: dict[str, Any] | None = None) -> Planner:
+    cls = resolve_planner_class(name)
+    try:
+        planner = cls(**(options or {}))
+    except TypeError as exc:
+        raise MbappeError(f"planner '{name}': bad options {options}: {exc}") from exc
+    if not hasattr(planner, "plan") or not hasattr(planner, "initialize"):
+        raise MbappeError(f"planner '{name}' has no initialize()/plan() methods")
+    return planner

@@ -1,0 +1,5 @@
+"""Placeholder command module: its owner replaces it (see runner/cli.py)."""
+
+
+def register(subparsers) -> None:
+    pass
