@@ -1,0 +1,44 @@
+"""Session-wide fixtures: the small hand-made networks of tests/netfixtures.py, each built once.
+
+Each fixture is the path (str) of a .net.xml in a session temporary folder; see the
+netfixtures function named in its docstring for ids and coordinates."""
+
+from __future__ import annotations
+
+import netfixtures
+import pytest
+
+
+@pytest.fixture(scope="session")
+def net_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("nets")
+
+
+@pytest.fixture(scope="session")
+def straight_net(net_dir) -> str:
+    """``netfixtures.straight_road``: edge E0, one lane, (0, 0) -> (300, 0), 13.89 m/s."""
+    return netfixtures.straight_road(net_dir)
+
+
+@pytest.fixture(scope="session")
+def two_lane_net(net_dir) -> str:
+    """``netfixtures.two_lane_road``: edge E0, lanes E0_0 (y=-1.6) and E0_1 (y=-4.8), 300 m."""
+    return netfixtures.two_lane_road(net_dir)
+
+
+@pytest.fixture(scope="session")
+def junction_net(net_dir) -> str:
+    """``netfixtures.four_way_junction``: traffic light C, sidewalks, crossings, one car lane per arm."""
+    return netfixtures.four_way_junction(net_dir)
+
+
+@pytest.fixture(scope="session")
+def t_junction_net(net_dir) -> str:
+    """``netfixtures.t_junction``: unsignalised priority T, main road west-east, stem from the south."""
+    return netfixtures.t_junction(net_dir)
+
+
+@pytest.fixture(scope="session")
+def curve_net(net_dir) -> str:
+    """``netfixtures.curve``: approach -> quarter-circle arc (radius 50, left) -> exit."""
+    return netfixtures.curve(net_dir)
