@@ -9,6 +9,10 @@ if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
 . .venv/bin/activate
-python -m pip install -q --upgrade pip
-python -c "import torch" 2>/dev/null || python -m pip install -q "torch==2.13.0"
-python -m pip install -q -e ".[dev]"
+log=.venv/setup.log
+echo "setting up .venv (log: $log)"
+{
+    python -m pip install --upgrade pip
+    python -c "import torch" 2>/dev/null || python -m pip install "torch==2.13.0"
+    python -m pip install -e ".[dev]"
+} >"$log" 2>&1 || { tail -30 "$log" >&2; echo "error: setup failed, see $log" >&2; exit 1; }
