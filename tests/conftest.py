@@ -22,7 +22,7 @@ def straight_net(net_dir) -> str:
 
 @pytest.fixture(scope="session")
 def two_lane_net(net_dir) -> str:
-    """``netfixtures.two_lane_road``: edge E0, lanes E0_0 (y=-1.6) and E0_1 (y=-4.8), 300 m."""
+    """``netfixtures.two_lane_road``: edge E0, lanes E0_0 (rightmost, y=-4.8) and E0_1 (y=-1.6), 300 m."""
     return netfixtures.two_lane_road(net_dir)
 
 

@@ -92,8 +92,8 @@ def straight_road(directory, length: float = 300.0, lanes: int = 1, speed: float
                   name: str = "straight") -> str:
     """One edge ``E0`` from node ``A`` (0, 0) to ``B`` (length, 0), heading east, ``lanes`` lanes.
 
-    Lane ``E0_i`` centreline: y = -(i + 0.5) * 3.2 (lane 0 the rightmost, lanes lie right of the
-    node line as SUMO draws them). No junction internal lanes (dead ends at both ends)."""
+    Lanes lie right of the node line (y < 0) as SUMO draws them, lane 0 the rightmost: lane
+    ``E0_i`` centreline at y = -(lanes - i - 0.5) * 3.2. No junction internal lanes (dead ends)."""
     nodes = _nodes_xml([("A", 0.0, 0.0, "priority"), ("B", float(length), 0.0, "priority")])
     edges = _edges_xml([_edge("E0", "A", "B", lanes, speed)])
     return _netconvert(directory, name, nodes, edges)
@@ -101,18 +101,20 @@ def straight_road(directory, length: float = 300.0, lanes: int = 1, speed: float
 
 def two_lane_road(directory, length: float = 300.0, speed: float = DEFAULT_SPEED,
                   name: str = "two_lane") -> str:
-    """``straight_road`` with 2 lanes in the same direction: ``E0_0`` at y = -1.6, ``E0_1`` at y = -4.8."""
+    """``straight_road`` with 2 lanes in the same direction: ``E0_0`` (rightmost) at y = -4.8,
+    ``E0_1`` at y = -1.6."""
     return straight_road(directory, length=length, lanes=2, speed=speed, name=name)
 
 
 def four_way_junction(directory, traffic_light: bool = True, sidewalks: bool = True, crossings: bool = True,
                       lanes: int = 1, arm_length: float = 100.0, speed: float = DEFAULT_SPEED,
-                      name: str | None = None) -> str:
+                      minor_speed: float | None = None, name: str | None = None) -> str:
     """A cross at node ``C`` (0, 0) with arms to ``N`` (0, L), ``E`` (L, 0), ``S`` (0, -L), ``W`` (-L, 0).
 
     Edges: ``<arm>_in`` (arm node -> C) and ``<arm>_out`` (C -> arm node) for arm in
     north/east/south/west, each with ``lanes`` car lanes (plus a sidewalk at index 0 when
     ``sidewalks``). Every incoming edge connects straight, left and right (no U-turns).
+    East/west edges have ``speed``, north/south ones ``minor_speed`` (default: ``speed``).
     ``traffic_light``: C is a static SUMO traffic light with id ``C``; otherwise a priority
     junction with the east-west road as the main road. ``crossings``: guessed pedestrian
     crossings on all four arms (needs sidewalks)."""
@@ -123,9 +125,13 @@ def four_way_junction(directory, traffic_light: bool = True, sidewalks: bool = T
     node_rows += [(node, x, y, "priority") for node, x, y in arms.values()]
     edge_rows = []
     for arm, (node, _, _) in arms.items():
-        priority = 2 if arm in ("east", "west") else 1
-        edge_rows.append(_edge(f"{arm}_in", node, "C", lanes, speed, priority=priority, sidewalks=sidewalks))
-        edge_rows.append(_edge(f"{arm}_out", "C", node, lanes, speed, priority=priority, sidewalks=sidewalks))
+        major = arm in ("east", "west")
+        priority = 2 if major else 1
+        arm_speed = speed if major or minor_speed is None else minor_speed
+        edge_rows.append(_edge(f"{arm}_in", node, "C", lanes, arm_speed, priority=priority,
+                               sidewalks=sidewalks))
+        edge_rows.append(_edge(f"{arm}_out", "C", node, lanes, arm_speed, priority=priority,
+                               sidewalks=sidewalks))
     options: list[str] = []
     if traffic_light:
         options += ["--tls.default-type", "static"]
@@ -135,7 +141,7 @@ def four_way_junction(directory, traffic_light: bool = True, sidewalks: bool = T
         options += ["--crossings.guess"]
     if name is None:
         name = "junction" + ("_tls" if traffic_light else "_prio") + ("_sw" if sidewalks else "") + (
-            "_cr" if crossings else "") + f"_{lanes}l"
+            "_cr" if crossings else "") + f"_{lanes}l" + ("" if minor_speed is None else f"_{minor_speed:g}")
     return _netconvert(directory, name, _nodes_xml(node_rows), _edges_xml(edge_rows),
                        extra_options=tuple(options))
 

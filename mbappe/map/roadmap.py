@@ -1,15 +1,30 @@
 """RoadMap: the known map of a SUMO network, read with sumolib, for planners and metrics.
 
-API CONTRACT (signatures fixed; the implementation is being written): other modules code
-against these names. Lanes include junction internal lanes (ids starting with ':').
-Everything is built once per network file and cached (``RoadMap.load``).
+API CONTRACT (signatures fixed): other modules code against these names. Lanes include
+junction internal lanes (ids starting with ':'). Everything is built once per network file and
+cached in the process (``RoadMap.load``, keyed by resolved path, mtime and size).
+
+Geometry conventions: ``s`` is the arc length along a lane's *drawn* centreline (it can differ
+slightly from SUMO's ``length`` attribute, which netconvert may keep from the edge), headings
+are radians counter-clockwise from +x, lateral offsets are positive to the left of the lane.
+See docs/map.md for the SUMO -> nuPlan mapping.
 """
 
 from __future__ import annotations
 
+import os
+import threading
+import xml.sax
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import shapely
+
+from mbappe.errors import InputFileError
+
+EGO_VCLASS = "passenger"
+_MIN_SEGMENT = 1e-9
 
 
 @dataclass(frozen=True)
@@ -51,6 +66,51 @@ class LaneProjection:
     heading: np.ndarray  # (M,) rad, centreline heading at s
 
 
+@dataclass(frozen=True)
+class _Segments:
+    """All centreline segments of a set of lanes, flattened for vectorised projection."""
+
+    start: np.ndarray  # (S, 2)
+    vector: np.ndarray  # (S, 2) end - start
+    length: np.ndarray  # (S,)
+    s_start: np.ndarray  # (S,) arc length of the segment start along its lane
+    heading: np.ndarray  # (S,)
+    lane: np.ndarray  # (S,) int index into RoadMap.lane_ids
+
+
+_cache: dict[tuple[str, int, int], RoadMap] = {}
+_cache_lock = threading.Lock()
+
+
+def _as_points(points) -> np.ndarray:
+    array = np.asarray(points, dtype=float)
+    if array.ndim == 1:
+        array = array.reshape(1, 2)
+    return array.reshape(-1, 2)
+
+
+def _clean_polyline(shape) -> np.ndarray:
+    """(n, 2) float array without repeated consecutive points (at least 2 points kept)."""
+    array = np.asarray(shape, dtype=float).reshape(-1, 2)
+    if len(array) < 2:
+        return np.vstack([array, array])[:2]
+    keep = np.ones(len(array), dtype=bool)
+    keep[1:] = np.linalg.norm(np.diff(array, axis=0), axis=1) > 1e-6
+    cleaned = array[keep]
+    if len(cleaned) < 2:
+        cleaned = array[[0, -1]]
+    return cleaned
+
+
+def _polyline_polygon(shape: np.ndarray, width: float):
+    if np.linalg.norm(shape[-1] - shape[0]) < 1e-6 and len(shape) <= 2:
+        return shapely.Polygon()
+    line = shapely.LineString(shape)
+    # Flat caps so consecutive lanes abut without overlapping; mitre joins keep the lane edges
+    # straight on gentle bends, the limit stops spikes on sharp internal-lane kinks.
+    return line.buffer(width / 2.0, cap_style="flat", join_style="mitre", mitre_limit=2.0)
+
+
 class RoadMap:
     net_file: str
     lanes: dict[str, Lane]
@@ -58,68 +118,481 @@ class RoadMap:
     edge_function: dict[str, str]  # '' normal, 'internal', 'crossing', 'walkingarea'
     connections: tuple[Connection, ...]
     bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax
+    # Added by the implementation (not in the original contract):
+    lane_ids: np.ndarray  # (L,) str, every lane in a fixed order; lane_index[id] is its position
+    lane_index: dict[str, int]
+    junction_shapes: dict[str, object]  # junction id -> shapely Polygon (junctions with car links)
 
+    # --- construction ---------------------------------------------------------------------
     @classmethod
     def load(cls, net_file: str) -> RoadMap:
         """Read (and cache per resolved path and mtime) a .net.xml or .net.xml.gz.
         Raises mbappe.errors.InputFileError naming the file when it is missing or corrupt."""
-        raise NotImplementedError
+        path = Path(net_file).expanduser()
+        try:
+            resolved = path.resolve(strict=True)
+            stat = resolved.stat()
+        except (FileNotFoundError, NotADirectoryError):
+            raise InputFileError(net_file, "network file not found") from None
+        except OSError as exc:
+            raise InputFileError(net_file, f"cannot read the network file ({exc.strerror})") from None
+        if not resolved.is_file():
+            raise InputFileError(net_file, "not a file")
+        key = (str(resolved), stat.st_mtime_ns, stat.st_size)
+        with _cache_lock:
+            cached = _cache.get(key)
+        if cached is not None:
+            return cached
+        road_map = cls._build(str(resolved))
+        with _cache_lock:
+            # Drop stale versions of the same file.
+            for old in [k for k in _cache if k[0] == key[0]]:
+                del _cache[old]
+            _cache[key] = road_map
+        return road_map
+
+    @classmethod
+    def _read_sumo_net(cls, path: str):
+        import sumolib  # local: only needed while building
+
+        try:
+            net = sumolib.net.readNet(path, withInternal=True, withPedestrianConnections=True)
+        except xml.sax.SAXParseException as exc:
+            raise InputFileError(path, f"not a valid SUMO network (XML error line {exc.getLineNumber()}: "
+                                       f"{exc.getMessage()})") from None
+        except (OSError, EOFError) as exc:
+            raise InputFileError(path, f"cannot read the network file ({exc})") from None
+        except Exception as exc:  # noqa: BLE001 - sumolib raises bare KeyError/ValueError on bad content
+            raise InputFileError(path, f"not a valid SUMO network ({type(exc).__name__}: {exc})") from None
+        if not net.getEdges(withInternal=True):
+            raise InputFileError(path, "the network has no edges")
+        return net
+
+    @classmethod
+    def _build(cls, path: str) -> RoadMap:
+        net = cls._read_sumo_net(path)
+        self = cls.__new__(cls)
+        self.net_file = path
+
+        sumo_edges = sorted(net.getEdges(withInternal=True), key=lambda e: e.getID())
+        self.edge_function = {e.getID(): e.getFunction() or "" for e in sumo_edges}
+        self.edges = {}
+        sumo_lanes = []
+        for edge in sumo_edges:
+            lanes = sorted(edge.getLanes(), key=lambda ln: ln.getIndex())
+            self.edges[edge.getID()] = tuple(ln.getID() for ln in lanes)
+            sumo_lanes.extend(lanes)
+
+        # Successor links (lane level, internal lanes included) and the junction connections.
+        successors: dict[str, list[str]] = {ln.getID(): [] for ln in sumo_lanes}
+        predecessors: dict[str, list[str]] = {ln.getID(): [] for ln in sumo_lanes}
+        next_internal: dict[str, str] = {}  # internal lane -> the internal lane after it ('' at the end)
+        links = []
+        for lane in sumo_lanes:
+            lane_id = lane.getID()
+            for conn in lane.getOutgoing():
+                to_id = conn.getToLane().getID()
+                via = conn.getViaLaneID() or ""
+                following = via or to_id
+                if following not in successors[lane_id]:
+                    successors[lane_id].append(following)
+                    predecessors.setdefault(following, []).append(lane_id)
+                from_function = self.edge_function[lane.getEdge().getID()]
+                if lane_id.startswith(":") and from_function == "internal":
+                    next_internal[lane_id] = via
+                    continue
+                is_normal_link = from_function == "" and self.edge_function.get(conn.getTo().getID()) == ""
+                # Signalised pedestrian links (walking area -> crossing) are kept too: they own tls indices.
+                is_tls_pedestrian_link = bool(conn.getTLSID()) and not is_normal_link
+                if is_normal_link or is_tls_pedestrian_link:
+                    links.append(Connection(
+                        from_lane=lane_id, to_lane=to_id, via_lane=via, direction=conn.getDirection() or "",
+                        tls_id=conn.getTLSID() or "", link_index=int(conn.getTLLinkIndex()),
+                        junction_id=conn.getJunction().getID()))
+        self.connections = tuple(links)
+
+        self._connections_from: dict[str, list[Connection]] = {}
+        self._via_chain: dict[Connection, tuple[str, ...]] = {}
+        self._connection_of_internal: dict[str, Connection] = {}
+        self._tls_links: dict[str, list[Connection]] = {}
+        for conn in self.connections:
+            self._connections_from.setdefault(conn.from_lane, []).append(conn)
+            chain = []
+            current = conn.via_lane
+            while current and current not in chain:
+                chain.append(current)
+                current = next_internal.get(current, "")
+            self._via_chain[conn] = tuple(chain)
+            for internal in chain:
+                self._connection_of_internal.setdefault(internal, conn)
+            if conn.tls_id:
+                self._tls_links.setdefault(conn.tls_id, []).append(conn)
+        for tls_links in self._tls_links.values():
+            tls_links.sort(key=lambda c: c.link_index)
+
+        # Lane records.
+        self.lanes = {}
+        for lane in sumo_lanes:
+            lane_id = lane.getID()
+            function = self.edge_function[lane.getEdge().getID()]
+            allows_car = bool(lane.allows(EGO_VCLASS)) and function in ("", "internal")
+            allowed = lane.getPermissions()
+            is_sidewalk = function == "" and set(allowed) == {"pedestrian"}
+            self.lanes[lane_id] = Lane(
+                id=lane_id, edge_id=lane.getEdge().getID(), index=lane.getIndex(),
+                shape=_readonly(_clean_polyline(lane.getShape())), width=float(lane.getWidth()),
+                speed_limit=float(lane.getSpeed()), length=float(lane.getLength()),
+                is_internal=lane_id.startswith(":"), allows_car=allows_car,
+                is_crossing=function == "crossing", is_sidewalk=is_sidewalk,
+                successors=tuple(successors.get(lane_id, ())),
+                predecessors=tuple(predecessors.get(lane_id, ())))
+
+        self.lane_ids = np.array(list(self.lanes), dtype=object)
+        self.lane_index = {lane_id: i for i, lane_id in enumerate(self.lane_ids)}
+        self._car_lane_mask = np.array([self.lanes[i].allows_car for i in self.lane_ids], dtype=bool)
+
+        # Polygons.
+        self._lane_polygons = np.array([_polyline_polygon(self.lanes[i].shape, self.lanes[i].width)
+                                        for i in self.lane_ids], dtype=object)
+        self.junction_shapes = {}
+        car_junctions = {c.junction_id for c in self.connections
+                         if self.lanes[c.from_lane].allows_car and self.lanes[c.to_lane].allows_car}
+        for node in net.getNodes():
+            shape = node.getShape()
+            if node.getID() in car_junctions and len(shape) >= 3:
+                polygon = shapely.make_valid(shapely.Polygon(shape))
+                polygon = shapely.union_all([g for g in shapely.get_parts(polygon)
+                                             if g.geom_type in ("Polygon", "MultiPolygon")])
+                if not polygon.is_empty:
+                    self.junction_shapes[node.getID()] = polygon
+        self._drivable_area = None
+        self._lane_trees: dict[bool, tuple[object, np.ndarray]] = {}
+        self._segment_tree = None
+
+        self._segments = self._make_segments(np.arange(len(self.lane_ids)))
+        shapes = [p for p in self._lane_polygons if not p.is_empty] + list(self.junction_shapes.values())
+        if shapes:
+            corners = shapely.bounds(np.array(shapes, dtype=object))
+            xmin, ymin = corners[:, 0].min(), corners[:, 1].min()
+            xmax, ymax = corners[:, 2].max(), corners[:, 3].max()
+        else:
+            points = np.vstack([lane.shape for lane in self.lanes.values()])
+            (xmin, ymin), (xmax, ymax) = points.min(axis=0), points.max(axis=0)
+        self.bounds = (float(xmin), float(ymin), float(xmax), float(ymax))
+        return self
+
+    def _make_segments(self, lane_indices: np.ndarray) -> _Segments:
+        starts, vectors, s_starts, owners = [], [], [], []
+        for index in lane_indices:
+            shape = self.lanes[self.lane_ids[index]].shape
+            vector = np.diff(shape, axis=0)
+            lengths = np.linalg.norm(vector, axis=1)
+            starts.append(shape[:-1])
+            vectors.append(vector)
+            s_starts.append(np.concatenate([[0.0], np.cumsum(lengths)[:-1]]))
+            owners.append(np.full(len(vector), index, dtype=np.int64))
+        if not starts:
+            empty = np.zeros((0, 2))
+            return _Segments(empty, empty, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
+        start = np.vstack(starts)
+        vector = np.vstack(vectors)
+        length = np.linalg.norm(vector, axis=1)
+        return _Segments(start=start, vector=vector, length=length, s_start=np.concatenate(s_starts),
+                         heading=np.arctan2(vector[:, 1], vector[:, 0]), lane=np.concatenate(owners))
+
+    def __repr__(self) -> str:
+        return f"RoadMap({self.net_file!r}, {len(self.lanes)} lanes, {len(self.connections)} connections)"
 
     # --- polygons -----------------------------------------------------------------------
     def lane_polygon(self, lane_id: str):
         """shapely Polygon: the centreline buffered by width/2 (flat caps)."""
-        raise NotImplementedError
+        return self._lane_polygons[self._index_of(lane_id)]
 
     @property
     def drivable_area(self):
         """shapely (Multi)Polygon: union of car lanes (normal + internal) and junction shapes."""
-        raise NotImplementedError
+        if self._drivable_area is None:
+            parts = list(self._lane_polygons[self._car_lane_mask]) + list(self.junction_shapes.values())
+            area = shapely.union_all(parts) if parts else shapely.Polygon()
+            shapely.prepare(area)
+            self._drivable_area = area
+        return self._drivable_area
 
     def is_drivable(self, points: np.ndarray) -> np.ndarray:
         """(M, 2) -> (M,) bool, vectorised."""
-        raise NotImplementedError
+        array = np.asarray(points, dtype=float)
+        flat = array.reshape(-1, 2)
+        inside = shapely.contains_xy(self.drivable_area, flat[:, 0], flat[:, 1])
+        return inside.reshape(array.shape[:-1])
+
+    def _lane_tree(self, car_only: bool):
+        if car_only not in self._lane_trees:
+            indices = np.flatnonzero(self._car_lane_mask) if car_only else np.arange(len(self.lane_ids))
+            self._lane_trees[car_only] = (shapely.STRtree(self._lane_polygons[indices]), indices)
+        return self._lane_trees[car_only]
 
     def lanes_at(self, points: np.ndarray, car_only: bool = True) -> list[tuple[str, ...]]:
-        """(M, 2) -> for each point, the lanes whose polygon contains it."""
-        raise NotImplementedError
+        """(M, 2) -> for each point, the lanes whose polygon contains it (boundary included)."""
+        flat = _as_points(points)
+        tree, indices = self._lane_tree(car_only)
+        point_index, tree_index = tree.query(shapely.points(flat), predicate="intersects")
+        found: list[list[str]] = [[] for _ in range(len(flat))]
+        order = np.lexsort((tree_index, point_index))
+        for p, t in zip(point_index[order], tree_index[order], strict=True):
+            found[p].append(self.lane_ids[indices[t]])
+        return [tuple(lanes) for lanes in found]
 
     # --- centreline queries ---------------------------------------------------------------
+    def _index_of(self, lane_id: str) -> int:
+        try:
+            return self.lane_index[lane_id]
+        except KeyError:
+            raise KeyError(f"unknown lane {lane_id!r} in {self.net_file}") from None
+
+    def _project_pairs(self, points: np.ndarray, point_index: np.ndarray, segment_index: np.ndarray,
+                       segments: _Segments):
+        """Distance, lateral, s, heading of points[point_index] on segments[segment_index]."""
+        start = segments.start[segment_index]
+        vector = segments.vector[segment_index]
+        length = segments.length[segment_index]
+        offset = points[point_index] - start
+        safe_length_sq = np.maximum(length * length, _MIN_SEGMENT)
+        t = np.clip(np.einsum("ij,ij->i", offset, vector) / safe_length_sq, 0.0, 1.0)
+        foot = start + t[:, None] * vector
+        delta = points[point_index] - foot
+        distance = np.hypot(delta[:, 0], delta[:, 1])
+        cross = vector[:, 0] * offset[:, 1] - vector[:, 1] * offset[:, 0]
+        lateral = np.where(cross >= 0.0, distance, -distance)
+        s = segments.s_start[segment_index] + t * length
+        return distance, lateral, s, segments.heading[segment_index]
+
+    @staticmethod
+    def _best_per_point(count: int, point_index: np.ndarray, distance: np.ndarray) -> np.ndarray:
+        """Index into the pair arrays of each point's nearest pair (-1 where the point has none)."""
+        best = np.full(count, -1, dtype=np.int64)
+        if len(point_index) == 0:
+            return best
+        # Sort by (point, distance); the first pair of each point is its nearest.
+        order = np.lexsort((distance, point_index))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = point_index[order][1:] != point_index[order][:-1]
+        best[point_index[order][first]] = order[first]
+        return best
+
+    def _segment_strtree(self):
+        if self._segment_tree is None:
+            ends = self._segments.start + self._segments.vector
+            lines = shapely.linestrings(np.stack([self._segments.start, ends], axis=1))
+            self._segment_tree = shapely.STRtree(lines)
+        return self._segment_tree
+
     def project(self, points: np.ndarray, lane_ids=None, heading: np.ndarray | None = None,
                 max_distance: float = 10.0) -> LaneProjection:
         """Nearest centreline of each point among ``lane_ids`` (default: all car lanes).
         With ``heading``, lanes whose direction differs by more than 90 deg are ignored."""
-        raise NotImplementedError
+        flat = _as_points(points)
+        count = len(flat)
+        if lane_ids is None:
+            allowed = self._car_lane_mask
+        else:
+            allowed = np.zeros(len(self.lane_ids), dtype=bool)
+            allowed[[self._index_of(i) for i in lane_ids]] = True
+        point_index, segment_index = self._segment_strtree().query(
+            shapely.points(flat), predicate="dwithin", distance=float(max_distance))
+        keep = allowed[self._segments.lane[segment_index]]
+        if heading is not None:
+            headings = np.broadcast_to(np.asarray(heading, dtype=float).reshape(-1), (count,))
+            difference = np.angle(np.exp(1j * (headings[point_index]
+                                               - self._segments.heading[segment_index])))
+            keep &= np.abs(difference) <= np.pi / 2
+        point_index, segment_index = point_index[keep], segment_index[keep]
+        distance, lateral, s, seg_heading = self._project_pairs(flat, point_index, segment_index,
+                                                                self._segments)
+        best = self._best_per_point(count, point_index, distance)
+        found = best >= 0
+        chosen = best[found]
+        lane_out = np.full(count, "", dtype=object)
+        lane_out[found] = self.lane_ids[self._segments.lane[segment_index[chosen]]]
+        out = {name: np.full(count, np.nan) for name in ("distance", "lateral", "s", "heading")}
+        out["distance"][found] = distance[chosen]
+        out["lateral"][found] = lateral[chosen]
+        out["s"][found] = s[chosen]
+        out["heading"][found] = seg_heading[chosen]
+        return LaneProjection(lane_id=lane_out, **out)
 
     def project_on_lane(self, lane_id: str, points: np.ndarray) -> LaneProjection:
         """Projection of points on one given lane's centreline."""
-        raise NotImplementedError
+        flat = _as_points(points)
+        index = self._index_of(lane_id)
+        segment_index = np.flatnonzero(self._segments.lane == index)
+        count = len(flat)
+        point_index = np.repeat(np.arange(count), len(segment_index))
+        pair_segments = np.tile(segment_index, count)
+        distance, lateral, s, seg_heading = self._project_pairs(flat, point_index, pair_segments,
+                                                                self._segments)
+        best = self._best_per_point(count, point_index, distance)
+        return LaneProjection(lane_id=np.full(count, lane_id, dtype=object), distance=distance[best],
+                              lateral=lateral[best], s=s[best], heading=seg_heading[best])
 
     def speed_limit(self, lane_id: str) -> float:
         """Lane speed; for an internal lane the max over its incoming and outgoing lanes."""
-        raise NotImplementedError
+        lane = self.lanes[self.lane_ids[self._index_of(lane_id)]]
+        if not lane.is_internal:
+            return lane.speed_limit
+        conn = self._connection_of_internal.get(lane_id)
+        if conn is not None:
+            return max(self.lanes[conn.from_lane].speed_limit, self.lanes[conn.to_lane].speed_limit)
+        neighbours = [self.lanes[i].speed_limit for i in lane.predecessors + lane.successors]
+        return max(neighbours) if neighbours else lane.speed_limit
 
     # --- routes ------------------------------------------------------------------------------
+    def _check_edges(self, route_edges) -> list[str]:
+        edges = [str(e) for e in route_edges]
+        unknown = [e for e in edges if e not in self.edges]
+        if unknown:
+            from mbappe.errors import MbappeError
+
+            raise MbappeError(f"route edge {unknown[0]!r} is not in {self.net_file}")
+        return edges
+
+    def via_chain(self, connection: Connection) -> tuple[str, ...]:
+        """The internal lanes of a connection, in driving order (empty without internal lanes)."""
+        return self._via_chain.get(connection, ())
+
     def route_lanes(self, route_edges) -> frozenset[str]:
         """Every lane of the route's edges plus the internal lanes joining consecutive edges."""
-        raise NotImplementedError
+        edges = self._check_edges(route_edges)
+        lanes: set[str] = set()
+        for edge in edges:
+            lanes.update(self.edges[edge])
+        for edge, next_edge in zip(edges[:-1], edges[1:], strict=True):
+            for lane_id in self.edges[edge]:
+                for conn in self._connections_from.get(lane_id, ()):
+                    if self.lanes[conn.to_lane].edge_id == next_edge:
+                        lanes.update(self._via_chain[conn])
+        return frozenset(lanes)
 
-    def route_centerline(self, route_edges, start_xy: np.ndarray) -> np.ndarray:
+    def _route_lane_plan(self, edges: list[str]) -> list[set[str]]:
+        """For each route edge, its car lanes from which the rest of the route can be driven."""
+        feasible: list[set[str]] = [set() for _ in edges]
+        feasible[-1] = {i for i in self.edges[edges[-1]] if self.lanes[i].allows_car}
+        for k in range(len(edges) - 2, -1, -1):
+            for lane_id in self.edges[edges[k]]:
+                if not self.lanes[lane_id].allows_car:
+                    continue
+                if any(c.to_lane in feasible[k + 1] for c in self._connections_from.get(lane_id, ())):
+                    feasible[k].add(lane_id)
+        return feasible
+
+    def route_centerline(self, route_edges, start_xy: np.ndarray, spacing: float = 0.5) -> np.ndarray:
         """(P, 2) polyline sampled every ~0.5 m along the route: from the lane nearest to start_xy,
-        through the lanes that connect to the next route edge (internal lanes included)."""
-        raise NotImplementedError
+        through the lanes that connect to the next route edge (internal lanes included).
+
+        The start lane is the nearest car lane of the route (internal lanes joining route edges
+        included) from which the rest of the route can be driven. Where the route is broken
+        (no car connection to the next edge) the centreline stops at the end of the last lane
+        reached."""
+        edges = self._check_edges(route_edges)
+        if not edges:
+            return np.zeros((0, 2))
+        start = _as_points(start_xy)[0]
+        feasible = self._route_lane_plan(edges)
+        # Internal lanes of feasible connections, labelled with the index of the edge they lead to.
+        internal_target: dict[str, tuple[int, Connection]] = {}
+        for k in range(len(edges) - 1):
+            for lane_id in feasible[k]:
+                for conn in self._connections_from.get(lane_id, ()):
+                    if conn.to_lane in feasible[k + 1]:
+                        for internal in self._via_chain[conn]:
+                            internal_target.setdefault(internal, (k + 1, conn))
+        candidates = [i for k in range(len(edges)) for i in sorted(feasible[k])] + sorted(internal_target)
+        if not candidates:
+            # No car lane can drive the whole route: fall back on the first edge's car lanes.
+            first_edge_lanes = self.edges[edges[0]]
+            candidates = [i for i in first_edge_lanes if self.lanes[i].allows_car] or list(first_edge_lanes)
+            feasible[0] = set(candidates)
+        nearest = self.project(start[None], lane_ids=candidates, max_distance=1e9)
+        start_lane = str(nearest.lane_id[0])
+        start_s = float(nearest.s[0])
+
+        pieces: list[np.ndarray] = []
+        if start_lane in internal_target:
+            edge_index, conn = internal_target[start_lane]
+            chain = self._via_chain[conn]
+            pieces.append(_polyline_from(self.lanes[start_lane].shape, start_s))
+            pieces.extend(self.lanes[i].shape for i in chain[chain.index(start_lane) + 1:])
+            current = conn.to_lane
+            pieces.append(self.lanes[current].shape)
+        else:
+            edge_index = next(k for k in range(len(edges)) if start_lane in self.edges[edges[k]])
+            current = start_lane
+            pieces.append(_polyline_from(self.lanes[current].shape, start_s))
+        for k in range(edge_index, len(edges) - 1):
+            options = [c for c in self._connections_from.get(current, ()) if c.to_lane in feasible[k + 1]]
+            if not options:
+                break
+            current_index = self.lanes[current].index
+            conn = min(options, key=lambda c: (abs(self.lanes[c.to_lane].index - current_index), c.to_lane))
+            pieces.extend(self.lanes[i].shape for i in self._via_chain[conn])
+            current = conn.to_lane
+            pieces.append(self.lanes[current].shape)
+        return _resample(np.vstack(pieces), spacing)
 
     def connections_from(self, lane_id: str) -> tuple[Connection, ...]:
-        raise NotImplementedError
+        return tuple(self._connections_from.get(lane_id, ()))
 
     def connection_via(self, internal_lane_id: str) -> Connection | None:
         """The connection whose internal lane chain contains this internal lane."""
-        raise NotImplementedError
+        return self._connection_of_internal.get(internal_lane_id)
 
     def tls_links(self, tls_id: str) -> tuple[Connection, ...]:
         """The connections of a traffic light, ordered by link index."""
-        raise NotImplementedError
+        return tuple(self._tls_links.get(tls_id, ()))
+
+    @property
+    def tls_ids(self) -> tuple[str, ...]:
+        return tuple(sorted(self._tls_links))
 
     @property
     def crossings(self) -> tuple[str, ...]:
         """Lane ids of the pedestrian crossings."""
-        raise NotImplementedError
+        return tuple(i for i in self.lane_ids if self.lanes[i].is_crossing)
+
+
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def _polyline_from(shape: np.ndarray, s: float) -> np.ndarray:
+    """The part of a polyline after arc length s."""
+    lengths = np.linalg.norm(np.diff(shape, axis=0), axis=1)
+    cumulative = np.concatenate([[0.0], np.cumsum(lengths)])
+    s = float(np.clip(s, 0.0, cumulative[-1]))
+    after = cumulative > s
+    start_point = np.array([np.interp(s, cumulative, shape[:, 0]), np.interp(s, cumulative, shape[:, 1])])
+    return np.vstack([start_point[None], shape[after]])
+
+
+def _resample(polyline: np.ndarray, spacing: float) -> np.ndarray:
+    polyline = _clean_polyline(polyline)
+    lengths = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
+    cumulative = np.concatenate([[0.0], np.cumsum(lengths)])
+    total = cumulative[-1]
+    if total <= 0.0:
+        return polyline[:1].copy()
+    count = max(int(np.ceil(total / spacing)), 1)
+    samples = np.linspace(0.0, total, count + 1)
+    return np.stack([np.interp(samples, cumulative, polyline[:, 0]),
+                     np.interp(samples, cumulative, polyline[:, 1])], axis=1)
+
+
+def cache_dir() -> Path:
+    """The project cache folder (same rule as sumo_scenarios.schema.default_cache_dir, which
+    mbappe may not import): $MBAPPE_CACHE_DIR, else $XDG_CACHE_HOME/mbappe, else ~/.cache/mbappe."""
+    env = os.environ.get("MBAPPE_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    return base / "mbappe"
