@@ -13,13 +13,18 @@ See docs/mining.md for the rules, their thresholds and how a window is placed.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import shapely
+import sumolib
+from scipy.spatial import cKDTree
 
-from mbappe.types import AgentKind
+from mbappe.errors import InputFileError, MbappeError
+from mbappe.types import AgentKind, wrap_angle
 from sumo_scenarios import schema
 
 STOPPING_PLACE_COLUMNS = {
@@ -146,40 +151,497 @@ class MiningThresholds:
     following_min_steps: int = 30
     """The ego follows (fast enough, leader close, same lane) for at least this many steps (3 s)."""
 
+    # --- leading vehicle (stopping_with_lead, behind_long_vehicle, following_lane_with_lead) -------
+    lead_lookahead_lanes: int = 3
+    """With no leader on its own lane, the next lanes the ego is logged on (up to this many,
+    junction internal lanes included) are searched for the rear-most vehicle."""
+
 
 THRESHOLDS = MiningThresholds()
 
+_VEHICLE = int(AgentKind.VEHICLE)
+_BICYCLE = int(AgentKind.BICYCLE)
+_PEDESTRIAN = int(AgentKind.PEDESTRIAN)
+_STATIC = int(AgentKind.STATIC)
+_LEAD_KINDS = (_VEHICLE, _BICYCLE)  # what counts as a leading vehicle on a lane
+_NEIGHBOUR_KINDS = (_VEHICLE,)  # what the 'vehicles within r' counts count (parked/cones are STATIC)
+_PARKED_KINDS = (_VEHICLE, _STATIC)  # what may stand in a bus stop / parking area
+# z offset per step in the neighbour KD-tree: larger than any radius, so no pair spans two steps.
+_STEP_SEPARATION = 1000.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Network facts the rules need (read once per network file with sumolib)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NetFacts:
+    """What mining needs from a SUMO network."""
+
+    connections: dict[tuple[str, str], tuple[str, str]]  # (from lane, to lane) -> (dir, tls id or '')
+    via_lanes: dict[str, tuple[str, str]]  # first internal lane of a connection -> (dir, tls id or '')
+    lane_length: dict[str, float]  # every lane, internal ones included
+    lane_edge: dict[str, str]
+    crossing_of_lane: dict[str, str]  # lane of a 'crossing' edge -> that edge
+    crossing_shape: dict[str, np.ndarray]  # crossing edge -> (n, 2) centreline
+
+
+def load_net_facts(net_file: str | Path) -> NetFacts:
+    """Read (cached per path, size and mtime) the facts of a .net.xml[.gz].
+
+    Raises InputFileError naming the file when it is missing or not a readable SUMO network."""
+    path = Path(net_file)
+    if not path.is_file():
+        raise InputFileError(path, "network file not found")
+    stat = path.stat()
+    return _load_net_facts(str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_net_facts(path: str, _mtime_ns: int, _size: int) -> NetFacts:
+    try:
+        net = sumolib.net.readNet(path, withInternal=True)
+    except Exception as exc:  # sumolib raises whatever its XML parser raises
+        raise InputFileError(path, f"not a readable SUMO network ({type(exc).__name__}: {exc})") from exc
+    connections: dict[tuple[str, str], tuple[str, str]] = {}
+    via_lanes: dict[str, tuple[str, str]] = {}
+    lane_length: dict[str, float] = {}
+    lane_edge: dict[str, str] = {}
+    crossing_of_lane: dict[str, str] = {}
+    crossing_shape: dict[str, np.ndarray] = {}
+    for edge in net.getEdges(withInternal=True):
+        function = edge.getFunction()
+        for lane in edge.getLanes():
+            lane_length[lane.getID()] = float(lane.getLength())
+            lane_edge[lane.getID()] = edge.getID()
+            if function == "crossing":
+                crossing_of_lane[lane.getID()] = edge.getID()
+                crossing_shape[edge.getID()] = np.asarray(lane.getShape(), dtype=np.float64)
+            if function != "":
+                continue
+            for connection in lane.getOutgoing():
+                to_lane = connection.getToLane()
+                if to_lane.getEdge().getFunction() != "":
+                    continue  # sidewalk -> walking area: pedestrians only
+                value = (connection.getDirection(), connection.getTLSID() or "")
+                connections[(lane.getID(), to_lane.getID())] = value
+                if connection.getViaLaneID():
+                    via_lanes[connection.getViaLaneID()] = value
+    return NetFacts(connections, via_lanes, lane_length, lane_edge, crossing_of_lane, crossing_shape)
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-row helpers on the ego table (rows sorted by ego id then step)
+# ---------------------------------------------------------------------------------------------
+
+
+def _shift(values: np.ndarray, fill) -> np.ndarray:
+    """values[i - 1] at i (fill at 0)."""
+    out = np.empty_like(values)
+    out[0:1] = fill
+    out[1:] = values[:-1]
+    return out
+
+
+def _qualifying_runs(mask: np.ndarray, new_segment: np.ndarray,
+                     min_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(active, onset): rows inside runs of ``mask`` of at least ``min_steps`` consecutive rows of
+    one segment, and the first row of each such run."""
+    if len(mask) == 0:
+        return mask.copy(), mask.copy()
+    run_start = mask & (new_segment | ~_shift(mask, False))
+    run_id = np.cumsum(run_start) - 1
+    lengths = np.bincount(run_id[mask], minlength=max(int(run_id[-1]) + 1, 1))
+    active = mask & (lengths[np.maximum(run_id, 0)] >= min_steps)
+    return active, run_start & active
+
+
+def _windowed(values: np.ndarray, seg_lo: np.ndarray, seg_hi: np.ndarray, before: int, after: int):
+    """Index bounds [lo, hi] of the window [i - before, i + after] clipped to each row's segment."""
+    index = np.arange(len(values))
+    return np.maximum(index - before, seg_lo), np.minimum(index + after, seg_hi)
+
+
+def _lateral_acceleration(heading, speed, new_segment, seg_lo, seg_hi, dt, smoothing_steps):
+    """speed * yaw rate, the yaw rate from the unwrapped, moving-average-smoothed heading."""
+    step_turn = np.where(new_segment, 0.0, wrap_angle(np.diff(heading, prepend=heading[:1])))
+    unwrapped = np.cumsum(step_turn)  # a constant offset per segment: differentiation ignores it
+    half = max(int(smoothing_steps) // 2, 0)
+    lo, hi = _windowed(unwrapped, seg_lo, seg_hi, half, half)
+    sums = np.concatenate([[0.0], np.cumsum(unwrapped)])
+    smooth = (sums[hi + 1] - sums[lo]) / (hi - lo + 1)
+    lo, hi = _windowed(smooth, seg_lo, seg_hi, 1, 1)
+    span = (hi - lo) * dt
+    yaw_rate = np.divide(smooth[hi] - smooth[lo], span, out=np.zeros_like(smooth), where=span > 0)
+    return speed * yaw_rate
+
+
+# ---------------------------------------------------------------------------------------------
+# mine_log
+# ---------------------------------------------------------------------------------------------
+
 
 def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[MinedWindow]:
-    """Every window of ``log`` that fits one of the 14 types (first version: speed types)."""
+    """Every window of ``log`` in which a car-like logged vehicle does one of the 14 types.
+
+    Per (candidate ego, type): the event steps of the type on the ego's track (rules in
+    docs/mining.md), a window starting ``event_offset_steps`` before each event, kept when the
+    ego is logged without a gap over [start - history, start + scenario_steps] and the event is
+    at least ``min_event_separation_steps`` after the last kept one. Each window is tagged with
+    every type active over [start, start + tag_horizon_steps]. Sorted by (type, start, ego)."""
     t = thresholds
-    objects = log.objects.sort_values(["id", "step"], kind="stable")
-    agents = log.agents.set_index("id")
-    candidate_ids = agents.index[
-        (agents["kind"] == int(AgentKind.VEHICLE)) & agents["vclass"].isin(t.ego_vclasses)
-    ]
-    ego_rows = objects[objects["id"].isin(candidate_ids)]
+    objects = log.objects
+    missing = [column for column in schema.OBJECT_COLUMNS if column not in objects.columns]
+    if missing:
+        raise MbappeError(f"log {log.log_id}: objects table lacks columns {', '.join(missing)}")
+    if len(objects) == 0:
+        return []
+    net = load_net_facts(log.net_file)
+
+    # --- whole-log arrays (codes for the strings) ------------------------------------------------
+    step = objects["step"].to_numpy(np.int64)
+    kind = objects["kind"].to_numpy(np.int64)
+    x = objects["x"].to_numpy(np.float64)
+    y = objects["y"].to_numpy(np.float64)
+    speed = objects["speed"].to_numpy(np.float64)
+    accel = objects["accel"].to_numpy(np.float64)
+    length = objects["length"].to_numpy(np.float64)
+    lane_pos = objects["lane_pos"].to_numpy(np.float64)
+    id_code, id_names = pd.factorize(objects["id"].astype(str), sort=True)
+    lane_code, lane_names = pd.factorize(objects["lane"].fillna("").astype(str), sort=True)
+    edge_code, edge_names = pd.factorize(objects["edge"].fillna("").astype(str), sort=True)
+    lane_names = np.asarray(lane_names, dtype=object)
+    edge_names = np.asarray(edge_names, dtype=object)
+    n_lanes = len(lane_names)
+    lane_is_set = np.array([name != "" for name in lane_names], dtype=bool)
+    lane_is_internal = np.array([name.startswith(":") for name in lane_names], dtype=bool)
+    lane_is_normal = lane_is_set & ~lane_is_internal
+    edge_is_normal = np.array([name != "" and not name.startswith(":") for name in edge_names], dtype=bool)
+    lane_length = np.array([net.lane_length.get(name, np.nan) for name in lane_names], dtype=np.float64)
+
+    # --- candidate egos ----------------------------------------------------------------------
+    agents = log.agents
+    car_like = agents[(agents["kind"] == _VEHICLE) & agents["vclass"].astype(str).isin(t.ego_vclasses)]
+    candidate_id = np.isin(np.asarray(id_names, dtype=object), car_like["id"].astype(str).to_numpy())
+    max_speed = np.full(len(id_names), -np.inf)
+    np.maximum.at(max_speed, id_code, speed)
+    candidate_id &= max_speed >= t.ego_min_max_speed
+    order = np.lexsort((step, id_code))
+    ego = order[candidate_id[id_code[order]] & (kind[order] == _VEHICLE)]
+    if len(ego) == 0:
+        return []
+
+    e_id, e_step, e_speed = id_code[ego], step[ego], speed[ego]
+    e_lane, e_edge = lane_code[ego], edge_code[ego]
+    new_segment = np.ones(len(ego), dtype=bool)
+    new_segment[1:] = (e_id[1:] != e_id[:-1]) | (e_step[1:] != e_step[:-1] + 1)
+    seg = np.cumsum(new_segment) - 1
+    seg_first_row = np.flatnonzero(new_segment)
+    seg_last_row = np.concatenate([seg_first_row[1:] - 1, [len(ego) - 1]])
+    seg_lo, seg_hi = seg_first_row[seg], seg_last_row[seg]
+    prev_lane = np.where(new_segment, -1, _shift(e_lane, -1))
+    prev_edge = np.where(new_segment, -1, _shift(e_edge, -1))
+    prev_speed = np.where(new_segment, np.nan, _shift(e_speed, np.nan))
+    cur_normal = lane_is_normal[e_lane]
+    prev_normal = (prev_lane >= 0) & lane_is_normal[np.maximum(prev_lane, 0)]
+
+    # --- leading vehicle: same lane, else the rear-most one on the ego's next lane ----------------
+    lead_gap, lead_length = _leaders(step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes)
+    e_gap, e_lead_length = lead_gap[ego], lead_length[ego]
+    _leaders_ahead_on_path(e_gap, e_lead_length, e_step, e_lane, lane_pos[ego], new_segment, seg,
+                           lane_length, step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes,
+                           t.lead_lookahead_lanes)
+    has_lead = ~np.isnan(e_gap)
+
+    # --- junction entries (turn direction) and lane changes ----------------------------------------
+    entry = (~new_segment) & prev_normal & (e_lane != prev_lane) & (
+        lane_is_internal[e_lane] | (cur_normal & (e_edge != prev_edge)))
+    direction, signalised = _entry_connections(np.flatnonzero(entry), prev_lane, e_lane, cur_normal,
+                                               new_segment, seg_hi, lane_names, net)
+    entry_rows = np.flatnonzero(entry)
+    lane_change = (~new_segment) & cur_normal & prev_normal & (e_edge == prev_edge) & (e_lane != prev_lane)
+
+    # --- neighbour counts (KD-tree over (x, y, step)) ------------------------------------------------
+    e_x, e_y = x[ego], y[ego]
+    stationary = e_speed < t.stationary_speed
+    moving = e_speed > t.moving_speed
+    count_stationary = _neighbour_counts(step, kind, x, y, ego, stationary, t.stationary_radius)
+    count_near = _neighbour_counts(step, kind, x, y, ego, moving, t.near_radius)
+
+    # --- the 14 masks: (active rows, onset rows) per type --------------------------------------------
+    masks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def point_event(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        flags = np.zeros(len(ego), dtype=bool)
+        flags[rows] = True
+        return flags, flags
+
+    masks["starting_left_turn"] = point_event(entry_rows[np.isin(direction, t.left_directions)])
+    masks["starting_right_turn"] = point_event(entry_rows[np.isin(direction, t.right_directions)])
+    masks["starting_straight_traffic_light_intersection_traversal"] = point_event(
+        entry_rows[np.isin(direction, t.straight_directions) & signalised])
+
+    stop_onset = np.flatnonzero((e_speed < t.stop_speed) & (prev_speed >= t.stop_speed) & has_lead
+                                & (e_gap <= t.stopping_lead_distance))
+    if len(stop_onset):
+        back = stop_onset[:, None] - np.arange(t.stopping_lookback_steps + 1)[None, :]
+        in_segment = back >= seg_lo[stop_onset][:, None]
+        prior = np.where(in_segment, e_speed[np.maximum(back, 0)], -np.inf).max(axis=1)
+        stop_onset = stop_onset[prior >= t.stopping_prior_speed]
+    masks["stopping_with_lead"] = point_event(stop_onset)
+
+    lateral = _lateral_acceleration(objects["heading"].to_numpy(np.float64)[ego], e_speed, new_segment,
+                                    seg_lo, seg_hi, schema.DT, t.heading_smoothing_steps)
+    masks["high_lateral_acceleration"] = _qualifying_runs(np.abs(lateral) > t.lateral_accel, new_segment,
+                                                          t.lateral_accel_min_steps)
+    masks["high_magnitude_speed"] = _qualifying_runs(e_speed > t.high_speed, new_segment,
+                                                     t.high_speed_min_steps)
+    masks["low_magnitude_speed"] = _qualifying_runs(
+        (e_speed >= t.low_speed_min) & (e_speed <= t.low_speed_max), new_segment, t.low_speed_min_steps)
+    masks["traversing_pickup_dropoff"] = _qualifying_runs(
+        moving & _beside_occupied_stopping_place(log.stopping_places, net, step, kind, lane_code, lane_pos,
+                                                 length, speed, ego, e_edge, edge_names, lane_names, t),
+        new_segment, 1)
+    slowing = (e_speed < t.stop_speed) | (accel[ego] < t.slowing_accel)
+    masks["waiting_for_pedestrian_to_cross"] = _qualifying_runs(
+        slowing & _near_occupied_crossing(net, step, kind, lane_code, lane_names, ego, e_x, e_y,
+                                          objects["heading"].to_numpy(np.float64)[ego], slowing,
+                                          t.crossing_distance),
+        new_segment, 1)
+    masks["behind_long_vehicle"] = _qualifying_runs(
+        has_lead & (e_lead_length >= t.long_vehicle_length) & (e_gap <= t.long_vehicle_distance),
+        new_segment, 1)
+    masks["stationary_in_traffic"] = _qualifying_runs(
+        stationary & (count_stationary >= t.stationary_neighbours), new_segment, t.stationary_min_steps)
+    masks["near_multiple_vehicles"] = _qualifying_runs(moving & (count_near >= t.near_neighbours),
+                                                       new_segment, 1)
+    masks["changing_lane"] = point_event(np.flatnonzero(lane_change))
+    masks["following_lane_with_lead"] = _qualifying_runs(
+        (e_speed > t.following_speed) & has_lead & (e_gap <= t.following_lead_distance) & ~lane_change,
+        new_segment, t.following_min_steps)
+
+    # --- windows -------------------------------------------------------------------------------------
+    seg_first_step, seg_last_step = e_step[seg_first_row], e_step[seg_last_row]
+    active_sums = {name: np.concatenate([[0], np.cumsum(active)]) for name, (active, _) in masks.items()}
+    route_blocks = _route_blocks(e_edge, edge_is_normal, new_segment)
     windows: list[MinedWindow] = []
-    for ego_id, track in ego_rows.groupby("id", sort=True):
-        steps = track["step"].to_numpy()
-        speed = track["speed"].to_numpy()
-        if speed.max() < t.ego_min_max_speed:
-            continue
-        for scenario_type, mask, min_steps in (
-            ("high_magnitude_speed", speed > t.high_speed, t.high_speed_min_steps),
-            ("low_magnitude_speed", (speed >= t.low_speed_min) & (speed <= t.low_speed_max),
-             t.low_speed_min_steps),
-        ):
-            last = -(10**9)
-            for i in range(len(mask) - min_steps + 1):
-                if mask[i] and (i == 0 or not mask[i - 1]) and mask[i:i + min_steps].all():
-                    start = int(steps[i]) - t.event_offset_steps
-                    wanted = np.arange(start - t.history_steps, start + t.scenario_steps + 1)
-                    if not np.isin(wanted, steps).all() or steps[i] - last < t.min_event_separation_steps:
-                        continue
-                    last = int(steps[i])
-                    edges = track.loc[(track["step"] >= start) & (track["step"] <= start + t.scenario_steps),
-                                      "edge"]
-                    route = tuple(dict.fromkeys(e for e in edges if e and not e.startswith(":")))
-                    windows.append(MinedWindow(str(ego_id), start, scenario_type, (scenario_type,), route))
-    return sorted(windows, key=lambda w: (w.scenario_type, w.start_step, w.ego_id))
+    for scenario_type in schema.SCENARIO_TYPES:
+        onset_rows = np.flatnonzero(masks[scenario_type][1])
+        start = e_step[onset_rows] - t.event_offset_steps
+        covered = ((seg_first_step[seg[onset_rows]] <= start - t.history_steps)
+                   & (seg_last_step[seg[onset_rows]] >= start + t.scenario_steps))
+        kept = _separated(onset_rows[covered], e_id, e_step, t.min_event_separation_steps)
+        first_rows = kept - t.event_offset_steps  # the segment is gap-free: rows are steps
+        tag_end = np.minimum(first_rows + t.tag_horizon_steps, seg_hi[kept]) + 1
+        fits = {name: (sums[tag_end] - sums[first_rows]) > 0 for name, sums in active_sums.items()}
+        for k, row in enumerate(kept):
+            types = tuple(name for name in schema.SCENARIO_TYPES if fits[name][k] or name == scenario_type)
+            route = _route_edges(route_blocks, int(first_rows[k]), int(first_rows[k]) + t.scenario_steps,
+                                 int(seg_hi[row]), t.route_extra_edges, edge_names)
+            windows.append(MinedWindow(str(id_names[e_id[row]]), int(e_step[row] - t.event_offset_steps),
+                                       scenario_type, types, route))
+    windows.sort(key=lambda w: (w.scenario_type, w.start_step, w.ego_id))
+    return windows
+
+
+def _leaders(step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes):
+    """Per row: gap (m, leader's rear bumper - own front bumper) to the next lead-kind object ahead
+    on the same lane at the same step, and that leader's length (NaN when none)."""
+    n = len(step)
+    gap, lead_length = np.full(n, np.nan), np.full(n, np.nan)
+    rows = np.flatnonzero(np.isin(kind, _LEAD_KINDS) & lane_is_set[lane_code])
+    if len(rows) < 2:
+        return gap, lead_length
+    rows = rows[np.lexsort((lane_pos[rows], lane_code[rows], step[rows]))]
+    follower, leader = rows[:-1], rows[1:]
+    same = (step[follower] == step[leader]) & (lane_code[follower] == lane_code[leader])
+    follower, leader = follower[same], leader[same]
+    gap[follower] = lane_pos[leader] - length[leader] - lane_pos[follower]
+    lead_length[follower] = length[leader]
+    return gap, lead_length
+
+
+def _rear_most(step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes):
+    """Sorted keys step * n_lanes + lane of every (step, lane) holding a lead-kind object, with the
+    lane_pos and length of the rear-most one there."""
+    rows = np.flatnonzero(np.isin(kind, _LEAD_KINDS) & lane_is_set[lane_code])
+    rows = rows[np.lexsort((lane_pos[rows], lane_code[rows], step[rows]))]
+    key = step[rows] * n_lanes + lane_code[rows]
+    first = np.ones(len(rows), dtype=bool)
+    first[1:] = key[1:] != key[:-1]
+    rows = rows[first]
+    return key[first], lane_pos[rows], length[rows]
+
+
+def _leaders_ahead_on_path(e_gap, e_lead_length, e_step, e_lane, e_pos, new_segment, seg, lane_length, step,
+                           kind, lane_code, lane_pos, length, lane_is_set, n_lanes, lookahead):
+    """Fill (in place) the leader of ego rows that have none on their own lane with the rear-most
+    lead-kind object on the next ``lookahead`` lanes the ego is logged on later in its segment;
+    the gap adds the rest of the own lane and the lengths of the lanes in between."""
+    if lookahead <= 0 or not np.isnan(e_gap).any():
+        return
+    rear_key, rear_pos, rear_length = _rear_most(step, kind, lane_code, lane_pos, length, lane_is_set,
+                                                 n_lanes)
+    if len(rear_key) == 0:
+        return
+    block_start = new_segment | (e_lane != _shift(e_lane, -1))
+    starts = np.flatnonzero(block_start)
+    block = np.cumsum(block_start) - 1
+    block_lane, block_seg = e_lane[starts], seg[starts]
+    offset = lane_length[e_lane] - e_pos  # rest of the own lane
+    for k in range(1, lookahead + 1):
+        later = np.minimum(block + k, len(starts) - 1)
+        on_path = (block + k < len(starts)) & (block_seg[later] == seg)
+        ahead_lane = block_lane[later]
+        rows = np.flatnonzero(np.isnan(e_gap) & on_path)
+        key = e_step[rows] * n_lanes + ahead_lane[rows]
+        where = np.minimum(np.searchsorted(rear_key, key), len(rear_key) - 1)
+        found = rear_key[where] == key
+        rows, where = rows[found], where[found]
+        e_gap[rows] = offset[rows] + rear_pos[where] - rear_length[where]
+        e_lead_length[rows] = rear_length[where]
+        offset = offset + lane_length[ahead_lane]
+
+
+def _entry_connections(entry_rows, prev_lane, e_lane, cur_normal, new_segment, seg_hi, lane_names, net):
+    """Direction and signalised flag of the connection each junction entry uses: looked up by
+    (last normal lane, next normal lane) of the ego, else by the internal lane entered."""
+    n = len(e_lane)
+    index = np.where(cur_normal, np.arange(n), n)
+    next_normal_row = np.minimum.accumulate(index[::-1])[::-1]  # first normal row at or after i
+    directions = np.full(len(entry_rows), "", dtype=object)
+    tls = np.full(len(entry_rows), "", dtype=object)
+    for k, row in enumerate(entry_rows):  # one per junction passage: few, dict look-ups
+        to_row = next_normal_row[row]
+        value = None
+        if to_row <= seg_hi[row]:
+            value = net.connections.get((lane_names[prev_lane[row]], lane_names[e_lane[to_row]]))
+        if value is None:
+            value = net.via_lanes.get(lane_names[e_lane[row]])
+        if value is not None:
+            directions[k], tls[k] = value
+    return directions.astype(str), tls.astype(str) != ""
+
+
+def _neighbour_counts(step, kind, x, y, ego, query, radius):
+    """Per ego row (0 where not ``query``): neighbour-kind objects within ``radius`` at the same
+    step, itself excluded."""
+    counts = np.zeros(len(ego), dtype=np.int64)
+    others = np.flatnonzero(np.isin(kind, _NEIGHBOUR_KINDS))
+    rows = ego[query]
+    if len(rows) == 0 or len(others) == 0:
+        return counts
+    tree = cKDTree(np.column_stack([x[others], y[others], step[others] * _STEP_SEPARATION]))
+    found = tree.query_ball_point(np.column_stack([x[rows], y[rows], step[rows] * _STEP_SEPARATION]),
+                                  radius, return_length=True)
+    counts[query] = found - np.isin(kind[rows], _NEIGHBOUR_KINDS)
+    return counts
+
+
+def _near_occupied_crossing(net, step, kind, lane_code, lane_names, ego, e_x, e_y, e_heading, query,
+                            distance):
+    """Per ego row: some pedestrian is on a crossing whose shape is within ``distance`` of the ego
+    centre and ahead of it (only rows in ``query`` are checked)."""
+    near = np.zeros(len(ego), dtype=bool)
+    if not net.crossing_shape:
+        return near
+    crossings = sorted(net.crossing_shape)
+    crossing_index = {name: i for i, name in enumerate(crossings)}
+    lane_crossing = np.array([crossing_index.get(net.crossing_of_lane.get(name, ""), -1)
+                              for name in lane_names], dtype=np.int64)
+    walkers = np.flatnonzero((kind == _PEDESTRIAN) & (lane_crossing[lane_code] >= 0))
+    rows = np.flatnonzero(query)
+    if len(walkers) == 0 or len(rows) == 0:
+        return near
+    occupied = pd.DataFrame({"step": step[walkers], "crossing": lane_crossing[lane_code[walkers]]})
+    occupied = occupied.drop_duplicates()
+    pairs = pd.DataFrame({"step": step[ego[rows]], "row": rows}).merge(occupied, on="step")
+    if len(pairs) == 0:
+        return near
+    row, crossing = pairs["row"].to_numpy(), pairs["crossing"].to_numpy()
+    lines = np.array([shapely.LineString(net.crossing_shape[name]) for name in crossings], dtype=object)
+    centre = np.array([net.crossing_shape[name].mean(axis=0) for name in crossings])
+    ahead = ((centre[crossing, 0] - e_x[row]) * np.cos(e_heading[row])
+             + (centre[crossing, 1] - e_y[row]) * np.sin(e_heading[row])) > 0
+    row, crossing = row[ahead], crossing[ahead]
+    close = shapely.distance(shapely.points(e_x[row], e_y[row]), lines[crossing]) <= distance
+    near[row[close]] = True
+    return near
+
+
+def _beside_occupied_stopping_place(places, net, step, kind, lane_code, lane_pos, length, speed, ego, e_edge,
+                                    edge_names, lane_names, t):
+    """Per ego row: its front bumper is within [start_pos, end_pos] of a stopping place on a lane
+    of its edge while another vehicle stands (speed < pickup_stopped_speed) inside that place."""
+    beside = np.zeros(len(ego), dtype=bool)
+    if places is None or len(places) == 0:
+        return beside
+    place_lane = places["lane"].astype(str).to_numpy()
+    lane_index = {name: i for i, name in enumerate(lane_names)}
+    edge_index = {name: i for i, name in enumerate(edge_names)}
+    table = pd.DataFrame({
+        "place": np.arange(len(places)),
+        "lane": [lane_index.get(name, -1) for name in place_lane],
+        "edge": [edge_index.get(net.lane_edge.get(name, name.rsplit("_", 1)[0]), -1) for name in place_lane],
+        "start_pos": places["start_pos"].to_numpy(np.float64),
+        "end_pos": places["end_pos"].to_numpy(np.float64),
+    })
+    stopped = np.flatnonzero(np.isin(kind, _PARKED_KINDS) & (speed < t.pickup_stopped_speed))
+    standing = pd.DataFrame({"step": step[stopped], "lane": lane_code[stopped], "front": lane_pos[stopped],
+                             "rear": lane_pos[stopped] - length[stopped]}).merge(table, on="lane")
+    overlaps = (standing["front"] >= standing["start_pos"]) & (standing["rear"] <= standing["end_pos"])
+    standing = standing[overlaps]
+    if len(standing) == 0:
+        return beside
+    occupied = standing[["step", "place"]].drop_duplicates()
+    passing = pd.DataFrame({"row": np.arange(len(ego)), "step": step[ego], "edge": e_edge,
+                            "pos": lane_pos[ego]}).merge(table.drop(columns="lane"), on="edge")
+    passing = passing[(passing["pos"] >= passing["start_pos"]) & (passing["pos"] <= passing["end_pos"])]
+    passing = passing.merge(occupied, on=["step", "place"])
+    beside[passing["row"].to_numpy()] = True
+    return beside
+
+
+def _separated(rows: np.ndarray, e_id: np.ndarray, e_step: np.ndarray, separation: int) -> np.ndarray:
+    """Greedy, earliest first: per ego, keep events at least ``separation`` steps after the last kept."""
+    kept: list[int] = []
+    last_id, last_step = -1, 0
+    for row in rows:  # rows are sorted by (ego, step); one per candidate event
+        if e_id[row] != last_id or e_step[row] - last_step >= separation:
+            kept.append(int(row))
+            last_id, last_step = e_id[row], e_step[row]
+    return np.asarray(kept, dtype=np.int64)
+
+
+def _route_blocks(e_edge, edge_is_normal, new_segment):
+    """Runs of one normal edge in the ego table: (first row, last row, edge code), sorted."""
+    normal_rows = np.flatnonzero(edge_is_normal[e_edge])
+    if len(normal_rows) == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
+    edge = e_edge[normal_rows]
+    start = np.ones(len(normal_rows), dtype=bool)
+    start[1:] = ((edge[1:] != edge[:-1]) | new_segment[normal_rows[1:]]
+                 | (normal_rows[1:] != normal_rows[:-1] + 1))
+    first_index = np.flatnonzero(start)
+    last_index = np.append(first_index[1:] - 1, len(normal_rows) - 1)
+    return normal_rows[first_index], normal_rows[last_index], edge[first_index]
+
+
+def _route_edges(blocks, first_row, last_row, segment_last_row, extra, edge_names) -> tuple[str, ...]:
+    """Normal edges over rows [first_row, last_row] and up to ``extra`` more edges after it (same
+    segment), in order, without duplicates."""
+    block_first, block_last, block_edge = blocks
+    lo = np.searchsorted(block_last, first_row)  # first block ending at or after first_row
+    hi = np.searchsorted(block_first, last_row, side="right")  # blocks starting up to last_row
+    names = list(dict.fromkeys(str(edge_names[code]) for code in block_edge[lo:hi]))
+    added = 0
+    for k in range(hi, len(block_first)):
+        if added >= extra or block_first[k] > segment_last_row:
+            break
+        name = str(edge_names[block_edge[k]])
+        if name not in names:
+            names.append(name)
+            added += 1
+    return tuple(names)
