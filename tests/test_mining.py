@@ -13,11 +13,15 @@ import pandas as pd
 import pytest
 import sumolib
 
+from mbappe.errors import InputFileError, MbappeError
 from mbappe.types import AgentKind
 from sumo_scenarios import schema
 from sumo_scenarios.mining import (
+    THRESHOLDS,
     LogData,
     MinedWindow,
+    MiningThresholds,
+    load_net_facts,
     mine_log,
 )
 
@@ -426,3 +430,329 @@ def test_leader_on_another_lane_is_no_leader(two_lane_net):
     assert (
         of_type(windows, "behind_long_vehicle") == [] and of_type(windows, "following_lane_with_lead") == []
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# lateral acceleration
+# ---------------------------------------------------------------------------------------------
+
+
+def _curve_windows(net, speed: float):
+    ego = drive(net, ["approach_0", "arc_0", "exit_0"], np.full(300, speed), start_pos=5.0)
+    return ego, mine_log(make_log(net, ego))
+
+
+def test_high_lateral_acceleration_on_the_curve(long_curve_net):
+    # v^2 / r = 100 / 51.6 = 1.94 m/s^2 > 1.5 on the arc (80.7 m: 8 s at 10 m/s).
+    ego, windows = _curve_windows(long_curve_net, 10.0)
+    mined = of_type(windows, "high_lateral_acceleration")
+    assert len(mined) == 1
+    # The event starts about where the centre (2.25 m behind the front) enters the arc; smoothing
+    # over 5 steps and the 3-degree shape segments move it by a few steps.
+    arc_entry = int(ego.loc[ego["lane"] == "arc_0", "step"].iloc[0]) + 2
+    assert abs(mined[0].start_step + 30 - arc_entry) <= 5
+    assert mined[0].route_edges == ("approach", "arc", "exit")
+
+
+def test_gentle_curve_speed_is_not_high_lateral_acceleration(long_curve_net):
+    # 36 / 51.6 = 0.70 m/s^2.
+    _, windows = _curve_windows(long_curve_net, 6.0)
+    assert of_type(windows, "high_lateral_acceleration") == []
+
+
+def test_lateral_acceleration_shorter_than_1_s_is_not_tagged(long_curve_net):
+    # Above 1.5 m/s^2 only while the speed is > 8.8 m/s: a 0.8 s peak of 10 m/s inside the arc.
+    speeds = ramp((7, 7, 150), (10, 10, 8), (7, 7, 142))
+    ego = drive(long_curve_net, ["approach_0", "arc_0", "exit_0"], speeds, start_pos=5.0)
+    assert 150 > ego.loc[ego["lane"] == "arc_0", "step"].iloc[0]
+    assert of_type(mine_log(make_log(long_curve_net, ego)), "high_lateral_acceleration") == []
+
+
+# ---------------------------------------------------------------------------------------------
+# lane change, tagging, separation, continuity
+# ---------------------------------------------------------------------------------------------
+
+
+def _lane_change_track(net, change_steps: list[int], n_steps: int = 350, speed: float = 8.0):
+    ego = drive(net, ["E0_0"], np.full(n_steps, speed), start_pos=5.0)
+    lane_index = np.searchsorted(np.asarray(change_steps), ego["step"].to_numpy(), side="right") % 2
+    ego["lane"] = np.where(lane_index == 1, "E0_1", "E0_0")
+    ego["y"] = np.where(lane_index == 1, -4.8, -1.6)
+    return ego
+
+
+def test_changing_lane(long_two_lane_net):
+    ego = _lane_change_track(long_two_lane_net, [100])
+    windows = mine_log(make_log(long_two_lane_net, ego))
+    assert windows == [MinedWindow("ego", 70, "changing_lane", ("changing_lane",), ("E0",))]
+
+
+def test_staying_on_the_lane_is_not_changing_lane(long_two_lane_net):
+    ego = _lane_change_track(long_two_lane_net, [])
+    assert mine_log(make_log(long_two_lane_net, ego)) == []
+
+
+def test_events_closer_than_15_s_give_one_window(long_two_lane_net):
+    ego = _lane_change_track(long_two_lane_net, [100, 200])
+    assert [w.start_step for w in mine_log(make_log(long_two_lane_net, ego))] == [70]
+
+
+def test_events_15_s_apart_give_two_windows(long_two_lane_net):
+    ego = _lane_change_track(long_two_lane_net, [100, 250], n_steps=450, speed=6.0)
+    assert [w.start_step for w in mine_log(make_log(long_two_lane_net, ego))] == [70, 220]
+
+
+def test_gap_in_the_log_drops_the_window(long_two_lane_net):
+    ego = _lane_change_track(long_two_lane_net, [100])
+    ego = ego[(ego["step"] < 60) | (ego["step"] > 62)]  # 3 steps missing inside the 2 s history
+    assert mine_log(make_log(long_two_lane_net, ego)) == []
+    ego = _lane_change_track(long_two_lane_net, [100])
+    ego = ego[ego["step"] <= 219]  # ends one step before start + 150
+    assert mine_log(make_log(long_two_lane_net, ego)) == []
+
+
+def test_window_tagged_with_every_type_active_near_its_start(long_two_lane_net):
+    # 10 m/s for 50 steps, then 15 m/s; lane change at step 100.
+    ego = drive(long_two_lane_net, ["E0_0"], ramp((10, 10, 50), (15, 15, 250)), start_pos=5.0)
+    ego.loc[ego["step"] >= 100, ["lane", "y"]] = ["E0_1", -4.8]
+    windows = mine_log(make_log(long_two_lane_net, ego))
+    by_type = {w.scenario_type: w for w in windows}
+    # High speed: start 20; its tag span [20, 80] misses the lane change at 100.
+    assert by_type["high_magnitude_speed"].start_step == 20
+    assert by_type["high_magnitude_speed"].types == ("high_magnitude_speed",)
+    # Lane change: start 70; high speed is active over [70, 130] -> both, in SCENARIO_TYPES order.
+    assert by_type["changing_lane"].start_step == 70
+    assert by_type["changing_lane"].types == ("high_magnitude_speed", "changing_lane")
+    assert [w.scenario_type for w in windows] == ["changing_lane", "high_magnitude_speed"]
+
+
+def test_parked_and_non_car_vehicles_are_not_egos(long_two_lane_net):
+    ego = _lane_change_track(long_two_lane_net, [100])
+    assert mine_log(make_log(long_two_lane_net, ego, vclass={"ego": "bus"})) == []
+    parked = standing("ego", range(0, 300), 50.0, -1.6, "E0_0", "E0", 52.25)
+    assert mine_log(make_log(long_two_lane_net, parked)) == []
+
+
+# ---------------------------------------------------------------------------------------------
+# stopping places
+# ---------------------------------------------------------------------------------------------
+
+
+def _pickup(net, bus_pos: float | None):
+    """A bus stop on E0_0 over [100, 120]; the ego drives E0_1 at 8 m/s from 5 m."""
+    places = pd.DataFrame(
+        {"id": ["stop"], "kind": ["bus_stop"], "lane": ["E0_0"], "start_pos": [100.0], "end_pos": [120.0]}
+    )
+    ego = drive(net, ["E0_1"], np.full(300, 8.0), start_pos=5.0)
+    frames = [ego]
+    if bus_pos is not None:
+        frames.append(standing("bus", range(0, 300), bus_pos - 6.0, -1.6, "E0_0", "E0", bus_pos, length=12.0))
+    return mine_log(make_log(net, *frames, vclass={"bus": "bus"}, stopping_places=places))
+
+
+def test_traversing_pickup_dropoff(long_two_lane_net):
+    # The ego's front reaches 100 m at step ceil((100 - 5) / 0.8) = 119 -> start 89.
+    assert [
+        w.start_step for w in of_type(_pickup(long_two_lane_net, 118.0), "traversing_pickup_dropoff")
+    ] == [89]
+
+
+def test_empty_stop_or_bus_elsewhere_is_not_pickup(long_two_lane_net):
+    assert of_type(_pickup(long_two_lane_net, None), "traversing_pickup_dropoff") == []
+    assert of_type(_pickup(long_two_lane_net, 60.0), "traversing_pickup_dropoff") == []
+
+
+# ---------------------------------------------------------------------------------------------
+# pedestrians on crossings
+# ---------------------------------------------------------------------------------------------
+
+
+def _waiting(junction_net, pedestrian_lane: str, stop_pos: float):
+    """The ego drives west_in_1 at 6 m/s and brakes at 2 m/s^2 to stop at ``stop_pos``; a
+    pedestrian walks along ``pedestrian_lane`` from step 100."""
+    net = sumolib.net.readNet(junction_net, withInternal=True)
+    braking = 9.0  # 6^2 / (2 * 2)
+    start_pos = stop_pos - braking - 6.0 * 12.0  # 12 s at 6 m/s, then 3 s of braking
+    speeds = np.concatenate([np.full(120, 6.0), np.maximum(6.0 - 0.2 * np.arange(1, 181), 0.0)])
+    ego = drive(junction_net, ["west_in_1", "east_out_1"], speeds, start_pos=start_pos)
+    lane = net.getLane(pedestrian_lane)
+    walk = np.minimum(np.arange(200) * 0.1, lane.getLength())
+    points = [sumolib.geomhelper.positionAtShapeOffset(lane.getShape(), s) for s in walk]
+    walker = pd.DataFrame(
+        {
+            "step": np.arange(100, 300),
+            "id": "walker",
+            "kind": int(AgentKind.PEDESTRIAN),
+            "x": [p[0] for p in points],
+            "y": [p[1] for p in points],
+            "heading": -math.pi / 2,
+            "speed": 1.0,
+            "accel": 0.0,
+            "length": 0.5,
+            "width": 0.5,
+            "lane": pedestrian_lane,
+            "edge": lane.getEdge().getID(),
+            "lane_pos": walk,
+        }
+    )
+    return ego, mine_log(make_log(junction_net, ego, walker))
+
+
+def test_waiting_for_pedestrian_on_crossing(junction_net):
+    net = sumolib.net.readNet(junction_net)
+    stop_pos = net.getLane("west_in_1").getLength() - 1.0
+    ego, windows = _waiting(junction_net, ":C_c3_0", stop_pos)  # the crossing over the west arm (x = -5.2)
+    mined = of_type(windows, "waiting_for_pedestrian_to_cross")
+    # Braking starts at step 120 (accel -2 < -0.5) with the ego centre ~12 m from the crossing;
+    # it is within 10 m from then on, and the walker is on the crossing from step 100.
+    first_near = int(ego.loc[(ego["step"] >= 120) & (ego["x"] >= -15.2), "step"].iloc[0])
+    assert [w.start_step for w in mined] == [first_near - 30]
+
+
+def test_pedestrian_on_the_sidewalk_is_not_waiting_for_pedestrian(junction_net):
+    net = sumolib.net.readNet(junction_net)
+    stop_pos = net.getLane("west_in_1").getLength() - 1.0
+    _, windows = _waiting(junction_net, "west_in_0", stop_pos)
+    assert of_type(windows, "waiting_for_pedestrian_to_cross") == []
+
+
+def test_stopping_far_from_the_crossing_is_not_waiting_for_pedestrian(junction_net):
+    _, windows = _waiting(junction_net, ":C_c3_0", 40.0)
+    assert of_type(windows, "waiting_for_pedestrian_to_cross") == []
+
+
+def test_crossing_behind_the_ego_does_not_count(junction_net):
+    # The walker is on the crossing of the west arm while the ego has passed it going east.
+    ego = drive(junction_net, ["west_in_1", "east_out_1"], np.full(300, 6.0), start_pos=60.0)
+    ego = ego.assign(accel=-1.0)  # 'slowing' everywhere
+    walker = standing(
+        "walker", range(0, 300), -5.2, 0.0, ":C_c3_0", ":C_c3", 3.0, kind=int(AgentKind.PEDESTRIAN)
+    )
+    windows = mine_log(make_log(junction_net, ego, walker))
+    for window in of_type(windows, "waiting_for_pedestrian_to_cross"):
+        rows = ego[(ego["step"] >= window.start_step + 30) & (ego["step"] < window.start_step + 31)]
+        assert (rows["x"] < -5.2).all()  # only before reaching the crossing
+
+
+# ---------------------------------------------------------------------------------------------
+# crowds
+# ---------------------------------------------------------------------------------------------
+
+
+def test_stationary_in_traffic(two_lane_net):
+    # 5 m/s for 60 steps, 10 steps of braking to 0 (v < 0.1 first at step 69), then stopped.
+    speeds = ramp((5, 5, 60), (4.5, 0, 10), (0, 0, 180))
+    ego = drive(two_lane_net, ["E0_0"], speeds, start_pos=5.0)
+    x_stop = float(ego["x"].iloc[-1])
+    others = [
+        standing("ahead", range(0, 250), x_stop + 7.0, -1.6, "E0_0", "E0", 0.0),
+        standing("behind", range(0, 250), x_stop - 7.0, -1.6, "E0_0", "E0", 0.0),
+        standing("beside", range(0, 250), x_stop, -4.8, "E0_1", "E0", 0.0),
+    ]
+    for frame in others:
+        frame["lane_pos"] = frame["x"] + CAR_LENGTH / 2
+    windows = mine_log(make_log(two_lane_net, ego, *others))
+    assert [w.start_step for w in of_type(windows, "stationary_in_traffic")] == [69 - 30]
+    windows = mine_log(make_log(two_lane_net, ego, *others[:2]))
+    assert of_type(windows, "stationary_in_traffic") == []
+
+
+def _crowd(net, offsets: list[tuple[float, float]]):
+    ego = drive(net, ["E0_1"], np.full(250, 5.0), start_pos=5.0)
+    frames = [ego]
+    for k, (ahead, right) in enumerate(offsets):
+        lane = {0.0: "E0_1", 3.2: "E0_0", -3.2: "E0_2"}[right]
+        other = shifted(ego, f"n{k}", ahead=ahead, right=right, lane=lane)
+        frames.append(other[other["step"] >= 60])
+    return mine_log(make_log(net, *frames))
+
+
+CROWD = [(6.0, 0.0), (-6.0, 0.0), (0.0, 3.2), (0.0, -3.2), (5.0, 3.2), (-5.0, -3.2)]
+
+
+def test_near_multiple_vehicles(three_lane_net):
+    # Six cars within 8 m (centre distances 6, 6, 3.2, 3.2, 5.9, 5.9) from step 60.
+    assert [w.start_step for w in of_type(_crowd(three_lane_net, CROWD), "near_multiple_vehicles")] == [30]
+
+
+def test_five_near_vehicles_are_not_multiple(three_lane_net):
+    assert of_type(_crowd(three_lane_net, CROWD[:5]), "near_multiple_vehicles") == []
+
+
+def test_vehicles_just_beyond_8_m_do_not_count(three_lane_net):
+    far = CROWD[:5] + [(8.2, 0.0)]
+    assert of_type(_crowd(three_lane_net, far), "near_multiple_vehicles") == []
+
+
+# ---------------------------------------------------------------------------------------------
+# contract details
+# ---------------------------------------------------------------------------------------------
+
+
+def test_thresholds_hold_the_spec_numbers():
+    assert THRESHOLDS.event_offset_steps == 30 and THRESHOLDS.scenario_steps == 150
+    assert THRESHOLDS.history_steps == 20 and THRESHOLDS.min_event_separation_steps == 150
+    assert (THRESHOLDS.high_speed, THRESHOLDS.high_speed_min_steps) == (13.9, 50)
+    assert (THRESHOLDS.low_speed_min, THRESHOLDS.low_speed_max, THRESHOLDS.low_speed_min_steps) == (
+        0.3,
+        1.2,
+        30,
+    )
+    assert (THRESHOLDS.lateral_accel, THRESHOLDS.lateral_accel_min_steps) == (1.5, 10)
+    assert (THRESHOLDS.long_vehicle_length, THRESHOLDS.long_vehicle_distance) == (8.0, 20.0)
+    assert (THRESHOLDS.stationary_neighbours, THRESHOLDS.stationary_radius) == (3, 15.0)
+    assert (THRESHOLDS.near_neighbours, THRESHOLDS.near_radius) == (6, 8.0)
+    assert (THRESHOLDS.following_speed, THRESHOLDS.following_lead_distance) == (3.5, 20.0)
+    assert THRESHOLDS.stopping_lead_distance == 15.0 and THRESHOLDS.crossing_distance == 10.0
+    with pytest.raises(AttributeError):
+        THRESHOLDS.high_speed = 1.0  # frozen
+
+
+def test_thresholds_change_the_result(straight_net):
+    ego = drive(straight_net, ["E0_0"], ramp((10, 10, 50), (12, 12, 150)), start_pos=5.0)
+    windows = mine_log(make_log(straight_net, ego), MiningThresholds(high_speed=11.0))
+    assert [(w.scenario_type, w.start_step) for w in windows] == [("high_magnitude_speed", 20)]
+
+
+def test_same_log_same_windows_whatever_the_row_order(three_lane_net):
+    ego = drive(three_lane_net, ["E0_1"], np.full(250, 5.0), start_pos=5.0)
+    lanes = {0.0: "E0_1", 3.2: "E0_0", -3.2: "E0_2"}
+    frames = [ego] + [
+        shifted(ego, f"n{k}", a, r, lanes[r]).query("step >= 60") for k, (a, r) in enumerate(CROWD)
+    ]
+    log = make_log(three_lane_net, *frames)
+    first = mine_log(log)
+    log.objects = log.objects.sample(frac=1.0, random_state=3)
+    assert mine_log(log) == first
+    keys = [(w.scenario_type, w.start_step, w.ego_id) for w in first]
+    assert keys == sorted(keys)
+    assert {"near_multiple_vehicles", "following_lane_with_lead"} <= {w.scenario_type for w in first}
+
+
+def test_missing_or_corrupt_network_names_the_file(tmp_path, straight_net):
+    ego = drive(straight_net, ["E0_0"], ramp((10, 10, 50), (15, 15, 150)), start_pos=5.0)
+    log = make_log(straight_net, ego)
+    log.net_file = tmp_path / "absent.net.xml"
+    with pytest.raises(InputFileError, match="absent.net.xml"):
+        mine_log(log)
+    corrupt = tmp_path / "corrupt.net.xml"
+    corrupt.write_text("<net><edge id='a'")
+    log.net_file = corrupt
+    with pytest.raises(InputFileError, match="corrupt.net.xml"):
+        mine_log(log)
+
+
+def test_missing_columns_is_a_user_error(straight_net):
+    ego = drive(straight_net, ["E0_0"], ramp((10, 10, 50), (15, 15, 150)), start_pos=5.0)
+    log = make_log(straight_net, ego)
+    log.objects = log.objects.drop(columns=["lane_pos"])
+    with pytest.raises(MbappeError, match="lane_pos"):
+        mine_log(log)
+
+
+def test_net_facts_of_the_junction(junction_net):
+    facts = load_net_facts(junction_net)
+    assert facts.connections[("west_in_1", "north_out_1")] == ("l", "C")
+    assert facts.connections[("west_in_1", "east_out_1")] == ("s", "C")
+    assert facts.via_lanes[":C_9_0"] == ("r", "C")
+    assert set(facts.crossing_shape) == {":C_c0", ":C_c1", ":C_c2", ":C_c3"}
