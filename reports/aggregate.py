@@ -1,0 +1,217 @@
+"""Reading run folders and aggregating their rows into the paper's table shape.
+
+A run folder (written by ``mbappe run``) holds ``run.json`` (the configuration) and either
+``results.parquet`` (a finished run) or ``rows/<scenario_id>.json`` (one row per finished
+scenario, while the run is going). A row has the scenario ids, the planner configuration,
+``status`` (ok / failed), ``error`` and every key of ``reports.metrics.evaluate``.
+
+Rules (shared/specs/nuplan-metrics.md): the overall score is the mean over all scenarios (not a
+mean of type means); a failed scenario counts as 0 in every metric (so it counts in CR and DA as
+a failure, and as EP 0 and score 0) and is listed. Table values are x100.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from mbappe.errors import InputFileError, MbappeError
+
+from .metrics import METRIC_NAMES
+
+TABLE_COLUMNS = ("CR", "DA", "EP", "Score")  # the paper's columns
+SHORT_NAMES = {
+    "no_ego_at_fault_collisions": "NC", "drivable_area_compliance": "DAC",
+    "driving_direction_compliance": "DDC", "ego_is_making_progress": "EMP",
+    "ego_progress_along_expert_route": "EP", "time_to_collision_within_bound": "TTC",
+    "speed_limit_compliance": "SLC", "ego_is_comfortable": "C",
+}
+CONFIG_FIELDS = ("planner", "planner_options", "agents", "controller")
+
+
+@dataclass
+class RunData:
+    path: Path
+    config: dict
+    rows: pd.DataFrame
+    expected: int | None  # scenarios the run was asked for, when run.json says
+    source: str  # 'results.parquet' or 'rows/*.json'
+    pending: list = field(default_factory=list)
+
+
+def _expected_scenarios(config: dict) -> tuple[int | None, list]:
+    for key in ("scenario_ids", "scenarios"):
+        value = config.get(key)
+        if isinstance(value, list):
+            ids = [str(v.get("scenario_id", v)) if isinstance(v, dict) else str(v) for v in value]
+            return len(ids), ids
+    for key in ("n_scenarios", "num_scenarios", "total_scenarios", "total"):
+        value = config.get(key)
+        if isinstance(value, int):
+            return value, []
+    return None, []
+
+
+def load_run(run_dir: str | Path) -> RunData:
+    path = Path(run_dir)
+    if not path.is_dir():
+        raise InputFileError(path, "is not a run folder")
+    config: dict = {}
+    run_json = path / "run.json"
+    if run_json.exists():
+        try:
+            config = json.loads(run_json.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise InputFileError(run_json, f"is not valid JSON ({exc})") from exc
+    results = path / "results.parquet"
+    if results.exists():
+        try:
+            rows = pd.read_parquet(results)
+        except Exception as exc:  # noqa: BLE001 - any pyarrow failure is a corrupt file for the user
+            raise InputFileError(results, f"cannot be read ({exc})") from exc
+        source = "results.parquet"
+    else:
+        records = []
+        for row_file in sorted((path / "rows").glob("*.json")):
+            try:
+                records.append(json.loads(row_file.read_text()))
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                continue  # a row being written right now: it will be there next time
+        if not records and not run_json.exists():
+            raise InputFileError(path, "has no results.parquet, rows/*.json or run.json")
+        rows = pd.DataFrame.from_records(records)
+        source = "rows/*.json"
+    expected, ids = _expected_scenarios(config)
+    done = set(rows["scenario_id"].astype(str)) if "scenario_id" in rows.columns else set()
+    pending = [i for i in ids if i not in done]
+    return RunData(path, config, rows, expected, source, pending)
+
+
+def _options_label(options) -> str:
+    if options is None or (isinstance(options, float) and np.isnan(options)):
+        return ""
+    if isinstance(options, str):
+        try:
+            options = json.loads(options) if options.strip() else {}
+        except json.JSONDecodeError:
+            return options
+    if isinstance(options, dict):
+        return ",".join(f"{k}={options[k]}" for k in sorted(options))
+    return str(options)
+
+
+def config_label(row: pd.Series) -> str:
+    """'planner(k=v,...) [agents, controller]': one planner configuration."""
+    planner = str(row.get("planner", "") or "?")
+    options = _options_label(row.get("planner_options"))
+    extras = [str(row[c]) for c in ("agents", "controller")
+              if c in row and isinstance(row[c], str) and row[c]]
+    label = planner + (f"({options})" if options else "")
+    return label + (f" [{', '.join(extras)}]" if extras else "")
+
+
+def combine_runs(runs: list[RunData]) -> pd.DataFrame:
+    """All rows of all runs with a ``config`` label, a ``run`` name and failed rows zeroed."""
+    frames = []
+    for run in runs:
+        rows = run.rows.copy()
+        if rows.empty:
+            continue
+        for column, default in (("planner", run.config.get("planner", "?")), ("scenario_type", "?"),
+                                ("map", "?"), ("status", "ok"), ("error", "")):
+            if column not in rows.columns:
+                rows[column] = default
+        rows["run"] = run.path.name
+        frames.append(rows)
+    if not frames:
+        return pd.DataFrame(columns=["scenario_id", "scenario_type", "map", "config", "run", "status"])
+    table = pd.concat(frames, ignore_index=True)
+    table["config"] = table.apply(config_label, axis=1)
+    # The same configuration in two run folders stays two rows of the table.
+    runs_per_config = table.groupby("config")["run"].nunique()
+    doubled = table["config"].map(runs_per_config) > 1
+    table.loc[doubled, "config"] = table.loc[doubled, "config"] + " @" + table.loc[doubled, "run"]
+    failed = table["status"].astype(str) != "ok"
+    for name in (*METRIC_NAMES, "score", "ep_ratio"):
+        if name not in table.columns:
+            table[name] = np.nan
+        table[name] = pd.to_numeric(table[name], errors="coerce")
+        table.loc[failed, name] = 0.0
+    table["cr"] = np.where(failed, 1.0, (table["no_ego_at_fault_collisions"] < 1.0).astype(float))
+    table["da_fail"] = np.where(failed, 1.0, (table["drivable_area_compliance"] == 0.0).astype(float))
+    return table
+
+
+def paper_table(table: pd.DataFrame, by: str | None = None) -> pd.DataFrame:
+    """CR, DA, EP, Score (x100) and the counts, per config (and per ``by`` column when given)."""
+    keys = ["config"] if by is None else [by, "config"]
+    if table.empty:
+        return pd.DataFrame(columns=[*keys, "n", "ok", "failed", *TABLE_COLUMNS])
+    grouped = table.groupby(keys, sort=True)
+    out = pd.DataFrame({
+        "n": grouped.size(),
+        "ok": grouped["status"].apply(lambda s: int((s == "ok").sum())),
+        "failed": grouped["status"].apply(lambda s: int((s != "ok").sum())),
+        "CR": 100.0 * grouped["cr"].mean(),
+        "DA": 100.0 * grouped["da_fail"].mean(),
+        "EP": 100.0 * grouped["ep_ratio"].mean(),
+        "Score": 100.0 * grouped["score"].mean(),
+    })
+    for name, short in SHORT_NAMES.items():
+        if short != "EP":
+            out[short] = 100.0 * grouped[name].mean()
+    return out.reset_index()
+
+
+def score_pivot(table: pd.DataFrame, by: str = "scenario_type") -> pd.DataFrame:
+    """Mean score x100: one row per ``by`` value, one column per config."""
+    if table.empty:
+        return pd.DataFrame()
+    return 100.0 * table.pivot_table(index=by, columns="config", values="score", aggfunc="mean")
+
+
+def failed_rows(table: pd.DataFrame) -> pd.DataFrame:
+    columns = [c for c in ("config", "scenario_id", "scenario_type", "map", "error") if c in table.columns]
+    return table.loc[table["status"].astype(str) != "ok", columns].reset_index(drop=True)
+
+
+def imperfect_rows(table: pd.DataFrame) -> pd.DataFrame:
+    """ok scenarios that did not score 1, with the metrics that cost them (for 'why not 1')."""
+    ok = table[(table["status"].astype(str) == "ok") & (table["score"] < 1.0)]
+    if ok.empty:
+        return pd.DataFrame(columns=["config", "scenario_id", "scenario_type", "score", "lost"])
+
+    def lost(row: pd.Series) -> str:
+        parts = [f"{SHORT_NAMES[n]}={row[n]:.2f}" for n in METRIC_NAMES if row[n] < 1.0]
+        for detail in ("collision_class", "comfort_failing_signals"):
+            if detail in row and isinstance(row[detail], str) and row[detail]:
+                parts.append(f"{detail}={row[detail]}")
+        return " ".join(parts)
+
+    out = ok[["config", "scenario_id", "scenario_type", "score"]].copy()
+    out["lost"] = ok.apply(lost, axis=1)
+    return out.sort_values(["config", "score"]).reset_index(drop=True)
+
+
+def run_counts(runs: list[RunData]) -> pd.DataFrame:
+    records = []
+    for run in runs:
+        status = run.rows["status"].astype(str) if "status" in run.rows.columns else pd.Series(dtype=str)
+        done = len(run.rows)
+        records.append({
+            "run": run.path.name, "source": run.source, "done": done, "ok": int((status == "ok").sum()),
+            "failed": int((status != "ok").sum()) if done else 0,
+            "pending": (run.expected - done) if run.expected is not None else "unknown",
+        })
+    return pd.DataFrame.from_records(records)
+
+
+def check_by(by: str) -> str:
+    columns = {"type": "scenario_type", "map": "map"}
+    if by not in columns:
+        raise MbappeError(f"--by {by}: expected 'type' or 'map'")
+    return columns[by]
