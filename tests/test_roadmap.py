@@ -230,3 +230,46 @@ def test_bologna_loads():
     middles = np.array([lane.shape[len(lane.shape) // 2 - 1:len(lane.shape) // 2 + 1].mean(axis=0)
                         for lane in car_lanes])
     assert road_map.is_drivable(middles).all()
+
+
+# --- raster -------------------------------------------------------------------------------------
+def test_raster_drivable_and_lane_index_on_two_lanes(two_lane_net):
+    from mbappe.map.raster import MapRaster
+
+    road_map = RoadMap.load(two_lane_net)
+    raster = MapRaster(road_map, resolution=0.25, tile_size=50.0)
+    # Across a tile border (x = 50), off the road ends (x < 0, x > 300), 5 m off the road.
+    points = np.array([[49.9, -4.8], [50.1, -1.6], [-0.2, -1.6], [300.2, -1.6], [150.0, 5.0], [150.0, -11.4]])
+    np.testing.assert_array_equal(raster.drivable(points), [True, True, False, False, False, False])
+    lane_0, lane_1 = road_map.lane_index["E0_0"], road_map.lane_index["E0_1"]
+    np.testing.assert_array_equal(raster.lane_index(points), [lane_0, lane_1, -1, -1, -1, -1])
+    assert road_map.lane_ids[lane_0] == "E0_0"
+    # Leading shapes are kept, and lookup gives both answers at once.
+    drivable, lane_index = raster.lookup(points.reshape(2, 3, 2))
+    assert drivable.shape == lane_index.shape == (2, 3) and lane_index.dtype == np.int32
+    mask = raster.lanes_mask(["E0_1"])
+    np.testing.assert_array_equal(raster.in_lanes(points, mask), [False, True, False, False, False, False])
+
+
+def test_raster_agrees_with_the_exact_map_around_a_junction(junction_net):
+    from mbappe.map.raster import MapRaster
+
+    road_map = RoadMap.load(junction_net)
+    raster = MapRaster.of(road_map)
+    assert MapRaster.of(road_map) is raster
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-30.0, 30.0, (5000, 2))
+    exact = road_map.is_drivable(points)
+    drivable, lane_index = raster.lookup(points)
+    # Only cells cut by a polygon edge can differ (their centre is on the other side).
+    assert np.mean(drivable == exact) > 0.98
+    lanes = road_map.lanes_at(points)
+    inside = [k for k, found in enumerate(lanes) if found]
+    agrees = np.mean([road_map.lane_ids[lane_index[k]] in lanes[k] for k in inside if lane_index[k] >= 0])
+    assert agrees > 0.95
+    # The junction centre is drivable; its lane is one of the internal lanes.
+    centre = raster.lane_index(np.array([[0.1, 0.1]]))[0]
+    assert raster.drivable(np.array([[0.1, 0.1]]))[0]
+    assert road_map.lanes[road_map.lane_ids[centre]].is_internal
+    # Sidewalks (y = -4.2 on west_in) are not car lanes.
+    assert raster.lane_index(np.array([[-50.0, -4.2]]))[0] == -1
