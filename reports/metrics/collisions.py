@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mbappe.geometry import box_corners, packed_boxes_overlap, segment_intersects_box
 from mbappe.types import AgentKind, wrap_angle
 
-from ._geometry import boxes_overlap, front_edge_intersects
 from .lanes import LaneContext
 from .tracks import AgentTracks, EgoTrack
 
@@ -45,6 +45,19 @@ def _bearing_from_rear_axle(ego: EgoTrack, x: np.ndarray, y: np.ndarray) -> np.n
     return np.abs(wrap_angle(angle))
 
 
+def _overlap(ax, ay, ah, al, aw, bx, by, bh, bl, bw) -> np.ndarray:
+    """Broadcast oriented-box overlap from separate arrays (packs them for mbappe.geometry)."""
+    a = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (ax, ay, ah, al, aw))), axis=-1)
+    b = np.stack(np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (bx, by, bh, bl, bw))), axis=-1)
+    return packed_boxes_overlap(a, b)
+
+
+def _front_edge_hits(ego: EgoTrack, frame: int, corners: np.ndarray) -> bool:
+    """nuPlan's front-bumper test: the front-left to front-right segment touches the object."""
+    ego_corners = box_corners(ego.x[frame], ego.y[frame], ego.heading[frame], ego.length, ego.width)
+    return bool(segment_intersects_box(ego_corners[0], ego_corners[1], corners))
+
+
 def collision_group(kind: int) -> str:
     if kind in (AgentKind.BICYCLE, AgentKind.PEDESTRIAN):
         return "vru"
@@ -55,7 +68,7 @@ def collision_group(kind: int) -> str:
 
 def no_ego_at_fault_collisions(ego: EgoTrack, agents: AgentTracks, lanes: LaneContext) -> CollisionResult:
     num_frames = ego.num_frames
-    in_contact = agents.valid & boxes_overlap(
+    in_contact = agents.valid & _overlap(
         ego.x[None], ego.y[None], ego.heading[None], ego.length, ego.width,
         agents.x, agents.y, agents.heading, agents.length, agents.width)
     touched = in_contact.any(axis=1)
@@ -73,9 +86,8 @@ def no_ego_at_fault_collisions(ego: EgoTrack, agents: AgentTracks, lanes: LaneCo
             kind_of_collision = STOPPED_TRACK
         elif bearing[a, f] > BEHIND_ANGLE:
             kind_of_collision = ACTIVE_REAR
-        elif front_edge_intersects(ego.x[f], ego.y[f], ego.heading[f], ego.length, ego.width,
-                                   agents.x[a, f], agents.y[a, f], agents.heading[a, f],
-                                   agents.length[a, f], agents.width[a, f]):
+        elif _front_edge_hits(ego, f, box_corners(agents.x[a, f], agents.y[a, f], agents.heading[a, f],
+                                                  agents.length[a, f], agents.width[a, f])):
             kind_of_collision = ACTIVE_FRONT
         else:
             kind_of_collision = ACTIVE_LATERAL
@@ -126,7 +138,7 @@ def time_to_collision(ego: EgoTrack, agents: AgentTracks, lanes: LaneContext,
         v = agents.speed[a_idx, f_idx][:, None]
         ax = agents.x[a_idx, f_idx][:, None] + np.cos(h) * v * steps
         ay = agents.y[a_idx, f_idx][:, None] + np.sin(h) * v * steps
-        hit = boxes_overlap(ex, ey, ego.heading[f_idx, None], ego.length, ego.width, ax, ay, h,
+        hit = _overlap(ex, ey, ego.heading[f_idx, None], ego.length, ego.width, ax, ay, h,
                             agents.length[a_idx, f_idx][:, None], agents.width[a_idx, f_idx][:, None])
         any_hit = hit.any(axis=1)
         first_hit = np.where(any_hit, steps[0, np.argmax(hit, axis=1)], np.inf)

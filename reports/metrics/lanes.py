@@ -13,15 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mbappe.geometry import box_corners
 from mbappe.types import wrap_angle
 
-from ._geometry import box_corners_array
 from .tracks import EgoTrack
 
 
 @dataclass(frozen=True)
 class LaneContext:
-    corners: np.ndarray  # (F, 4, 2) front-left, rear-left, rear-right, front-right
+    corners: np.ndarray  # (F, 4, 2) front-left, front-right, rear-right, rear-left
     centre_lane: np.ndarray  # (F,) object str, '' on no lane
     corner_lanes: list  # F lists of 4 tuples of lane ids
     common_or_connected: np.ndarray  # (F,) bool
@@ -70,7 +70,7 @@ def _lane_heading_at(road_map, lane_id: str, point: np.ndarray) -> float:
 
 def assign_lanes(road_map, ego: EgoTrack) -> LaneContext:
     num_frames = ego.num_frames
-    corners = box_corners_array(ego.x, ego.y, ego.heading, ego.length, ego.width)  # (F, 4, 2)
+    corners = box_corners(ego.x, ego.y, ego.heading, ego.length, ego.width)  # (F, 4, 2)
     points = np.concatenate([ego.centres, corners.reshape(-1, 2)], axis=0)
     found = road_map.lanes_at(points, car_only=True)
     centre_candidates = found[:num_frames]
