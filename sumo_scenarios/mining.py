@@ -584,8 +584,8 @@ def _beside_occupied_stopping_place(places, net, step, kind, lane_code, lane_pos
         "place": np.arange(len(places)),
         "lane": [lane_index.get(name, -1) for name in place_lane],
         "edge": [edge_index.get(net.lane_edge.get(name, name.rsplit("_", 1)[0]), -1) for name in place_lane],
-        "start_pos": places["start_pos"].to_numpy(np.float64),
-        "end_pos": places["end_pos"].to_numpy(np.float64),
+        "start_pos": _from_lane_start(places["start_pos"].to_numpy(np.float64), place_lane, net),
+        "end_pos": _from_lane_start(places["end_pos"].to_numpy(np.float64), place_lane, net),
     })
     stopped = np.flatnonzero(np.isin(kind, _PARKED_KINDS) & (speed < t.pickup_stopped_speed))
     standing = pd.DataFrame({"step": step[stopped], "lane": lane_code[stopped], "front": lane_pos[stopped],
@@ -601,6 +601,12 @@ def _beside_occupied_stopping_place(places, net, step, kind, lane_code, lane_pos
     passing = passing.merge(occupied, on=["step", "place"])
     beside[passing["row"].to_numpy()] = True
     return beside
+
+
+def _from_lane_start(positions: np.ndarray, lanes: np.ndarray, net: NetFacts) -> np.ndarray:
+    """SUMO's stopping-place positions: negative ones count from the lane end."""
+    lane_length = np.array([net.lane_length.get(lane, np.nan) for lane in lanes], dtype=np.float64)
+    return np.where(positions < 0, lane_length + positions, positions)
 
 
 def _separated(rows: np.ndarray, e_id: np.ndarray, e_step: np.ndarray, separation: int) -> np.ndarray:
