@@ -61,6 +61,14 @@ def test_load_is_cached_per_path_and_mtime(tmp_path):
     assert RoadMap.load(net) is not first
 
 
+def test_gzipped_network_loads(tmp_path, straight_net):
+    import gzip
+
+    packed = tmp_path / "straight.net.xml.gz"
+    packed.write_bytes(gzip.compress(Path(straight_net).read_bytes()))
+    assert set(RoadMap.load(str(packed)).lanes) == {"E0_0"}
+
+
 def test_missing_and_corrupt_files_raise_input_file_error(tmp_path):
     missing = tmp_path / "nothing.net.xml"
     with pytest.raises(InputFileError, match="nothing.net.xml"):
