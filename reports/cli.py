@@ -1,5 +1,112 @@
-"""Placeholder command module: its owner replaces it (see runner/cli.py)."""
+"""``mbappe report RUN_DIR [RUN_DIR ...] [--out DIR] [--by type|map]``: the paper's table
+(CR, DA, EP, Score, x100) per planner configuration, overall and per scenario type (or map),
+written as report.md, CSV, report.html and plots."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+
+from mbappe.errors import MbappeError
+
+
+def _markdown(frame: pd.DataFrame, index: bool = False) -> str:
+    """A pipe table without the optional 'tabulate' package."""
+    if index:
+        frame = frame.reset_index()
+    if frame.empty:
+        return "(none)\n"
+    columns = [str(c) for c in frame.columns]
+
+    def cell(value) -> str:
+        if isinstance(value, float):
+            return "" if pd.isna(value) else f"{value:.1f}"
+        return str(value).replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(run_dirs: list[str], out: Path, by: str = "type") -> dict[str, Path]:
+    from . import aggregate, plots
+
+    column = aggregate.check_by(by)
+    runs = [aggregate.load_run(d) for d in run_dirs]
+    table = aggregate.combine_runs(runs)
+    out.mkdir(parents=True, exist_ok=True)
+    counts = aggregate.run_counts(runs)
+    overall = aggregate.paper_table(table)
+    grouped = aggregate.paper_table(table, by=column)
+    pivot = aggregate.score_pivot(table, by=column)
+    failed = aggregate.failed_rows(table)
+    imperfect = aggregate.imperfect_rows(table)
+    score_names = sorted(table["score_name"].dropna().astype(str).unique()) if "score_name" in table else []
+
+    files = {"summary_csv": out / "summary.csv", f"by_{by}_csv": out / f"by_{by}.csv",
+             "scenarios_csv": out / "scenarios.csv", "failed_csv": out / "failed.csv",
+             "markdown": out / "report.md", "html": out / "report.html"}
+    overall.to_csv(files["summary_csv"], index=False)
+    grouped.to_csv(files[f"by_{by}_csv"], index=False)
+    table.to_csv(files["scenarios_csv"], index=False)
+    failed.to_csv(files["failed_csv"], index=False)
+    if not table.empty:
+        files["score_plot"] = plots.score_bars(table, out / f"score_by_{by}.png", by=column)
+        files["metrics_plot"] = plots.metric_distributions(table, out / "metric_distributions.png")
+
+    paper_columns = ["config", "n", "ok", "failed", "CR", "DA", "EP", "Score"]
+    detail_columns = ["config", "NC", "DAC", "DDC", "EMP", "TTC", "SLC", "C"]
+    sections = [
+        "# Closed-loop report\n",
+        f"Runs: {', '.join(str(Path(d)) for d in run_dirs)}  \n"
+        f"Score: {' / '.join(score_names) or 'n/a'} (nuPlan closed-loop score, x100). CR: share of "
+        "scenarios with an at-fault collision; DA: share failing drivable-area compliance; EP: mean "
+        "progress ratio along the expert route. Failed scenarios count 0 in every metric.\n",
+        "## Runs\n", _markdown(counts),
+        "## Overall\n", _markdown(overall[paper_columns] if not overall.empty else overall),
+        "## Every metric (mean x100)\n", _markdown(overall[detail_columns] if not overall.empty else overall),
+        f"## Score per {by} (mean x100)\n", _markdown(pivot, index=True),
+        f"## Per {by}\n", _markdown(grouped[[column, *paper_columns]] if not grouped.empty else grouped),
+        f"## Failed scenarios ({len(failed)})\n", _markdown(failed),
+        f"## Scenarios below 1 ({len(imperfect)})\n", _markdown(imperfect),
+    ]
+    if "score_plot" in files:
+        sections += ["## Plots\n", f"![score per {by}]({files['score_plot'].name})\n",
+                     f"![metric distributions]({files['metrics_plot'].name})\n"]
+    files["markdown"].write_text("\n".join(sections))
+    html_parts = ["<html><head><meta charset='utf-8'><title>Closed-loop report</title></head><body>",
+                  "<h1>Closed-loop report</h1>", "<h2>Runs</h2>", counts.to_html(index=False),
+                  "<h2>Overall</h2>", overall.to_html(index=False, float_format="%.1f"),
+                  f"<h2>Score per {by}</h2>", pivot.to_html(float_format="%.1f"),
+                  f"<h2>Per {by}</h2>", grouped.to_html(index=False, float_format="%.1f"),
+                  "<h2>Failed scenarios</h2>", failed.to_html(index=False),
+                  "<h2>Scenarios below 1</h2>", imperfect.to_html(index=False, float_format="%.3f")]
+    if "score_plot" in files:
+        html_parts += [f"<img src='{files['score_plot'].name}'>", f"<img src='{files['metrics_plot'].name}'>"]
+    files["html"].write_text("\n".join(html_parts + ["</body></html>"]))
+    return files
+
+
+def _handle(args: argparse.Namespace) -> int:
+    if not args.run_dirs:
+        raise MbappeError("give at least one RUN_DIR")
+    out = Path(args.out) if args.out else Path(args.run_dirs[0]) / "report"
+    files = write_report(args.run_dirs, out, by=args.by)
+    print((out / "report.md").read_text().split("## Every metric")[0].rstrip())
+    print(f"\nwritten: {', '.join(str(p) for p in files.values())}")
+    return 0
 
 
 def register(subparsers) -> None:
-    pass
+    parser = subparsers.add_parser(
+        "report", help="tables and plots of the nuPlan metrics of one or more run folders",
+        description="Aggregate run folders (results.parquet, or rows/*.json while a run is going) into "
+                    "the paper's table (CR, DA, EP, Score x100) per planner configuration, overall and "
+                    "per scenario type or map. Writes report.md, report.html, CSV files and PNG plots.")
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--out", help="output folder (default: RUN_DIR/report of the first run)")
+    parser.add_argument("--by", choices=("type", "map"), default="type",
+                        help="break the table down by scenario type (default) or by map")
+    parser.set_defaults(func=_handle)

@@ -1,0 +1,106 @@
+"""``mbappe report`` on hand-made run folders: finished (results.parquet) and still going
+(rows/*.json), failed scenarios counted as 0, the paper's table values worked out by hand."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from reports import aggregate
+from reports.metrics import METRIC_NAMES
+from runner.cli import main
+
+
+def row(scenario_id, scenario_type, planner, score=1.0, status="ok", **metrics):
+    values = {name: 1.0 for name in METRIC_NAMES}
+    values.update(metrics)
+    out = {"scenario_id": scenario_id, "scenario_type": scenario_type, "map": "mapA", "planner": planner,
+           "planner_options": "{}", "agents": "non-reactive", "controller": "lqr", "seed": 0,
+           "status": status, "error": "" if status == "ok" else "planner raised ValueError", **values,
+           "score": score, "ep_ratio": values["ego_progress_along_expert_route"], "score_name": "CLS-NR"}
+    if status != "ok":
+        for name in (*METRIC_NAMES, "score", "ep_ratio"):
+            out[name] = None
+    return out
+
+
+@pytest.fixture
+def finished_run(tmp_path):
+    path = tmp_path / "run_idm"
+    path.mkdir()
+    rows = [
+        row("s1", "changing_lane", "idm", score=1.0),
+        row("s2", "changing_lane", "idm", score=0.0, no_ego_at_fault_collisions=0.0),
+        row("s3", "stopping_with_lead", "idm", score=0.5, ego_progress_along_expert_route=0.5),
+        row("s4", "stopping_with_lead", "idm", status="failed"),
+    ]
+    pd.DataFrame.from_records(rows).to_parquet(path / "results.parquet")
+    (path / "run.json").write_text(json.dumps({"planner": "idm", "scenario_ids": ["s1", "s2", "s3", "s4"]}))
+    return path
+
+
+@pytest.fixture
+def running_run(tmp_path):
+    path = tmp_path / "run_cv"
+    (path / "rows").mkdir(parents=True)
+    (path / "rows" / "s1.json").write_text(json.dumps(row("s1", "changing_lane", "constant_velocity",
+                                                          score=0.8, drivable_area_compliance=0.0)))
+    (path / "rows" / "s2.json").write_text('{"scenario_id": "s2", "trunc')  # being written
+    (path / "run.json").write_text(json.dumps({"planner": "constant_velocity",
+                                               "scenario_ids": ["s1", "s2", "s3"]}))
+    return path
+
+
+def test_paper_table_by_hand(finished_run):
+    table = aggregate.combine_runs([aggregate.load_run(finished_run)])
+    overall = aggregate.paper_table(table).set_index("config")
+    idm = overall.loc["idm [non-reactive, lqr]"]
+    # Scores 1, 0, 0.5 and the failed one 0: mean 1.5 / 4.
+    assert idm["Score"] == pytest.approx(37.5)
+    assert (idm["n"], idm["ok"], idm["failed"]) == (4, 3, 1)
+    # CR: s2 (NC 0) and the failed s4: 2 / 4. DA: only the failed one: 1 / 4. EP: (1 + 1 + 0.5 + 0) / 4.
+    assert idm["CR"] == pytest.approx(50.0) and idm["DA"] == pytest.approx(25.0)
+    assert idm["EP"] == pytest.approx(62.5)
+    per_type = aggregate.paper_table(table, by="scenario_type").set_index("scenario_type")
+    assert per_type.loc["changing_lane", "Score"] == pytest.approx(50.0)
+    assert per_type.loc["stopping_with_lead", "Score"] == pytest.approx(25.0)
+    assert list(aggregate.failed_rows(table)["scenario_id"]) == ["s4"]
+
+
+def test_running_run_counts_pending(running_run):
+    run = aggregate.load_run(running_run)
+    assert run.source == "rows/*.json" and len(run.rows) == 1
+    assert run.pending == ["s2", "s3"]
+    counts = aggregate.run_counts([run]).iloc[0]
+    assert (counts["done"], counts["ok"], counts["failed"], counts["pending"]) == (1, 1, 0, 2)
+
+
+def test_report_command_writes_tables_and_plots(finished_run, running_run, tmp_path, capsys):
+    out = tmp_path / "report"
+    assert main(["report", str(finished_run), str(running_run), "--out", str(out)]) == 0
+    for name in ("report.md", "report.html", "summary.csv", "by_type.csv", "scenarios.csv", "failed.csv",
+                 "score_by_type.png", "metric_distributions.png"):
+        assert (out / name).stat().st_size > 0, name
+    summary = pd.read_csv(out / "summary.csv").set_index("config")
+    assert summary.loc["constant_velocity [non-reactive, lqr]", "DA"] == pytest.approx(100.0)
+    assert summary.loc["constant_velocity [non-reactive, lqr]", "Score"] == pytest.approx(80.0)
+    text = (out / "report.md").read_text()
+    assert "| idm [non-reactive, lqr] | 4 | 3 | 1 | 50.0 | 25.0 | 62.5 | 37.5 |" in text
+    assert "planner raised ValueError" in text
+    assert "Score" in capsys.readouterr().out
+
+
+def test_report_by_map(finished_run, tmp_path):
+    assert main(["report", str(finished_run), "--out", str(tmp_path / "r"), "--by", "map"]) == 0
+    by_map = pd.read_csv(tmp_path / "r" / "by_map.csv")
+    assert list(by_map["map"]) == ["mapA"] and by_map["Score"].iloc[0] == pytest.approx(37.5)
+
+
+def test_report_errors_exit_2(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert "is not a run folder" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["report", str(empty)]) == 2
