@@ -1,0 +1,108 @@
+"""The learned predictor: the shipped Urban-Driver-style multi-agent model (see model.py).
+
+Predicts the ego and the nearest ``max_agents - 1`` agents within ``agent_radius``; the other
+agents (farther, or past the capacity) get the lane-following prediction."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mbappe.errors import MbappeError
+from mbappe.predictors.base import Prediction
+from mbappe.predictors.features import encode_scene, from_frame, stack_scenes
+from mbappe.predictors.lane_following import LaneFollowingPredictor
+from mbappe.types import DT, PLAN_STEPS, Observation, PlannerContext, wrap_angle
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "learned.pt"
+
+_MODELS: dict[tuple[str, float], object] = {}
+
+
+def load_model(path: str | Path | None = None):
+    """The model of a checkpoint (cached per file and mtime). MbappeError naming the file when
+    it is missing, unreadable or of another model version."""
+    import torch
+
+    from mbappe.predictors.model import MODEL_VERSION, ModelConfig, MultiAgentPredictor
+
+    path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+    if not path.exists():
+        raise MbappeError(f"{path}: learned predictor checkpoint missing (train one with "
+                          f"`mbappe predictor train --out {path}`)")
+    key = (str(path.resolve()), path.stat().st_mtime)
+    if key in _MODELS:
+        return _MODELS[key]
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for foreign/corrupt files
+        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise MbappeError(f"{path}: not a readable predictor checkpoint: {first_line}") from exc
+    version = payload.get("model_version") if isinstance(payload, dict) else None
+    if version != MODEL_VERSION:
+        raise MbappeError(f"{path}: checkpoint is for model version {version!r}, this code needs "
+                          f"{MODEL_VERSION!r} (retrain with `mbappe predictor train`)")
+    try:
+        model = MultiAgentPredictor(ModelConfig(**payload["config"]))
+        model.load_state_dict(payload["state_dict"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise MbappeError(f"{path}: checkpoint does not match the model: {exc}") from exc
+    model.eval()
+    model.training_record = payload.get("training", {})
+    _MODELS[key] = model
+    return model
+
+
+class LearnedPredictor:
+    name = "learned"
+
+    def __init__(self, checkpoint: str | None = None, max_agents: int | None = None,
+                 agent_radius: float = 60.0, threads: int = 1) -> None:
+        self.checkpoint = checkpoint
+        self.model = load_model(checkpoint)
+        self.max_agents = int(max_agents or self.model.config.max_agents)
+        self.agent_radius = float(agent_radius)
+        self.threads = int(threads)
+        self._fallback = LaneFollowingPredictor()
+
+    def initialize(self, context: PlannerContext) -> None:
+        self._fallback.initialize(context)
+
+    def predict(self, observation: Observation, num_steps: int = PLAN_STEPS) -> Prediction:
+        import torch
+
+        torch.set_num_threads(self.threads)
+        config = self.model.config
+        scene = encode_scene(observation, self.max_agents, config.max_lanes, self.agent_radius)
+        batch = {k: torch.from_numpy(v) for k, v in stack_scenes([scene]).items()}
+        with torch.no_grad():
+            local = self.model(batch)[0].numpy().astype(float)  # (A, T_model, 3)
+        steps = min(num_steps, local.shape[1])
+        # Agent frame -> ego frame -> map frame.
+        state = scene.agent_state
+        ax, ay, ah = from_frame(local[:, :steps, 0], local[:, :steps, 1], local[:, :steps, 2],
+                                np.zeros(3))
+        cos, sin = np.cos(state[:, 2:3]), np.sin(state[:, 2:3])
+        ex = state[:, 0:1] + cos * ax - sin * ay
+        ey = state[:, 1:2] + sin * ax + cos * ay
+        mx, my, mh = from_frame(ex, ey, ah + state[:, 2:3], scene.origin)
+        mh = wrap_angle(mh)
+        start = np.stack([np.cos(scene.origin[2]) * state[:, 0] - np.sin(scene.origin[2]) * state[:, 1],
+                          np.sin(scene.origin[2]) * state[:, 0] + np.cos(scene.origin[2]) * state[:, 1]],
+                         axis=1) + scene.origin[:2]
+        xy = np.stack([mx, my], axis=-1)
+        speed = np.linalg.norm(np.diff(np.concatenate([start[:, None], xy], axis=1), axis=1), axis=-1) / DT
+        if steps < num_steps:  # beyond the model's horizon: constant velocity from its last step
+            extra = DT * np.arange(1, num_steps - steps + 1)
+            mx = np.concatenate([mx, mx[:, -1:] + speed[:, -1:] * np.cos(mh[:, -1:]) * extra], axis=1)
+            my = np.concatenate([my, my[:, -1:] + speed[:, -1:] * np.sin(mh[:, -1:]) * extra], axis=1)
+            mh = np.concatenate([mh, np.repeat(mh[:, -1:], len(extra), axis=1)], axis=1)
+            speed = np.concatenate([speed, np.repeat(speed[:, -1:], len(extra), axis=1)], axis=1)
+        base = self._fallback.predict(observation, num_steps)
+        x, y, h, v = base.x.copy(), base.y.copy(), base.heading.copy(), base.speed.copy()
+        tokens = np.nonzero(scene.agent_rows >= 0)[0]
+        rows = scene.agent_rows[tokens]
+        x[rows], y[rows], h[rows], v[rows] = mx[tokens], my[tokens], mh[tokens], speed[tokens]
+        ego = np.stack([mx[0], my[0], mh[0], speed[0]], axis=1)
+        return Prediction(x=x, y=y, heading=h, speed=v, ego=ego)
