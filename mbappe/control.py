@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import lru_cache
 
 import numpy as np
 
@@ -146,10 +147,41 @@ def _solve_normal_equations(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return np.einsum("bij,bj->bi", np.linalg.pinv(normal), rhs)
 
 
+@lru_cache(maxsize=16)
+def _jerk_gram(num: int) -> np.ndarray:
+    """R^T R of the devkit's jerk regulariser on [v0, a_0 .. a_{M-2}] (first column zero)."""
+    jerk = np.zeros((max(num - 2, 0), num))
+    idx = np.arange(max(num - 2, 0))
+    jerk[idx, idx + 1] = -1.0
+    jerk[idx, idx + 2] = 1.0
+    return jerk.T @ jerk
+
+
+def _gram_and_rhs(weight: np.ndarray, residual: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """U^T diag(weight) U and U^T residual for U = [1, dt * (k >= j)] (k rows, j >= 1 columns),
+    the design shared by both least-squares fits, without a matrix product: with suffix sums
+    S[m] = sum_{k >= m} weight_k, (U^T W U)_ij = dt^2 S[max(i, j)] for i, j >= 1."""
+    batch, num = weight.shape
+    suffix = np.concatenate([np.cumsum(weight[:, ::-1], axis=1)[:, ::-1], np.zeros((batch, 1))], axis=1)
+    index = np.maximum.outer(np.arange(num), np.arange(num))
+    gram = dt ** 2 * suffix[:, index]
+    gram[:, 0, 1:] = dt * suffix[:, 1:num]
+    gram[:, 1:, 0] = dt * suffix[:, 1:num]
+    gram[:, 0, 0] = suffix[:, 0]
+    rhs_suffix = np.cumsum(residual[:, ::-1], axis=1)[:, ::-1]
+    rhs = np.empty((batch, num))
+    rhs[:, 0] = rhs_suffix[:, 0]
+    rhs[:, 1:] = dt * rhs_suffix[:, 1:]
+    return gram, rhs
+
+
 def fit_speed_and_curvature(poses: np.ndarray, params: LQRParameters = LQRParameters()
                             ) -> tuple[np.ndarray, np.ndarray]:
     """Speed (B, M) and curvature (B, M) profiles fitted to poses (B, M+1, 3) sampled every
-    ``discretization_time``, by the two regularised least-squares problems of nuPlan's tracker."""
+    ``discretization_time``, by the two regularised least-squares problems of nuPlan's tracker
+    (``tracker_utils``): speed from the displacements with a jerk penalty, then curvature from the
+    heading changes with a curvature-rate penalty. Same normal equations as the devkit, built in
+    closed form (a BLAS product per tick is slow on a busy machine)."""
     poses = np.asarray(poses, dtype=float)
     if poses.ndim == 2:
         poses = poses[None]
@@ -159,33 +191,18 @@ def fit_speed_and_curvature(poses: np.ndarray, params: LQRParameters = LQRParame
     heading_disp = wrap_angle(np.diff(poses[:, :, 2], axis=1))  # (B, M)
     heading = poses[:, :-1, 2]  # (B, M)
     # Speed: unknowns [v0, a_0 .. a_{M-2}]; displacement_k = dt * (v0 + dt * sum_{j<k} a_j) * dir_k.
-    lower = np.tri(num, num - 1, k=-1)  # (M, M-1): row k has ones in columns j < k
-    cos_h, sin_h = np.cos(heading), np.sin(heading)
-    design = np.empty((batch, num, 2, num))
-    design[:, :, 0, 0] = cos_h * dt
-    design[:, :, 1, 0] = sin_h * dt
-    design[:, :, 0, 1:] = cos_h[:, :, None] * dt ** 2 * lower[None]
-    design[:, :, 1, 1:] = sin_h[:, :, None] * dt ** 2 * lower[None]
-    design = design.reshape(batch, 2 * num, num)
-    target = xy_disp.reshape(batch, 2 * num)
-    jerk = np.zeros((max(num - 2, 0), num))
-    idx = np.arange(max(num - 2, 0))
-    jerk[idx, idx + 1] = -1.0
-    jerk[idx, idx + 2] = 1.0
-    normal = np.einsum("bki,bkj->bij", design, design) + params.jerk_penalty * (jerk.T @ jerk)[None]
-    rhs = np.einsum("bki,bk->bi", design, target)
-    solution = _solve_normal_equations(normal, rhs)
+    # The x and y rows of step k are dt * (cos, sin) * u_k, so the Gram matrix is dt^2 U^T U.
+    along = xy_disp[..., 0] * np.cos(heading) + xy_disp[..., 1] * np.sin(heading)
+    gram, rhs = _gram_and_rhs(np.full((batch, num), dt ** 2), dt * along, dt)
+    solution = _solve_normal_equations(gram + params.jerk_penalty * _jerk_gram(num)[None], rhs)
     speed = solution[:, :1] + dt * np.concatenate(
         [np.zeros((batch, 1)), np.cumsum(solution[:, 1:], axis=1)], axis=1)  # (B, M)
     # Curvature: unknowns [k0, kr_0 .. kr_{M-2}]; heading_disp_k = dt * v_k * (k0 + dt * sum_{j<k} kr_j).
-    design_c = np.empty((batch, num, num))
-    design_c[:, :, 0] = speed * dt
-    design_c[:, :, 1:] = (speed * dt ** 2)[:, :, None] * lower[None]
-    reg = params.curvature_rate_penalty * np.eye(num)
-    reg[0, 0] = params.initial_curvature_penalty
-    normal_c = np.einsum("bki,bkj->bij", design_c, design_c) + reg[None]
-    rhs_c = np.einsum("bki,bk->bi", design_c, heading_disp)
-    solution_c = _solve_normal_equations(normal_c, rhs_c)
+    gram_c, rhs_c = _gram_and_rhs((speed * dt) ** 2, speed * dt * heading_disp, dt)
+    reg = params.curvature_rate_penalty * np.ones(num)
+    reg[0] = params.initial_curvature_penalty
+    gram_c[:, np.arange(num), np.arange(num)] += reg
+    solution_c = _solve_normal_equations(gram_c, rhs_c)
     curvature = solution_c[:, :1] + dt * np.concatenate(
         [np.zeros((batch, 1)), np.cumsum(solution_c[:, 1:], axis=1)], axis=1)
     return speed, curvature

@@ -114,3 +114,41 @@ def test_perfect_tracking_takes_the_pose_one_tick_ahead():
 def test_unknown_controller_is_a_user_error():
     with pytest.raises(MbappeError, match="unknown controller"):
         make_controller("pid", VehicleParameters())
+
+
+def _devkit_fit(poses, dt=0.1, jerk_penalty=1e-4, curvature_rate_penalty=1e-2):
+    """The devkit's least-squares fits written out literally (explicit design matrices, pinv)."""
+    xy = np.diff(poses[:, :2], axis=0)
+    dh = np.diff(poses[:, 2])
+    dh = (dh + np.pi) % (2 * np.pi) - np.pi
+    m = len(xy)
+    design = np.zeros((2 * m, m))
+    for k, h in enumerate(poses[:-1, 2]):
+        design[2 * k:2 * k + 2, 0] = [np.cos(h) * dt, np.sin(h) * dt]
+        if k > 0:
+            design[2 * k:2 * k + 2, 1:1 + k] = np.array([[np.cos(h) * dt ** 2], [np.sin(h) * dt ** 2]])
+    band = -np.eye(m - 1)[:-1]
+    for i in range(len(band)):
+        band[i, i + 1] = 1.0
+    reg = np.block([np.zeros((len(band), 1)), band])
+    x = np.linalg.pinv(design.T @ design + jerk_penalty * reg.T @ reg) @ design.T @ xy.flatten()
+    speed = x[0] + np.insert(np.cumsum(x[1:] * dt), 0, 0.0)
+    design_c = np.tri(m)
+    design_c[:, 0] = speed * dt
+    for k in range(1, m):
+        design_c[k, 1:] *= speed[k] * dt ** 2
+    q = curvature_rate_penalty * np.eye(m)
+    q[0, 0] = 1e-10
+    xc = np.linalg.pinv(design_c.T @ design_c + q) @ design_c.T @ dh
+    return speed, xc[0] + np.insert(np.cumsum(xc[1:] * dt), 0, 0.0)
+
+
+def test_closed_form_fit_matches_the_devkit_construction():
+    rng = np.random.default_rng(3)
+    heading = np.cumsum(rng.normal(0.0, 0.03, 41))
+    step = 0.1 * np.clip(6.0 + np.cumsum(rng.normal(0.0, 0.3, 41)), 0.5, None)
+    poses = np.stack([np.cumsum(step * np.cos(heading)), np.cumsum(step * np.sin(heading)), heading], axis=1)
+    speed, curvature = fit_speed_and_curvature(poses)
+    ref_speed, ref_curvature = _devkit_fit(poses)
+    assert np.allclose(speed[0], ref_speed, atol=1e-6)
+    assert np.allclose(curvature[0], ref_curvature, atol=1e-6)
