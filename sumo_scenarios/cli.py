@@ -1,5 +1,153 @@
-"""Placeholder command module: its owner replaces it (see runner/cli.py)."""
+"""``mbappe scenarios build|list|show|import``: the scenario catalogue on the command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from mbappe.errors import MbappeError
+from sumo_scenarios.schema import SCENARIO_TYPES, SPLITS
+
+LIST_COLUMNS = ["scenario_id", "scenario_type", "map", "ego_id", "start_time", "duration"]
 
 
 def register(subparsers) -> None:
-    pass
+    p = subparsers.add_parser("scenarios", help="build, list, show and import scenarios")
+    sub = p.add_subparsers(dest="scenarios_command", metavar="ACTION")
+    sub.required = True
+
+    def cache_arg(q):
+        q.add_argument("--cache-dir", default=None,
+                       help="cache folder (default: $MBAPPE_CACHE_DIR or ~/.cache/mbappe)")
+
+    b = sub.add_parser("build", help="build the maps, logs and scenarios of a split")
+    b.add_argument("--split", default="smoke", help=f"one of {', '.join(SPLITS)} (default smoke)")
+    b.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    cache_arg(b)
+    b.set_defaults(func=cmd_build)
+
+    ls = sub.add_parser("list", help="one row per scenario")
+    ls.add_argument("--split", default=None, help="only this split (default: the whole catalogue)")
+    ls.add_argument("--type", default=None, help="only this scenario type")
+    ls.add_argument("--map", default=None, help="only this map id")
+    ls.add_argument("--format", choices=["table", "csv", "json"], default="table")
+    cache_arg(ls)
+    ls.set_defaults(func=cmd_list)
+
+    sh = sub.add_parser("show", help="details of one scenario, optionally a plot")
+    sh.add_argument("scenario_id")
+    sh.add_argument("--plot", default=None, metavar="FILE.png", help="draw map, expert path, agents")
+    cache_arg(sh)
+    sh.set_defaults(func=cmd_show)
+
+    im = sub.add_parser("import", help="import a SUMO network or .sumocfg, record and mine it")
+    im.add_argument("path", help=".sumocfg or .net.xml[.gz]")
+    im.add_argument("--name", default=None, help="map id and split name (default from the path)")
+    im.add_argument("--end", type=float, default=None, metavar="SECONDS",
+                    help="simulated seconds to record (default: the config's end, else 3600)")
+    im.add_argument("--routes", nargs="*", default=None, help="route files (with a .net.xml)")
+    im.add_argument("--seed", type=int, default=0)
+    cache_arg(im)
+    im.set_defaults(func=cmd_import)
+
+
+def _print_counts(scenarios, out=sys.stdout) -> None:
+    from sumo_scenarios.catalogue import type_counts
+
+    counts = type_counts(scenarios)
+    print("", file=out)
+    print("per-type counts:", file=out)
+    for stype in SCENARIO_TYPES:
+        print(f"  {stype:<56} {counts.get(stype, 0):>5}", file=out)
+    print(f"  {'total':<56} {len(scenarios):>5}", file=out)
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    import time
+
+    from sumo_scenarios.build import build_split
+
+    if args.split not in SPLITS:
+        raise MbappeError(f"unknown split '{args.split}' (known: {', '.join(SPLITS)})")
+    t0 = time.perf_counter()
+    scenarios = build_split(args.split, args.cache_dir, jobs=args.jobs, progress=True)
+    print(f"split {args.split}: {len(scenarios)} scenarios in {time.perf_counter() - t0:.1f} s")
+    _print_counts(scenarios)
+    return 0
+
+
+def _rows(scenarios):
+    return [{"scenario_id": s.scenario_id, "scenario_type": s.scenario_type, "map": s.map_id,
+             "ego_id": s.ego_id, "start_time": round(s.start_time, 1), "duration": round(s.duration, 1)}
+            for s in scenarios]
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from sumo_scenarios import catalogue
+
+    if args.type is not None and args.type not in SCENARIO_TYPES:
+        raise MbappeError(f"unknown scenario type '{args.type}'")
+    cache = catalogue.resolve_cache(args.cache_dir)
+    if args.split:
+        scenarios = catalogue.load_split(args.split, cache)
+    else:
+        import pandas as pd
+
+        path = cache / "catalogue.parquet"
+        if not path.is_file():
+            raise MbappeError(f"{path}: no catalogue (run: mbappe scenarios build --split smoke)")
+        scenarios = catalogue.scenarios_from_frame(pd.read_parquet(path), cache)
+    if args.type:
+        scenarios = [s for s in scenarios if s.scenario_type == args.type]
+    if args.map:
+        scenarios = [s for s in scenarios if s.map_id == args.map]
+    rows = _rows(scenarios)
+    if args.format == "json":
+        print(json.dumps(rows, indent=1))
+    elif args.format == "csv":
+        import csv
+
+        writer = csv.DictWriter(sys.stdout, fieldnames=LIST_COLUMNS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    else:
+        widths = {c: max([len(c)] + [len(str(r[c])) for r in rows]) for c in LIST_COLUMNS}
+        print("  ".join(c.ljust(widths[c]) for c in LIST_COLUMNS))
+        for r in rows:
+            print("  ".join(str(r[c]).ljust(widths[c]) for c in LIST_COLUMNS))
+        _print_counts(scenarios)
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from sumo_scenarios import catalogue
+
+    s = catalogue.get_scenario(args.scenario_id, args.cache_dir)
+    print(f"scenario_id   {s.scenario_id}")
+    print(f"scenario_type {s.scenario_type}")
+    print(f"types         {', '.join(s.types)}")
+    print(f"map           {s.map_id} ({s.map_family})")
+    print(f"log           {s.log_id} (seed {s.seed})")
+    print(f"ego           {s.ego_id}")
+    print(f"start         step {s.start_step} = {s.start_time:.1f} s, duration {s.duration:.1f} s")
+    print(f"route         {' '.join(s.route_edges)}")
+    print(f"net           {s.net_file}")
+    if args.plot:
+        from sumo_scenarios.plot import plot_scenario
+
+        plot_scenario(s, args.plot)
+        print(f"plot          {args.plot}")
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from sumo_scenarios.catalogue import resolve_cache
+    from sumo_scenarios.imports import import_scenario
+
+    scenarios = import_scenario(args.path, name=args.name, end_s=args.end, routes=args.routes,
+                                cache_dir=resolve_cache(args.cache_dir), seed=args.seed, progress=True)
+    split = scenarios[0].map_id if scenarios else (args.name or "")
+    print(f"imported {args.path}: {len(scenarios)} scenarios (split '{split}')")
+    _print_counts(scenarios)
+    return 0

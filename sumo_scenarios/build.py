@@ -1,0 +1,202 @@
+"""Building splits: the logs each split needs, a process pool, skip-if-valid, catalogue, split files.
+
+``build_split(split, cache_dir=None, jobs=1)`` builds the maps and logs of ``SPLIT_LOGS[split]``
+(each skipped when already built and valid per its meta.json checksums), mines them (cached per
+log while the mining code and thresholds are unchanged), rewrites ``catalogue.parquet`` and
+writes ``splits/<split>.txt``. Every file is written under a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+from mbappe.errors import MbappeError
+from sumo_scenarios import schema
+from sumo_scenarios.catalogue import (
+    MAX_PER_TYPE,
+    load_split,
+    mine_log_dir,
+    resolve_cache,
+    select_split,
+    write_catalogue,
+    write_split,
+)
+from sumo_scenarios.maps import MAP_SPECS, build_map, checksums_ok, read_meta
+from sumo_scenarios.record import RECORDER_VERSION, log_dir, record_log
+
+BOLOGNA_SUMOCFG = Path(os.environ.get(
+    "MBAPPE_BOLOGNA_SUMOCFG",
+    Path(__file__).resolve().parents[2] / "shared" / "data" / "bologna_acosta" / "run.sumocfg"))
+BOLOGNA_NAME = "bologna_acosta"
+BOLOGNA_END_S = 1200.0  # the first 20 minutes of the evening-peak hour
+
+
+@dataclass(frozen=True)
+class LogSpec:
+    """One log of a synthetic map: its seed fixes the demand and SUMO's randomness."""
+
+    map_id: str
+    seed: int
+    duration_s: float
+
+    @property
+    def log_id(self) -> str:
+        return f"{self.map_id}.s{self.seed}"
+
+
+@dataclass(frozen=True)
+class ImportLogSpec:
+    """One log of an imported map (already copied into <cache>/maps/<map_id>)."""
+
+    map_id: str
+    seed: int
+    duration_s: float
+
+    @property
+    def log_id(self) -> str:
+        return f"{self.map_id}.s{self.seed}"
+
+
+# Small maps, one log each (arterial_b: its three lanes and turn lane give near_multiple_vehicles).
+SMOKE_LOGS = [LogSpec(map_id, 0, 300.0) for map_id in
+              ("grid_tls_a", "junctions_a", "arterial_b", "curvy_a", "highway_a", "bus_stop_a")]
+VAL14_LOGS = SMOKE_LOGS + [LogSpec(map_id, seed, 600.0) for map_id in MAP_SPECS for seed in (1, 2)]
+SPLIT_LOGS: dict[str, list] = {"smoke": SMOKE_LOGS, "val14": VAL14_LOGS}
+PER_TYPE = {"smoke": 1, "val14": MAX_PER_TYPE, "real": MAX_PER_TYPE, "full": None}
+
+
+def is_log_valid(cache_dir: Path, spec) -> bool:
+    folder = log_dir(cache_dir, spec.log_id)
+    meta = read_meta(folder)
+    if not meta or not checksums_ok(folder, meta):
+        return False
+    if meta.get("recorder_version") != RECORDER_VERSION or meta.get("seed") != spec.seed:
+        return False
+    if abs(float(meta.get("end_s", -1)) - spec.duration_s) > 1e-6:
+        return False
+    map_meta = read_meta(Path(cache_dir) / "maps" / spec.map_id) or {}
+    if isinstance(spec, LogSpec):
+        return meta.get("spec_hash") == MAP_SPECS[spec.map_id].spec_hash()
+    return meta.get("map_checksums") == map_meta.get("checksums")
+
+
+def ensure_log(cache_dir: str, spec, progress=None) -> list:
+    """Build (if needed) the map and the log of ``spec``, mine it; returns its scenarios."""
+    cache = Path(cache_dir)
+    if not is_log_valid(cache, spec):
+        if isinstance(spec, LogSpec):
+            map_spec = MAP_SPECS[spec.map_id]
+            folder = build_map(map_spec, cache)
+            meta = read_meta(folder)
+            record_log(cache, spec.log_id, spec.map_id, folder / "net.net.xml", spec.seed, spec.duration_s,
+                       additional_files=[folder / f for f in meta["additional_files"]],
+                       demand=map_spec.demand, spec=map_spec, progress=progress)
+        else:
+            folder = cache / "maps" / spec.map_id
+            meta = read_meta(folder)
+            if not meta:
+                raise MbappeError(f"{folder}: imported map is missing (run mbappe scenarios import)")
+            routes = [folder / f for f in meta["route_files"]]
+            from sumo_scenarios.imports import IMPORT_DEMAND
+
+            record_log(cache, spec.log_id, spec.map_id, folder / "net.net.xml", spec.seed, spec.duration_s,
+                       route_files=routes, additional_files=[folder / f for f in meta["additional_files"]],
+                       demand=None if routes else IMPORT_DEMAND,
+                       extra_meta={"map_checksums": meta["checksums"]}, progress=progress)
+    return mine_log_dir(cache, spec.log_id)
+
+
+def _ensure_log_worker(args):
+    cache_dir, spec = args
+    return spec.log_id, ensure_log(cache_dir, spec)
+
+
+def _ensure_map_worker(args):
+    cache_dir, map_id = args
+    build_map(MAP_SPECS[map_id], Path(cache_dir))
+    return map_id
+
+
+def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int | None,
+                         jobs: int = 1, progress=None) -> list:
+    """Ensure every log of ``specs``, rewrite the catalogue, write ``splits/<split>.txt``."""
+    cache = Path(cache_dir)
+    cache.mkdir(parents=True, exist_ok=True)
+    synthetic_maps = sorted({s.map_id for s in specs if isinstance(s, LogSpec)})
+    todo = [s for s in specs if not is_log_valid(cache, s)]
+    by_log: dict[str, list] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs), desc=f"build {split}", unit="log")
+        bar.update(len(specs) - len(todo))
+    if jobs > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork")) as pool:
+            list(pool.map(_ensure_map_worker, [(str(cache), m) for m in synthetic_maps]))
+            futures = [pool.submit(_ensure_log_worker, (str(cache), s)) for s in todo]
+            for fut in as_completed(futures):
+                log_id, scenarios = fut.result()
+                by_log[log_id] = scenarios
+                if bar is not None:
+                    bar.update(1)
+    else:
+        for s in todo:
+            by_log[s.log_id] = ensure_log(str(cache), s)
+            if bar is not None:
+                bar.update(1)
+    for s in specs:  # already valid logs: mined (or read from their mining cache) here
+        if s.log_id not in by_log:
+            by_log[s.log_id] = mine_log_dir(cache, s.log_id)
+    if bar is not None:
+        bar.close()
+    write_catalogue(cache)
+    order = [s.log_id for s in specs]
+    everything = [sc for log_id in order for sc in by_log[log_id]]
+    chosen = everything if per_type is None else select_split(everything, per_type, order)
+    write_split(cache, split, chosen)
+    return load_split(split, cache)
+
+
+def split_specs(split: str, cache_dir: Path) -> list:
+    if split in SPLIT_LOGS:
+        return SPLIT_LOGS[split]
+    if split == "real":
+        return [ImportLogSpec(BOLOGNA_NAME, 0, BOLOGNA_END_S)]
+    if split == "full":
+        seen, out = set(), []
+        for s in SPLIT_LOGS["val14"] + split_specs("real", cache_dir):
+            if s.log_id not in seen:
+                seen.add(s.log_id)
+                out.append(s)
+        return out
+    raise MbappeError(f"unknown split '{split}' (known: {', '.join(schema.SPLITS)})")
+
+
+def build_split(split: str, cache_dir=None, jobs: int = 1, progress: bool = False) -> list:
+    """Build what ``split`` needs into the cache and return its scenarios (see module doc)."""
+    cache = resolve_cache(cache_dir)
+    specs = split_specs(split, cache)
+    if any(isinstance(s, ImportLogSpec) for s in specs):
+        from sumo_scenarios.imports import copy_inputs, parse_sumocfg
+
+        inputs = parse_sumocfg(BOLOGNA_SUMOCFG)
+        inputs.name = BOLOGNA_NAME
+        copy_inputs(inputs, cache)
+    return build_logs_and_split(cache, specs, split, PER_TYPE[split], jobs=max(1, int(jobs)),
+                                progress=progress)
+
+
+def log_stats(cache_dir=None) -> list[dict]:
+    """meta.json stats of every log in the cache (for the docs' measured figures)."""
+    out = []
+    for meta_file in sorted((resolve_cache(cache_dir) / "logs").glob("*/meta.json")):
+        meta = json.loads(meta_file.read_text())
+        out.append({"log_id": meta["log_id"], **meta.get("stats", {}), **meta.get("bytes", {})})
+    return out

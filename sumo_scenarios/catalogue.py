@@ -1,0 +1,293 @@
+"""The scenario catalogue: mined windows -> ``Scenario`` records, splits, and the loading API.
+
+Loading API (what the runner uses)::
+
+    load_split(split, cache_dir=None) -> list[Scenario]
+    get_scenario(scenario_id, cache_dir=None) -> Scenario
+    load_log_window(scenario) -> (objects_df, lights_df)   # steps [start - 20, start + 150]
+    load_agents(scenario) -> agents_df
+
+Files: ``<cache>/catalogue.parquet`` (every mined scenario of every log in the cache),
+``<cache>/splits/<split>.txt`` (one id a line), ``<cache>/logs/<log_id>/scenarios.parquet`` (the
+scenarios mined from that log, with the mining fingerprint in ``mined.json``). Every file is
+written under a temporary name and renamed (never a partial file).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import os
+import re
+import tempfile
+from collections import defaultdict
+from collections.abc import Iterable
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from mbappe.errors import MbappeError
+from sumo_scenarios import schema
+from sumo_scenarios.schema import HISTORY_STEPS, SCENARIO_STEPS, SCENARIO_TYPES, Scenario
+
+MAX_PER_TYPE = 20  # val14 / real: up to this many scenarios of each type
+CATALOGUE_COLUMNS = ["scenario_id", "scenario_type", "types", "map_id", "log_id", "ego_id", "start_step",
+                     "duration_steps", "route_edges", "map_family", "seed"]
+
+
+def resolve_cache(cache_dir=None) -> Path:
+    return Path(cache_dir).expanduser() if cache_dir else schema.default_cache_dir()
+
+
+def sanitise_id(raw: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", raw)
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{path.name}-", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_parquet_atomic(table: pa.Table, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{path.name}-", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# ------------------------------------------------------------------------------------------
+# Mining a log into Scenario records
+
+
+def mining_fingerprint() -> str:
+    """Changes whenever the mining code or its thresholds change (then logs are re-mined)."""
+    from sumo_scenarios import mining
+
+    src = inspect.getsource(mining)
+    return hashlib.sha256((src + repr(mining.THRESHOLDS)).encode()).hexdigest()[:16]
+
+
+def windows_to_scenarios(windows, log_id: str, map_id: str, map_family: str, seed: int) -> list[Scenario]:
+    """Stable ids ``{log_id}-{ego_id}-{start_step}``; a second window of the same ego and start
+    (mined for another primary type) gets ``-{type}`` appended."""
+    out, seen = [], set()
+    for w in windows:
+        sid = sanitise_id(f"{log_id}-{w.ego_id}-{w.start_step}")
+        if sid in seen:
+            sid = sanitise_id(f"{sid}-{w.scenario_type}")
+        if sid in seen:
+            continue
+        seen.add(sid)
+        out.append(Scenario(scenario_id=sid, scenario_type=w.scenario_type, types=tuple(w.types),
+                            map_id=map_id, log_id=log_id, ego_id=w.ego_id, start_step=int(w.start_step),
+                            duration_steps=SCENARIO_STEPS, route_edges=tuple(w.route_edges),
+                            map_family=map_family, seed=int(seed)))
+    return out
+
+
+def scenarios_table(scenarios: Iterable[Scenario]) -> pa.Table:
+    rows = list(scenarios)
+    return pa.table({
+        "scenario_id": pa.array([s.scenario_id for s in rows], pa.string()),
+        "scenario_type": pa.array([s.scenario_type for s in rows], pa.string()),
+        "types": pa.array([list(s.types) for s in rows], pa.list_(pa.string())),
+        "map_id": pa.array([s.map_id for s in rows], pa.string()),
+        "log_id": pa.array([s.log_id for s in rows], pa.string()),
+        "ego_id": pa.array([s.ego_id for s in rows], pa.string()),
+        "start_step": pa.array([s.start_step for s in rows], pa.int32()),
+        "duration_steps": pa.array([s.duration_steps for s in rows], pa.int32()),
+        "route_edges": pa.array([list(s.route_edges) for s in rows], pa.list_(pa.string())),
+        "map_family": pa.array([s.map_family for s in rows], pa.string()),
+        "seed": pa.array([s.seed for s in rows], pa.int64()),
+    })
+
+
+def scenarios_from_frame(df: pd.DataFrame, cache_dir: Path) -> list[Scenario]:
+    out = []
+    for r in df.itertuples(index=False):
+        out.append(Scenario(scenario_id=r.scenario_id, scenario_type=r.scenario_type,
+                            types=tuple(r.types), map_id=r.map_id, log_id=r.log_id, ego_id=r.ego_id,
+                            start_step=int(r.start_step), duration_steps=int(r.duration_steps),
+                            route_edges=tuple(r.route_edges), map_family=r.map_family, seed=int(r.seed),
+                            cache_dir=str(cache_dir)))
+    return out
+
+
+def mine_log_dir(cache_dir: Path, log_id: str, force: bool = False) -> list[Scenario]:
+    """Mine one recorded log (cached in scenarios.parquet while the fingerprint holds)."""
+    from sumo_scenarios.mining import LogData, mine_log
+    from sumo_scenarios.record import read_stopping_places
+
+    folder = Path(cache_dir) / "logs" / log_id
+    meta = json.loads((folder / "meta.json").read_text())
+    fingerprint = mining_fingerprint()
+    mined_file, mined_meta = folder / "scenarios.parquet", folder / "mined.json"
+    if not force and mined_file.is_file() and mined_meta.is_file():
+        try:
+            if json.loads(mined_meta.read_text()).get("fingerprint") == fingerprint:
+                return scenarios_from_frame(pd.read_parquet(mined_file), cache_dir)
+        except ValueError:
+            pass
+    map_folder = Path(cache_dir) / "maps" / meta["map_id"]
+    map_meta = json.loads((map_folder / "meta.json").read_text())
+    stops = read_stopping_places([map_folder / f for f in map_meta.get("additional_files", [])])
+    stops = stops[stops["kind"] != "works"].reset_index(drop=True)
+    log = LogData(log_id=log_id, map_id=meta["map_id"], net_file=map_folder / "net.net.xml",
+                  objects=pd.read_parquet(folder / "objects.parquet"),
+                  agents=pd.read_parquet(folder / "agents.parquet"),
+                  lights=pd.read_parquet(folder / "lights.parquet"), stopping_places=stops)
+    scenarios = windows_to_scenarios(mine_log(log), log_id, meta["map_id"],
+                                     map_meta.get("family", "real"), meta.get("seed", 0))
+    write_parquet_atomic(scenarios_table(scenarios), mined_file)
+    write_atomic(mined_meta, json.dumps({"fingerprint": fingerprint, "count": len(scenarios)}))
+    return [Scenario(**{**s.__dict__, "cache_dir": str(cache_dir)}) for s in scenarios]
+
+
+# ------------------------------------------------------------------------------------------
+# Catalogue and split selection
+
+
+def write_catalogue(cache_dir: Path) -> pd.DataFrame:
+    """catalogue.parquet = the mined scenarios of every log in the cache (sorted by id)."""
+    frames = []
+    for mined in sorted((Path(cache_dir) / "logs").glob("*/scenarios.parquet")):
+        if mined.parent.name.startswith("."):
+            continue
+        frames.append(pd.read_parquet(mined))
+    df = (pd.concat(frames, ignore_index=True) if frames else
+          scenarios_table([]).to_pandas())
+    df = df.sort_values("scenario_id", kind="stable").reset_index(drop=True)
+    table = pa.Table.from_pandas(df[CATALOGUE_COLUMNS], schema=scenarios_table([]).schema,
+                                 preserve_index=False)
+    write_parquet_atomic(table, Path(cache_dir) / "catalogue.parquet")
+    return df
+
+
+def _stable_key(scenario_id: str) -> str:
+    return hashlib.sha1(scenario_id.encode()).hexdigest()
+
+
+def select_split(scenarios: list[Scenario], per_type: int, log_order: list[str]) -> list[Scenario]:
+    """Up to ``per_type`` scenarios of each primary type, taken round-robin over the logs (in
+    ``log_order``) so maps and seeds are spread; within a log in a stable pseudo-random order;
+    never the same ego twice with overlapping windows."""
+    chosen: list[Scenario] = []
+    for stype in SCENARIO_TYPES:
+        by_log: dict[str, list[Scenario]] = defaultdict(list)
+        for s in scenarios:
+            if s.scenario_type == stype:
+                by_log[s.log_id].append(s)
+        queues = [sorted(by_log[log], key=lambda s: _stable_key(s.scenario_id))
+                  for log in log_order if by_log.get(log)]
+        if queues:  # each type starts its round-robin at another log, so small splits mix maps
+            shift = SCENARIO_TYPES.index(stype) % len(queues)
+            queues = queues[shift:] + queues[:shift]
+        picked: list[Scenario] = []
+        used: dict[tuple[str, str], list[int]] = defaultdict(list)
+        while len(picked) < per_type and any(queues):
+            for q in queues:
+                while q:
+                    s = q.pop(0)
+                    starts = used[(s.log_id, s.ego_id)]
+                    if all(abs(s.start_step - t) >= SCENARIO_STEPS for t in starts):
+                        picked.append(s)
+                        starts.append(s.start_step)
+                        break
+                if len(picked) >= per_type:
+                    break
+        chosen.extend(picked)
+    return chosen
+
+
+def write_split(cache_dir: Path, split: str, scenarios: list[Scenario]) -> Path:
+    path = Path(cache_dir) / "splits" / f"{split}.txt"
+    write_atomic(path, "".join(s.scenario_id + "\n" for s in scenarios))
+    return path
+
+
+# ------------------------------------------------------------------------------------------
+# Loading API
+
+
+def _read_catalogue(cache: Path) -> pd.DataFrame:
+    path = cache / "catalogue.parquet"
+    if not path.is_file():
+        raise MbappeError(f"{path}: no catalogue (run: mbappe scenarios build --split smoke)")
+    return pd.read_parquet(path)
+
+
+def available_splits(cache_dir=None) -> list[str]:
+    folder = resolve_cache(cache_dir) / "splits"
+    return sorted(p.stem for p in folder.glob("*.txt")) if folder.is_dir() else []
+
+
+def load_split(split: str, cache_dir=None) -> list[Scenario]:
+    """The scenarios of a built split, in split-file order."""
+    cache = resolve_cache(cache_dir)
+    path = cache / "splits" / f"{split}.txt"
+    if not path.is_file():
+        if split not in schema.SPLITS:
+            raise MbappeError(f"unknown split '{split}' (known: {', '.join(schema.SPLITS)})")
+        raise MbappeError(f"split '{split}' is not built in {cache} "
+                          f"(run: mbappe scenarios build --split {split})")
+    ids = [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    df = _read_catalogue(cache).set_index("scenario_id", drop=False)
+    missing = [i for i in ids if i not in df.index]
+    if missing:
+        raise MbappeError(f"{path}: {len(missing)} ids are not in the catalogue (e.g. {missing[0]}); "
+                          f"rebuild the split")
+    return scenarios_from_frame(df.loc[ids], cache)
+
+
+def get_scenario(scenario_id: str, cache_dir=None) -> Scenario:
+    cache = resolve_cache(cache_dir)
+    df = _read_catalogue(cache)
+    row = df[df["scenario_id"] == scenario_id]
+    if row.empty:
+        raise MbappeError(f"unknown scenario id '{scenario_id}' in {cache / 'catalogue.parquet'}")
+    return scenarios_from_frame(row, cache)[0]
+
+
+def load_log_window(scenario: Scenario, history_steps: int = HISTORY_STEPS) -> tuple[pd.DataFrame,
+                                                                                      pd.DataFrame]:
+    """(objects, lights) rows of the scenario's log over steps [start - 20, start + duration]."""
+    lo = scenario.start_step - history_steps
+    hi = scenario.start_step + scenario.duration_steps
+    filters = [("step", ">=", lo), ("step", "<=", hi)]
+    folder = scenario.log_dir
+    try:
+        objects = pq.read_table(folder / "objects.parquet", filters=filters).to_pandas()
+        lights = pq.read_table(folder / "lights.parquet", filters=filters).to_pandas()
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise MbappeError(f"{folder}: cannot read the log of {scenario.scenario_id} ({exc})") from None
+    return objects.reset_index(drop=True), lights.reset_index(drop=True)
+
+
+def load_agents(scenario: Scenario) -> pd.DataFrame:
+    path = scenario.log_dir / "agents.parquet"
+    try:
+        return pd.read_parquet(path)
+    except OSError as exc:
+        raise MbappeError(f"{path}: cannot read agents ({exc})") from None
+
+
+def type_counts(scenarios: list[Scenario]) -> dict[str, int]:
+    counts = dict.fromkeys(SCENARIO_TYPES, 0)
+    for s in scenarios:
+        counts[s.scenario_type] = counts.get(s.scenario_type, 0) + 1
+    return counts

@@ -1,0 +1,95 @@
+"""Bird's-eye plot of a scenario: lanes, the ego's expert path, the agents at the start."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mbappe.types import AgentKind
+from sumo_scenarios.schema import Scenario
+
+KIND_COLOURS = {int(AgentKind.VEHICLE): "tab:blue", int(AgentKind.BICYCLE): "tab:green",
+                int(AgentKind.PEDESTRIAN): "tab:purple", int(AgentKind.STATIC): "tab:gray"}
+
+
+def _box(x, y, heading, length, width):
+    c, s = np.cos(heading), np.sin(heading)
+    corners = np.array([[0.5, 0.5], [0.5, -0.5], [-0.5, -0.5], [-0.5, 0.5]]) * [length, width]
+    return np.stack([x + corners[:, 0] * c - corners[:, 1] * s, y + corners[:, 0] * s + corners[:, 1] * c], 1)
+
+
+def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import sumolib
+    from matplotlib.patches import Polygon
+
+    from sumo_scenarios.catalogue import load_log_window
+
+    objects, lights = load_log_window(scenario)
+    ego = objects[objects["id"] == scenario.ego_id].sort_values("step")
+    future = ego[ego["step"] >= scenario.start_step]
+    start = objects[objects["step"] == scenario.start_step]
+    ego0 = start[start["id"] == scenario.ego_id]
+    xs, ys = ego["x"].to_numpy(), ego["y"].to_numpy()
+    xmin, xmax = xs.min() - margin, xs.max() + margin
+    ymin, ymax = ys.min() - margin, ys.max() + margin
+
+    net = sumolib.net.readNet(str(scenario.net_file), withInternal=True)
+    fig, ax = plt.subplots(figsize=(8, 8))
+    for edge in net.getEdges(withInternal=True):
+        function = edge.getFunction()
+        for lane in edge.getLanes():
+            shape = np.asarray(lane.getShape())
+            if shape[:, 0].max() < xmin or shape[:, 0].min() > xmax or \
+                    shape[:, 1].max() < ymin or shape[:, 1].min() > ymax:
+                continue
+            colour = "#f3e3c3" if function == "crossing" else (
+                "#dddddd" if not lane.allows("passenger") else "#bbbbbb")
+            ax.plot(shape[:, 0], shape[:, 1], color=colour, lw=max(lane.getWidth() * 2.2, 1.0),
+                    solid_capstyle="butt", zorder=1)
+            if function == "":
+                ax.plot(shape[:, 0], shape[:, 1], color="white", lw=0.4, ls=(0, (4, 6)), zorder=2)
+    route = set(scenario.route_edges)
+    for edge_id in route:
+        if net.hasEdge(edge_id):
+            for lane in net.getEdge(edge_id).getLanes():
+                if lane.allows("passenger"):
+                    shape = np.asarray(lane.getShape())
+                    ax.plot(shape[:, 0], shape[:, 1], color="#ffd27f", lw=1.0, zorder=2, alpha=0.8)
+    for row in start.itertuples(index=False):
+        if row.id == scenario.ego_id:
+            continue
+        if not (xmin <= row.x <= xmax and ymin <= row.y <= ymax):
+            continue
+        poly = _box(row.x, row.y, row.heading, max(row.length, 0.4), max(row.width, 0.4))
+        ax.add_patch(Polygon(poly, closed=True, fc=KIND_COLOURS.get(int(row.kind), "k"), ec="k", lw=0.4,
+                             alpha=0.8, zorder=4))
+    ax.plot(future["x"], future["y"], color="tab:red", lw=2.0, zorder=5, label="ego expert path (15 s)")
+    past = ego[ego["step"] <= scenario.start_step]
+    ax.plot(past["x"], past["y"], color="tab:red", lw=1.0, ls=":", zorder=5, label="ego history (2 s)")
+    if not ego0.empty:
+        r = ego0.iloc[0]
+        ax.add_patch(Polygon(_box(r.x, r.y, r.heading, r.length, r.width), closed=True, fc="tab:red",
+                             ec="k", lw=0.8, zorder=6))
+    event = future[future["step"] == scenario.start_step + 30]
+    if not event.empty:
+        ax.plot(event["x"], event["y"], "x", color="k", ms=8, zorder=7, label="t = 3 s (event)")
+    for kind, colour in KIND_COLOURS.items():
+        ax.plot([], [], "s", color=colour, label=AgentKind(kind).name.lower())
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=7)
+    others = ", ".join(t for t in scenario.types if t != scenario.scenario_type)
+    title = f"{scenario.scenario_type}\n{scenario.scenario_id}" + (f"\nalso: {others}" if others else "")
+    ax.set_title(title, fontsize=9)
+    out = Path(out_file)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
