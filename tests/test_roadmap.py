@@ -219,6 +219,22 @@ def test_route_centerline_starting_inside_the_junction(junction_net):
     assert _headings(line)[-1] == pytest.approx(-math.pi / 2, abs=1e-9)
 
 
+def test_route_centerline_changes_lane_before_a_left_turn(tmp_path):
+    # Two lanes per arm, no sidewalks: on west_in lane 0 (y = -4.8) goes right/straight, lane 1
+    # (y = -1.6) straight/left, so a left turn from lane 0 must move over before the junction.
+    net = netfixtures.four_way_junction(tmp_path, lanes=2, sidewalks=False, crossings=False)
+    road_map = RoadMap.load(net)
+    assert {c.direction for c in road_map.connections_from("west_in_0")} == {"r", "s"}
+    line = road_map.route_centerline(["west_in", "north_out"], np.array([-80.0, -4.8]))
+    np.testing.assert_allclose(line[0], [-80.0, -4.8])
+    np.testing.assert_allclose(line[-1], [1.6, 100.0])  # north_out_1, reached by west_in_1's left link
+    # west_in ends at x = -10.4: the blend runs over the 30 m ending 5 m before that.
+    before, after = line[line[:, 0] < -45.7], line[(line[:, 0] > -15.1) & (line[:, 1] < 0.0)]
+    np.testing.assert_allclose(before[:, 1], -4.8, atol=1e-6)
+    np.testing.assert_allclose(after[:, 1], -1.6, atol=1e-6)
+    assert np.linalg.norm(np.diff(line, axis=0), axis=1).max() <= 0.5 + 1e-9
+
+
 def test_route_centerline_on_two_lanes_keeps_the_nearest_lane(two_lane_net):
     road_map = RoadMap.load(two_lane_net)
     line = road_map.route_centerline(["E0"], np.array([10.0, -5.0]))

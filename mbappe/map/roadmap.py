@@ -232,12 +232,14 @@ class RoadMap:
 
         # Lane records.
         self.lanes = {}
+        self._permissions: dict[str, frozenset[str]] = {}
         for lane in sumo_lanes:
             lane_id = lane.getID()
             function = self.edge_function[lane.getEdge().getID()]
             allows_car = bool(lane.allows(EGO_VCLASS)) and function in ("", "internal")
-            allowed = lane.getPermissions()
-            is_sidewalk = function == "" and set(allowed) == {"pedestrian"}
+            allowed = frozenset(lane.getPermissions())
+            self._permissions[lane_id] = allowed
+            is_sidewalk = function == "" and allowed == {"pedestrian"}
             self.lanes[lane_id] = Lane(
                 id=lane_id, edge_id=lane.getEdge().getID(), index=lane.getIndex(),
                 shape=_readonly(_clean_polyline(lane.getShape())), width=float(lane.getWidth()),
@@ -472,71 +474,117 @@ class RoadMap:
                         lanes.update(self._via_chain[conn])
         return frozenset(lanes)
 
-    def _route_lane_plan(self, edges: list[str]) -> list[set[str]]:
-        """For each route edge, its car lanes from which the rest of the route can be driven."""
-        feasible: list[set[str]] = [set() for _ in edges]
-        feasible[-1] = {i for i in self.edges[edges[-1]] if self.lanes[i].allows_car}
-        for k in range(len(edges) - 2, -1, -1):
-            for lane_id in self.edges[edges[k]]:
-                if not self.lanes[lane_id].allows_car:
-                    continue
-                if any(c.to_lane in feasible[k + 1] for c in self._connections_from.get(lane_id, ())):
-                    feasible[k].add(lane_id)
-        return feasible
+    def allows(self, lane_id: str, vclass: str) -> bool:
+        """The lane admits the SUMO vehicle class (e.g. 'passenger', 'bus', 'bicycle')."""
+        return vclass in self._permissions[self.lane_ids[self._index_of(lane_id)]]
 
-    def route_centerline(self, route_edges, start_xy: np.ndarray, spacing: float = 0.5) -> np.ndarray:
+    def _route_drivable(self, edges: list[str], vclass: str = EGO_VCLASS) -> dict[int, set[str]]:
+        """For each route index, the lanes a vehicle of ``vclass`` may use (road lanes only), or,
+        for a route with no such lane at all, every road lane that is not for pedestrians."""
+        def road_lane(lane: Lane) -> bool:
+            return not (lane.is_sidewalk or lane.is_crossing or self.edge_function[lane.edge_id])
+
+        admitted = any(vclass in self._permissions[i] and road_lane(self.lanes[i])
+                       for e in edges for i in self.edges[e])
+
+        def drivable(lane_id: str) -> bool:
+            lane = self.lanes[lane_id]
+            return road_lane(lane) and (not admitted or vclass in self._permissions[lane_id])
+
+        return {k: {i for i in self.edges[e] if drivable(i)} for k, e in enumerate(edges)}
+
+    def _links_to_next(self, lane_id: str, k: int, usable: dict[int, set[str]]) -> list[Connection]:
+        """Links from a lane of route edge k to a usable lane of route edge k + 1."""
+        targets = usable.get(k + 1, set())
+        return [c for c in self._connections_from.get(lane_id, ()) if c.to_lane in targets]
+
+    def route_centerline(self, route_edges, start_xy: np.ndarray, spacing: float = 0.5,
+                         vclass: str = EGO_VCLASS) -> np.ndarray:
         """(P, 2) polyline sampled every ~0.5 m along the route: from the lane nearest to start_xy,
         through the lanes that connect to the next route edge (internal lanes included).
 
-        The start lane is the nearest car lane of the route (internal lanes joining route edges
-        included) from which the rest of the route can be driven. Where the route is broken
-        (no car connection to the next edge) the centreline stops at the end of the last lane
-        reached."""
+        The start is the projection of ``start_xy`` on the nearest car lane of the route (or an
+        internal lane joining two route edges). At each junction the link is taken that needs no
+        lane change on the next edge, then keeps the lane index closest. Where the current lane
+        has no link to the next route edge but a sibling lane has, the line blends into that
+        sibling over up to ``LANE_CHANGE_LENGTH`` metres ending ``LANE_CHANGE_MARGIN`` before the
+        lane end. Where no lane of an edge links to the next route edge the line stops there.
+        ``vclass`` (SUMO vehicle class, default passenger) chooses the lanes and links used."""
         edges = self._check_edges(route_edges)
         if not edges:
             return np.zeros((0, 2))
-        start = _as_points(start_xy)[0]
-        feasible = self._route_lane_plan(edges)
-        # Internal lanes of feasible connections, labelled with the index of the edge they lead to.
+        start = _as_points(start_xy)[:1]
+        usable = self._route_drivable(edges, vclass)
+        last = len(edges) - 1
+        # Internal lanes of the route's links, with the route index of the edge they lead to.
         internal_target: dict[str, tuple[int, Connection]] = {}
-        for k in range(len(edges) - 1):
-            for lane_id in feasible[k]:
-                for conn in self._connections_from.get(lane_id, ()):
-                    if conn.to_lane in feasible[k + 1]:
-                        for internal in self._via_chain[conn]:
-                            internal_target.setdefault(internal, (k + 1, conn))
-        candidates = [i for k in range(len(edges)) for i in sorted(feasible[k])] + sorted(internal_target)
+        for k in range(last):
+            for lane_id in sorted(usable[k]):
+                for conn in self._links_to_next(lane_id, k, usable):
+                    for internal in self._via_chain[conn]:
+                        internal_target.setdefault(internal, (k + 1, conn))
+        candidates = sorted({i for lanes in usable.values() for i in lanes}) + sorted(internal_target)
         if not candidates:
-            # No car lane can drive the whole route: fall back on the first edge's car lanes.
-            first_edge_lanes = self.edges[edges[0]]
-            candidates = [i for i in first_edge_lanes if self.lanes[i].allows_car] or list(first_edge_lanes)
-            feasible[0] = set(candidates)
-        nearest = self.project(start[None], lane_ids=candidates, max_distance=1e9)
-        start_lane = str(nearest.lane_id[0])
-        start_s = float(nearest.s[0])
+            return np.zeros((0, 2))
+        nearest = self.project(start, lane_ids=candidates, max_distance=1e9)
+        current, s_from = str(nearest.lane_id[0]), float(nearest.s[0])
 
         pieces: list[np.ndarray] = []
-        if start_lane in internal_target:
-            edge_index, conn = internal_target[start_lane]
+        if current in internal_target:
+            k, conn = internal_target[current]
             chain = self._via_chain[conn]
-            pieces.append(_polyline_from(self.lanes[start_lane].shape, start_s))
-            pieces.extend(self.lanes[i].shape for i in chain[chain.index(start_lane) + 1:])
-            current = conn.to_lane
-            pieces.append(self.lanes[current].shape)
+            pieces.append(_polyline_from(self.lanes[current].shape, s_from))
+            pieces.extend(self.lanes[i].shape for i in chain[chain.index(current) + 1:])
+            current, s_from = conn.to_lane, 0.0
         else:
-            edge_index = next(k for k in range(len(edges)) if start_lane in self.edges[edges[k]])
-            current = start_lane
-            pieces.append(_polyline_from(self.lanes[current].shape, start_s))
-        for k in range(edge_index, len(edges) - 1):
-            options = [c for c in self._connections_from.get(current, ()) if c.to_lane in feasible[k + 1]]
-            if not options:
+            k = next(k for k in range(len(edges)) if current in usable[k])
+        while True:
+            links = self._links_to_next(current, k, usable) if k < last else []
+            if not links and k < last:
+                siblings = [i for i in usable[k] if self._links_to_next(i, k, usable)]
+                if siblings:
+                    index = self.lanes[current].index
+                    target = min(siblings, key=lambda i: (abs(self.lanes[i].index - index), i))
+                    pieces.append(self._lane_change_piece(current, target, s_from))
+                    current, s_from = target, None
+                    links = self._links_to_next(current, k, usable)
+            if s_from is not None:
+                pieces.append(_polyline_from(self.lanes[current].shape, s_from))
+            if not links:
                 break
-            current_index = self.lanes[current].index
-            conn = min(options, key=lambda c: (abs(self.lanes[c.to_lane].index - current_index), c.to_lane))
+            index = self.lanes[current].index
+
+            def preference(conn: Connection, k: int = k, index: int = index):
+                needs_change = k + 1 < last and not self._links_to_next(conn.to_lane, k + 1, usable)
+                return needs_change, abs(self.lanes[conn.to_lane].index - index), conn.to_lane
+
+            conn = min(links, key=preference)
             pieces.extend(self.lanes[i].shape for i in self._via_chain[conn])
-            current = conn.to_lane
-            pieces.append(self.lanes[current].shape)
+            current, s_from, k = conn.to_lane, 0.0, k + 1
         return _resample(np.vstack(pieces), spacing)
+
+    LANE_CHANGE_LENGTH = 30.0
+    LANE_CHANGE_MARGIN = 5.0
+
+    def _lane_change_piece(self, from_lane: str, to_lane: str, s_from: float) -> np.ndarray:
+        """From s_from on from_lane to the end of to_lane (a sibling on the same edge), blending
+        sideways with a smoothstep over the last LANE_CHANGE_LENGTH m before the margin."""
+        source, target = self.lanes[from_lane].shape, self.lanes[to_lane].shape
+        source_length = _polyline_length(source)
+        s_from = float(np.clip(s_from, 0.0, source_length))
+        end = max(s_from, source_length - self.LANE_CHANGE_MARGIN)
+        begin = max(s_from, end - self.LANE_CHANGE_LENGTH)
+        count = max(int(np.ceil((source_length - s_from) / 0.25)), 1)
+        s = np.linspace(s_from, source_length, count + 1)
+        fraction = s / source_length if source_length > 0 else np.ones_like(s)
+        on_source = _polyline_at(source, s)
+        on_target = _polyline_at(target, fraction * _polyline_length(target))
+        if end > begin:
+            w = np.clip((s - begin) / (end - begin), 0.0, 1.0)
+        else:
+            w = (s >= end).astype(float)
+        w = w * w * (3.0 - 2.0 * w)
+        return (1.0 - w)[:, None] * on_source + w[:, None] * on_target
 
     def connections_from(self, lane_id: str) -> tuple[Connection, ...]:
         return tuple(self._connections_from.get(lane_id, ()))
@@ -562,6 +610,16 @@ class RoadMap:
 def _readonly(array: np.ndarray) -> np.ndarray:
     array.setflags(write=False)
     return array
+
+
+def _polyline_length(shape: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(shape, axis=0), axis=1).sum())
+
+
+def _polyline_at(shape: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points at arc lengths s (clipped to the polyline) -> (len(s), 2)."""
+    cumulative = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(shape, axis=0), axis=1))])
+    return np.stack([np.interp(s, cumulative, shape[:, 0]), np.interp(s, cumulative, shape[:, 1])], axis=1)
 
 
 def _polyline_from(shape: np.ndarray, s: float) -> np.ndarray:
