@@ -185,6 +185,8 @@ class NetFacts:
     lane_edge: dict[str, str]
     crossing_of_lane: dict[str, str]  # lane of a 'crossing' edge -> that edge
     crossing_shape: dict[str, np.ndarray]  # crossing edge -> (n, 2) centreline
+    crossed_edges: dict[str, tuple[str, ...]]  # crossing edge -> the road edges it crosses
+    internal_exit_edge: dict[str, str]  # internal lane -> the normal edge its connection leads to
 
 
 def load_net_facts(net_file: str | Path) -> NetFacts:
@@ -210,6 +212,8 @@ def _load_net_facts(path: str, _mtime_ns: int, _size: int) -> NetFacts:
     lane_edge: dict[str, str] = {}
     crossing_of_lane: dict[str, str] = {}
     crossing_shape: dict[str, np.ndarray] = {}
+    crossed_edges: dict[str, tuple[str, ...]] = {}
+    internal_exit_edge: dict[str, str] = {}
     for edge in net.getEdges(withInternal=True):
         function = edge.getFunction()
         for lane in edge.getLanes():
@@ -218,6 +222,8 @@ def _load_net_facts(path: str, _mtime_ns: int, _size: int) -> NetFacts:
             if function == "crossing":
                 crossing_of_lane[lane.getID()] = edge.getID()
                 crossing_shape[edge.getID()] = np.asarray(lane.getShape(), dtype=np.float64)
+                crossed_edges[edge.getID()] = tuple(
+                    e if isinstance(e, str) else e.getID() for e in edge.getCrossingEdges())
             if function != "":
                 continue
             for connection in lane.getOutgoing():
@@ -226,9 +232,16 @@ def _load_net_facts(path: str, _mtime_ns: int, _size: int) -> NetFacts:
                     continue  # sidewalk -> walking area: pedestrians only
                 value = (connection.getDirection(), connection.getTLSID() or "")
                 connections[(lane.getID(), to_lane.getID())] = value
-                if connection.getViaLaneID():
-                    via_lanes[connection.getViaLaneID()] = value
-    return NetFacts(connections, via_lanes, lane_length, lane_edge, crossing_of_lane, crossing_shape)
+                via = connection.getViaLaneID()
+                if via:
+                    via_lanes[via] = value
+                for _ in range(8):  # the chain of internal lanes of this connection
+                    if not via or via in internal_exit_edge:
+                        break
+                    internal_exit_edge[via] = to_lane.getEdge().getID()
+                    via = next((c.getViaLaneID() for c in net.getLane(via).getOutgoing()), "")
+    return NetFacts(connections, via_lanes, lane_length, lane_edge, crossing_of_lane, crossing_shape,
+                    crossed_edges, internal_exit_edge)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -369,6 +382,17 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     count_stationary = _neighbour_counts(step, kind, x, y, ego, stationary, t.stationary_radius)
     count_near = _neighbour_counts(step, kind, x, y, ego, moving, t.near_radius)
 
+    route_blocks = _route_blocks(e_edge, edge_is_normal, new_segment)
+    # Edges of the ego's path: logged ones, and for rows inside a junction the connection's exit
+    # edge (known even when the log ends there). Codes index ``all_edges`` (log edges first).
+    net_only_edges = sorted(set(net.lane_edge.values()) - set(edge_names))
+    all_edges = np.array(list(edge_names) + net_only_edges, dtype=object)
+    all_edge_index = {name: i for i, name in enumerate(all_edges)}
+    edge_here, edge_next = _path_edges(route_blocks, seg_lo, seg_hi)
+    exit_edge = np.array([all_edge_index.get(net.internal_exit_edge.get(name, ""), -1)
+                          for name in lane_names], dtype=np.int64)
+    edge_next = np.where(lane_is_internal[e_lane] & (exit_edge[e_lane] >= 0), exit_edge[e_lane], edge_next)
+
     # --- the 14 masks: (active rows, onset rows) per type --------------------------------------------
     masks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -405,9 +429,9 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
         new_segment, 1)
     slowing = (e_speed < t.stop_speed) | (accel[ego] < t.slowing_accel)
     masks["waiting_for_pedestrian_to_cross"] = _qualifying_runs(
-        slowing & _near_occupied_crossing(net, step, kind, lane_code, lane_names, ego, e_x, e_y,
-                                          objects["heading"].to_numpy(np.float64)[ego], slowing,
-                                          t.crossing_distance),
+        slowing & _near_occupied_crossing(net, step, kind, lane_code, lane_names, all_edges, ego, e_x, e_y,
+                                          objects["heading"].to_numpy(np.float64)[ego],
+                                          (edge_here, edge_next), slowing, t.crossing_distance),
         new_segment, 1)
     masks["behind_long_vehicle"] = _qualifying_runs(
         has_lead & (e_lead_length >= t.long_vehicle_length) & (e_gap <= t.long_vehicle_distance),
@@ -424,7 +448,6 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     # --- windows -------------------------------------------------------------------------------------
     seg_first_step, seg_last_step = e_step[seg_first_row], e_step[seg_last_row]
     active_sums = {name: np.concatenate([[0], np.cumsum(active)]) for name, (active, _) in masks.items()}
-    route_blocks = _route_blocks(e_edge, edge_is_normal, new_segment)
     windows: list[MinedWindow] = []
     for scenario_type in schema.SCENARIO_TYPES:
         onset_rows = np.flatnonzero(masks[scenario_type][1])
@@ -539,10 +562,26 @@ def _neighbour_counts(step, kind, x, y, ego, query, radius):
     return counts
 
 
-def _near_occupied_crossing(net, step, kind, lane_code, lane_names, ego, e_x, e_y, e_heading, query,
-                            distance):
-    """Per ego row: some pedestrian is on a crossing whose shape is within ``distance`` of the ego
-    centre and ahead of it (only rows in ``query`` are checked)."""
+def _path_edges(blocks, seg_lo, seg_hi) -> tuple[np.ndarray, np.ndarray]:
+    """Per ego row: the normal edge it is on or last was on, and the next other normal edge it is
+    logged on, in its segment (edge codes, -1 when none)."""
+    block_first, block_last, block_edge = blocks
+    n = len(seg_lo)
+    if len(block_first) == 0:
+        return np.full(n, -1), np.full(n, -1)
+    later = np.searchsorted(block_first, np.arange(n), side="right")  # first block starting after i
+    current = later - 1
+    has_current = (current >= 0) & (block_last[np.maximum(current, 0)] >= seg_lo)
+    has_next = (later < len(block_first)) & (block_first[np.minimum(later, len(block_first) - 1)] <= seg_hi)
+    return (np.where(has_current, block_edge[np.maximum(current, 0)], -1),
+            np.where(has_next, block_edge[np.minimum(later, len(block_first) - 1)], -1))
+
+
+def _near_occupied_crossing(net, step, kind, lane_code, lane_names, edge_names, ego, e_x, e_y, e_heading,
+                            path_edges, query, distance):
+    """Per ego row: some pedestrian is on a crossing of the ego's path (it crosses the edge the ego
+    is on or the next one it drives) whose shape is within ``distance`` of the ego centre and
+    ahead of it (only rows in ``query`` are checked)."""
     near = np.zeros(len(ego), dtype=bool)
     if not net.crossing_shape:
         return near
@@ -565,6 +604,15 @@ def _near_occupied_crossing(net, step, kind, lane_code, lane_names, ego, e_x, e_
     ahead = ((centre[crossing, 0] - e_x[row]) * np.cos(e_heading[row])
              + (centre[crossing, 1] - e_y[row]) * np.sin(e_heading[row])) > 0
     row, crossing = row[ahead], crossing[ahead]
+    edge_index = {name: i for i, name in enumerate(edge_names)}
+    n_edges = max(len(edge_names), 1)
+    crossed_keys = np.array(sorted({c * n_edges + edge_index[e] for c, name in enumerate(crossings)
+                                    for e in net.crossed_edges.get(name, ()) if e in edge_index}),
+                            dtype=np.int64)
+    edge_here, edge_next = path_edges
+    on_path = (np.isin(crossing * n_edges + edge_here[row], crossed_keys) & (edge_here[row] >= 0)) | (
+        np.isin(crossing * n_edges + edge_next[row], crossed_keys) & (edge_next[row] >= 0))
+    row, crossing = row[on_path], crossing[on_path]
     close = shapely.distance(shapely.points(e_x[row], e_y[row]), lines[crossing]) <= distance
     near[row[close]] = True
     return near

@@ -621,6 +621,18 @@ def test_stopping_far_from_the_crossing_is_not_waiting_for_pedestrian(junction_n
     assert of_type(windows, "waiting_for_pedestrian_to_cross") == []
 
 
+def test_only_crossings_of_the_ego_path_count(junction_net):
+    # The ego goes west -> east and stops inside the junction, front at x = 0 (centre x = -2.25,
+    # y = -1.6): the east-arm crossing (x = 5.2) and the north-arm one (y = 5.2) are both within
+    # 10 m and ahead; only the east one crosses an edge of its path (east_out).
+    net = sumolib.net.readNet(junction_net, withInternal=True)
+    stop_pos = net.getLane("west_in_1").getLength() + 7.2
+    ego, windows = _waiting(junction_net, ":C_c1_0", stop_pos)
+    assert of_type(windows, "waiting_for_pedestrian_to_cross")
+    _, windows = _waiting(junction_net, ":C_c0_0", stop_pos)
+    assert of_type(windows, "waiting_for_pedestrian_to_cross") == []
+
+
 def test_crossing_behind_the_ego_does_not_count(junction_net):
     # The walker is on the crossing of the west arm while the ego has passed it going east.
     ego = drive(junction_net, ["west_in_1", "east_out_1"], np.full(300, 6.0), start_pos=60.0)
