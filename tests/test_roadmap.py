@@ -229,7 +229,7 @@ def test_route_centerline_changes_lane_before_a_left_turn(tmp_path):
     np.testing.assert_allclose(line[0], [-80.0, -4.8])
     np.testing.assert_allclose(line[-1], [1.6, 100.0])  # north_out_1, reached by west_in_1's left link
     # west_in ends at x = -10.4: the blend runs over the 30 m ending 5 m before that.
-    before, after = line[line[:, 0] < -45.7], line[(line[:, 0] > -15.1) & (line[:, 1] < 0.0)]
+    before, after = line[line[:, 0] < -45.7], line[(line[:, 0] > -15.1) & (line[:, 0] < -10.4)]
     np.testing.assert_allclose(before[:, 1], -4.8, atol=1e-6)
     np.testing.assert_allclose(after[:, 1], -1.6, atol=1e-6)
     assert np.linalg.norm(np.diff(line, axis=0), axis=1).max() <= 0.5 + 1e-9
