@@ -50,7 +50,8 @@ def test_lane_light_states_mark_via_and_incoming_lanes():
 
 
 def _zero_head_checkpoint(path):
-    """A model whose head outputs 0: its prediction is exactly constant velocity."""
+    """A model whose head outputs 0: its prediction is its anchor, lane following (constant
+    velocity without a map)."""
     model = MultiAgentPredictor(ModelConfig())
     with torch.no_grad():
         model.head[-1].weight.zero_()
@@ -106,3 +107,16 @@ def test_train_one_short_epoch_on_a_tiny_split_is_deterministic(tmp_path, juncti
     pred = LearnedPredictor(str(tmp_path / "a.pt")).predict(obs)
     assert pred.x.shape == (obs.agents.num_agents, 80) and pred.ego.shape == (80, 4)
     assert np.all(np.isfinite(pred.x)) and np.all(np.isfinite(pred.ego))
+
+
+def test_learned_with_a_zero_head_follows_the_lane_like_its_anchor(tmp_path):
+    from test_predictors_lane_following import curve_map
+
+    checkpoint = _zero_head_checkpoint(tmp_path / "zero.pt")
+    obs = observation_with([dict(id="car", x=90.0, y=0.5, heading=0.0, speed=10.0)],
+                           road_map=curve_map(), ego=(50.0, 0.0, 0.0, 5.0))
+    pred = LearnedPredictor(str(checkpoint)).predict(obs, num_steps=80)
+    lane = make_predictor("lane_following").predict(obs, num_steps=80)
+    assert np.allclose(pred.x, lane.x, atol=1e-3) and np.allclose(pred.y, lane.y, atol=1e-3)
+    # The ego's anchor too: 40 m along A_0 at 5 m/s in 8 s.
+    assert pred.ego[-1, :2] == pytest.approx([90.0, 0.0], abs=1e-3)

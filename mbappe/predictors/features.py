@@ -12,6 +12,8 @@ width / 2.
 Per lane point (LANE_POINT_FEATURES): x, y, cos, sin of the centreline direction.
 Per lane chunk (LANE_ATTR_FEATURES): signalised, any green, any yellow, any red, internal,
 crossing, on the ego's route, speed limit / 20.
+Per agent, the anchor: the lane-following future (x, y, heading at 0.1 ... 8 s) in the agent's
+own current frame; the model predicts a correction to it.
 """
 
 from __future__ import annotations
@@ -20,8 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mbappe.predictors.lane_following import lane_following_futures
 from mbappe.predictors.lanes import CHUNK_POINTS, lane_geometry
-from mbappe.types import HISTORY_STEPS, AgentKind, Observation
+from mbappe.types import HISTORY_STEPS, PLAN_STEPS, AgentKind, Observation
 
 POSITION_SCALE = 20.0  # m
 AGENT_POINT_FEATURES = 7
@@ -47,6 +50,7 @@ class SceneFeatures:
     lane_attrs: np.ndarray  # (L, 8) float32
     lane_mask: np.ndarray  # (L,) bool
     origin: np.ndarray  # (3,) ego x, y, heading in map coordinates
+    anchor: np.ndarray  # (A, T, 3) float32 lane-following x, y, heading in each agent's frame
 
 
 def to_frame(x, y, heading, origin):
@@ -89,9 +93,9 @@ def _on_route(lane, route: set[str]) -> bool:
     return False
 
 
-def encode_scene(observation: Observation, max_agents: int = 32, max_lanes: int = 64,
+def encode_scene(observation: Observation, max_agents: int = 24, max_lanes: int = 48,
                  agent_radius: float = 60.0, lane_radius: float = 60.0,
-                 route_edges: tuple[str, ...] | None = None) -> SceneFeatures:
+                 route_edges: tuple[str, ...] | None = None, future_steps: int = PLAN_STEPS) -> SceneFeatures:
     """The features of one observation. ``route_edges`` overrides ``observation.route_edges``."""
     ego = observation.ego
     origin = np.array([ego.x, ego.y, ego.heading], dtype=float)
@@ -138,6 +142,15 @@ def encode_scene(observation: Observation, max_agents: int = 32, max_lanes: int 
     state = np.stack([fx[:, -1], fy[:, -1], fh[:, -1], hv[:, -1]], axis=1)
     state[~agent_mask] = 0.0
 
+    # --- anchors: lane following from each token's current state, in its own frame ----------
+    token_kind = np.concatenate([[int(AgentKind.VEHICLE)], agents.kind[chosen].astype(int)])
+    ax, ay, ah, _ = lane_following_futures(observation.road_map, hx[:n, -1], hy[:n, -1], hh[:n, -1],
+                                           hv[:n, -1], token_kind, future_steps)
+    pose = (hx[:n, -1:], hy[:n, -1:], hh[:n, -1:])
+    lx, ly, lh = to_frame(ax, ay, ah, pose)
+    anchor = np.zeros((max_agents, future_steps, 3), dtype=np.float32)
+    anchor[:n] = np.stack([lx, ly, np.arctan2(np.sin(lh), np.cos(lh))], axis=-1)
+
     # --- lanes ---------------------------------------------------------------------------------
     lane_points = np.zeros((max_lanes, CHUNK_POINTS, LANE_POINT_FEATURES), dtype=np.float32)
     lane_attrs = np.zeros((max_lanes, LANE_ATTR_FEATURES), dtype=np.float32)
@@ -168,14 +181,14 @@ def encode_scene(observation: Observation, max_agents: int = 32, max_lanes: int 
                 lane_attrs[j, 6] = float(_on_route(lane, route))
                 lane_attrs[j, 7] = lane.speed_limit / 20.0
     return SceneFeatures(points, valid[:, ::HISTORY_STRIDE], attrs, agent_mask, rows, state, lane_points,
-                         lane_attrs, lane_mask, origin)
+                         lane_attrs, lane_mask, origin, anchor)
 
 
 def stack_scenes(scenes: list[SceneFeatures]) -> dict[str, np.ndarray]:
     """A batch: each field stacked on a new first axis."""
     return {name: np.stack([getattr(s, name) for s in scenes])
             for name in ("agent_points", "agent_point_mask", "agent_attrs", "agent_mask", "agent_state",
-                         "lane_points", "lane_attrs", "lane_mask")}
+                         "lane_points", "lane_attrs", "lane_mask", "anchor")}
 
 
 def agent_kinds(scene: SceneFeatures) -> np.ndarray:

@@ -74,7 +74,8 @@ class LearnedPredictor:
 
         torch.set_num_threads(self.threads)
         config = self.model.config
-        scene = encode_scene(observation, self.max_agents, config.max_lanes, self.agent_radius)
+        scene = encode_scene(observation, self.max_agents, config.max_lanes, self.agent_radius,
+                             future_steps=config.future_steps)
         batch = {k: torch.from_numpy(v) for k, v in stack_scenes([scene]).items()}
         with torch.no_grad():
             local = self.model(batch)[0].numpy().astype(float)  # (A, T_model, 3)
@@ -99,7 +100,7 @@ class LearnedPredictor:
             my = np.concatenate([my, my[:, -1:] + speed[:, -1:] * np.sin(mh[:, -1:]) * extra], axis=1)
             mh = np.concatenate([mh, np.repeat(mh[:, -1:], len(extra), axis=1)], axis=1)
             speed = np.concatenate([speed, np.repeat(speed[:, -1:], len(extra), axis=1)], axis=1)
-        base = self._fallback.predict(observation, num_steps)
+        base = self._fallback.predict(observation, num_steps)  # the agents beyond the model's reach
         x, y, h, v = base.x.copy(), base.y.copy(), base.heading.copy(), base.speed.copy()
         tokens = np.nonzero(scene.agent_rows >= 0)[0]
         rows = scene.agent_rows[tokens]

@@ -4,7 +4,9 @@ Each polyline (an agent's 2 s history, a lane chunk) is a set of points in the e
 encoded by a PointNet-style block (shared point MLP, max-pool, local+global MLP, max-pool).
 Agent and lane tokens then attend to each other (transformer encoder over all tokens, padding
 masked). A head maps every agent token (the ego included) to its 8 s future in the agent's own
-current frame, as a residual over constant velocity: the network only learns the corrections."""
+current frame, as a correction to its lane-following anchor (along / across the anchor's
+direction at each step, and a heading offset): the network learns where agents deviate from
+"keep the speed along the lane" (stops at lights, queues, turns)."""
 
 from __future__ import annotations
 
@@ -21,7 +23,9 @@ from mbappe.predictors.features import (
 )
 from mbappe.types import DT, PLAN_STEPS
 
-MODEL_VERSION = "urban-driver-ma-1"
+ANCHOR_SAMPLES = 8  # the anchor enters the head at 1, 2, ... 8 s
+
+MODEL_VERSION = "urban-driver-ma-2"
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,8 @@ class MultiAgentPredictor(nn.Module):
                                            norm_first=True)
         self.attention = nn.TransformerEncoder(layer, config.layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d)
-        self.head = nn.Sequential(nn.Linear(2 * d, config.head_width), nn.ReLU(),
+        self.anchor_in = nn.Linear(ANCHOR_SAMPLES * 3, d)
+        self.head = nn.Sequential(nn.Linear(3 * d, config.head_width), nn.ReLU(),
                                   nn.Linear(config.head_width, config.future_steps * 3))
         times = DT * torch.arange(1, config.future_steps + 1, dtype=torch.float32)
         self.register_buffer("times", times, persistent=False)
@@ -99,13 +104,18 @@ class MultiAgentPredictor(nn.Module):
         padding = ~torch.cat([agent_mask, batch["lane_mask"]], dim=1)
         context = self.norm(self.attention(tokens, src_key_padding_mask=padding))
         num_agents = agents.shape[1]
-        features = torch.cat([agents, context[:, :num_agents]], dim=-1)
+        anchor = batch["anchor"]  # (B, A, T, 3)
+        stride = self.config.future_steps // ANCHOR_SAMPLES
+        summary = anchor[:, :, stride - 1::stride][:, :, :ANCHOR_SAMPLES]
+        summary = torch.cat([summary[..., :2] / 20.0, summary[..., 2:]], dim=-1).flatten(2)
+        features = torch.cat([agents, context[:, :num_agents], self.anchor_in(summary)], dim=-1)
         out = self.head(features).view(*features.shape[:2], self.config.future_steps, 3)
         t = self.times
-        speed = batch["agent_state"][..., 3:4]  # (B, A, 1)
-        x = speed * t + out[..., 0] * (0.5 + t)
-        y = out[..., 1] * (0.5 + t)
-        heading = out[..., 2] * 0.1 * (1.0 + t)
+        along, across = out[..., 0] * (0.5 + t), out[..., 1] * (0.5 + t)
+        cos, sin = torch.cos(anchor[..., 2]), torch.sin(anchor[..., 2])
+        x = anchor[..., 0] + cos * along - sin * across
+        y = anchor[..., 1] + sin * along + cos * across
+        heading = anchor[..., 2] + out[..., 2] * 0.1 * (1.0 + t)
         return torch.stack([x, y, heading], dim=-1)
 
 

@@ -88,7 +88,8 @@ def build_training_set(sources: list[LogSource], config: ModelConfig, seed: int 
                 obs, future = tracks.observation(step, str(ego_id), radius=80.0)
                 if future.ego_valid.sum() < 10:
                     continue
-                scene = encode_scene(obs, config.max_agents, config.max_lanes)
+                scene = encode_scene(obs, config.max_agents, config.max_lanes,
+                                     future_steps=config.future_steps)
                 target, valid = scene_targets(scene, obs, future, config.future_steps)
                 scenes.append(scene)
                 targets.append(target)
