@@ -88,6 +88,21 @@ def _load_tables(scenario: Scenario) -> tuple[pd.DataFrame, pd.DataFrame, pd.Dat
             _read_parquet(log_dir / "agents.parquet"))
 
 
+def _lights_before(scenario: Scenario, window: pd.DataFrame, steps: int = 3000) -> pd.DataFrame:
+    """The log's light states over the ``steps`` before the start (a window of 2 s is too short
+    to know how long the current phase has lasted)."""
+    path = Path(scenario.log_dir) / "lights.parquet"
+    if not path.exists():
+        return window
+    import pyarrow.parquet as pq
+
+    filters = [("step", ">=", scenario.start_step - steps), ("step", "<=", scenario.start_step)]
+    try:
+        return pq.read_table(path, filters=filters).to_pandas()
+    except Exception:  # unreadable here means unreadable for the loader too: it has reported it
+        return window
+
+
 def _tls_elapsed(lights: pd.DataFrame, start_step: int) -> dict[str, int]:
     """Per traffic light, for how many steps before ``start_step`` its state was unchanged."""
     elapsed: dict[str, int] = {}
@@ -108,7 +123,7 @@ def load_scenario_log(scenario: Scenario) -> ScenarioLog:
     objects = objects[(objects["step"] >= first) & (objects["step"] <= last)].copy()
     objects["tick"] = (objects["step"] - scenario.start_step).astype(np.int64)
     objects["heading"] = wrap_angle(objects["heading"].to_numpy(float))
-    tls_elapsed = _tls_elapsed(lights, scenario.start_step)
+    tls_elapsed = _tls_elapsed(_lights_before(scenario, lights), scenario.start_step)
     lights = lights[(lights["step"] >= first) & (lights["step"] <= last)].copy()
     lights["tick"] = (lights["step"] - scenario.start_step).astype(np.int64)
     is_ego = (objects["id"] == scenario.ego_id).to_numpy()

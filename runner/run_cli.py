@@ -1,5 +1,85 @@
-"""Placeholder command module: its owner replaces it (see runner/cli.py)."""
+"""``mbappe run``: closed-loop batch runs of a planner on a scenario split."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from mbappe.errors import MbappeError
 
 
 def register(subparsers) -> None:
-    pass
+    parser = subparsers.add_parser(
+        "run", help="closed-loop runs of a planner on a split (one process per scenario)",
+        description="Run a planner in closed loop on every scenario of a split; rows are saved as "
+                    "scenarios end (DIR/rows), histories under DIR/histories, DIR/results.parquet "
+                    "at the end.")
+    add = parser.add_argument
+    add("--planner", required=True,
+        help="built-in name (log_replay, constant_velocity, idm, mbappe) or package.module:Class")
+    add("--split", required=True, help="smoke, val14, real, full (built by mbappe scenarios build)")
+    add("--types", nargs="+", default=None, metavar="TYPE", help="only scenarios tagged with one of these")
+    add("--limit", type=int, default=None, metavar="N", help="the first N scenarios (after --types)")
+    add("--workers", type=int, default=1, metavar="N", help="scenarios run at a time (processes)")
+    add("--agents", choices=["non-reactive", "reactive"], default="non-reactive")
+    add("--controller", choices=["lqr", "perfect"], default="lqr")
+    add("--seed", type=int, default=0)
+    add("--out", default=None, metavar="DIR",
+        help="run folder (default runs/<planner>-<split>-<agents>-<controller>-s<seed>)")
+    add("--resume", action="store_true", help="finish the run in --out, skipping finished rows")
+    add("--planner-opt", action="append", default=[], metavar="KEY=VALUE",
+        help="planner constructor option (repeatable)")
+    add("--planner-timeout", type=float, default=None, metavar="S",
+        help="fail a scenario whose planner takes longer than S seconds in one call")
+    add("--max-ticks", type=int, default=None, metavar="N", help="stop each scenario after N ticks")
+    add("--cache-dir", default=None, metavar="DIR", help="scenario cache (default $MBAPPE_CACHE_DIR)")
+    add("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=handle)
+
+
+def select_scenarios(scenarios, types=None, limit=None):
+    if types:
+        from sumo_scenarios.schema import SCENARIO_TYPES
+
+        unknown = [t for t in types if t not in SCENARIO_TYPES]
+        if unknown:
+            raise MbappeError(f"unknown scenario type '{unknown[0]}' (known: {', '.join(SCENARIO_TYPES)})")
+        wanted = set(types)
+        scenarios = [s for s in scenarios if s.scenario_type in wanted or wanted & set(s.types)]
+    if limit is not None:
+        if limit < 1:
+            raise MbappeError(f"--limit must be at least 1, got {limit}")
+        scenarios = scenarios[:limit]
+    return scenarios
+
+
+def handle(args: argparse.Namespace) -> int:
+    from mbappe.planning import make_planner, parse_options
+    from runner.batch import BatchSpec, run_batch
+    from runner.closed_loop import RunConfig
+    from sumo_scenarios.catalogue import load_split
+
+    options = parse_options(args.planner_opt)
+    make_planner(args.planner, options)  # a bad name or option fails here, before any process starts
+    scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit)
+    if not scenarios:
+        raise MbappeError(f"no scenario of split '{args.split}' matches the selection")
+    run = RunConfig(agents=args.agents, controller=args.controller, seed=args.seed,
+                    planner_timeout=args.planner_timeout, max_ticks=args.max_ticks)
+    safe_planner = args.planner.replace(":", ".").replace("/", "_")
+    out = Path(args.out) if args.out else Path("runs") / (
+        f"{safe_planner}-{args.split}-{args.agents}-{args.controller}-s{args.seed}")
+    info = {"split": args.split, "types": args.types, "limit": args.limit, "cache_dir": args.cache_dir}
+    results = run_batch(scenarios, BatchSpec(args.planner, options, run), out, workers=args.workers,
+                        resume=args.resume, progress=not args.no_progress, run_info=info)
+    ok = int((results["status"] == "ok").sum())
+    failed = results[results["status"] != "ok"]
+    summary = {"out": str(out), "scenarios": len(results), "ok": ok, "failed": len(failed)}
+    if "score" in results.columns:
+        scores = results["score"].where(results["status"] == "ok", 0.0).astype(float).fillna(0.0)
+        summary["mean_score"] = round(float(scores.mean()), 4)
+    print(json.dumps(summary))
+    for row in failed.itertuples():
+        print(f"failed {row.scenario_id}: {row.error}")
+    return 0

@@ -1,0 +1,61 @@
+"""A planner that misbehaves on purpose, to exercise the harness's fault handling:
+``mbappe run --planner runner.fault_planners:FaultPlanner --planner-opt fault=raise ...``.
+
+It drives at constant velocity until ``at_tick``, then shows its fault:
+- ``raise``: raises RuntimeError; ``nan``: returns NaN poses; ``shape``: arrays of different lengths;
+- ``slow``: sleeps ``sleep_s`` in every call (for ``--planner-timeout``);
+- ``kill``: SIGKILLs its own process (a worker dying mid-scenario: OOM killer, segfault);
+- ``none``: behaves.
+``fault`` may also map scenario ids to faults, ``"id1=raise;id2=kill"`` (others: none), so one
+batch can show every fault beside healthy scenarios."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+
+from mbappe.planners.constant_velocity import ConstantVelocityPlanner
+from mbappe.types import Observation, PlannerContext, Trajectory
+
+FAULTS = ("none", "raise", "nan", "shape", "slow", "kill")
+
+
+class FaultPlanner(ConstantVelocityPlanner):
+    name = "fault"
+
+    def __init__(self, fault: str = "raise", at_tick: int = 3, sleep_s: float = 2.0):
+        super().__init__()
+        self.spec, self.at_tick, self.sleep_s = str(fault), int(at_tick), float(sleep_s)
+        self.fault = "none"
+        for value in self._mapping().values() if "=" in self.spec else [self.spec]:
+            if value not in FAULTS:
+                raise ValueError(f"unknown fault '{value}' (choose from {', '.join(FAULTS)})")
+
+    def _mapping(self) -> dict[str, str]:
+        pairs = [p.split("=", 1) for p in self.spec.split(";") if p.strip()]
+        return {k.strip(): v.strip() for k, v in pairs}
+
+    def initialize(self, context: PlannerContext) -> None:
+        self.fault = self._mapping().get(context.scenario_id, "none") if "=" in self.spec else self.spec
+
+    def plan(self, observation: Observation) -> Trajectory:
+        trajectory = super().plan(observation)
+        if observation.tick < self.at_tick or self.fault == "none":
+            return trajectory
+        if self.fault == "raise":
+            raise RuntimeError(f"planner failure injected at tick {observation.tick}")
+        if self.fault == "nan":
+            x = trajectory.x.copy()
+            x[len(x) // 2] = np.nan
+            return Trajectory(trajectory.time, x, trajectory.y, trajectory.heading, trajectory.speed)
+        if self.fault == "shape":
+            return Trajectory(trajectory.time, trajectory.x[:-3], trajectory.y, trajectory.heading,
+                              trajectory.speed)
+        if self.fault == "slow":
+            time.sleep(self.sleep_s)
+            return trajectory
+        os.kill(os.getpid(), signal.SIGKILL)  # "kill"
+        return trajectory
