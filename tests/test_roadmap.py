@@ -297,3 +297,15 @@ def test_raster_agrees_with_the_exact_map_around_a_junction(junction_net):
     assert road_map.lanes[road_map.lane_ids[centre]].is_internal
     # Sidewalks (y = -4.2 on west_in) are not car lanes.
     assert raster.lane_index(np.array([[-50.0, -4.2]]))[0] == -1
+
+
+def test_t_junction_is_unsignalised_with_turns_from_the_stem(t_junction_net):
+    road_map = RoadMap.load(t_junction_net)
+    assert road_map.tls_ids == ()
+    assert all(c.tls_id == "" and c.link_index == -1 and c.junction_id == "C" for c in road_map.connections)
+    from_stem = {c.direction: c.to_lane for c in road_map.connections_from("south_in_0")}
+    assert from_stem == {"l": "west_out_0", "r": "east_out_0"}
+    from_west = {c.direction: c.to_lane for c in road_map.connections_from("west_in_0")}
+    assert from_west == {"s": "east_out_0", "r": "south_out_0"}
+    # 3 arms x 2 links, no U-turns.
+    assert len(road_map.connections) == 6
