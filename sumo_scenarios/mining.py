@@ -84,6 +84,9 @@ class MiningThresholds:
     """Car-like SUMO vClasses that may become the ego."""
     ego_min_max_speed: float = 0.5
     """An ego must reach at least this speed somewhere in the log (excludes parked vehicles)."""
+    max_step_jump: float = 8.0
+    """Consecutive positions further apart than speed * dt + this (m) are a SUMO teleport: the
+    ego's track is split there and no window spans it."""
 
     # --- shared speed levels ----------------------------------------------------------------
     stop_speed: float = 0.3
@@ -155,6 +158,8 @@ class MiningThresholds:
     lead_lookahead_lanes: int = 3
     """With no leader on its own lane, the next lanes the ego is logged on (up to this many,
     junction internal lanes included) are searched for the rear-most vehicle."""
+    min_lead_gap: float = -0.5
+    """A 'leader' closer than this (m; negative = overlapping) is not one."""
 
 
 THRESHOLDS = MiningThresholds()
@@ -341,14 +346,17 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     np.maximum.at(max_speed, id_code, speed)
     candidate_id &= max_speed >= t.ego_min_max_speed
     order = np.lexsort((step, id_code))
-    ego = order[candidate_id[id_code[order]] & (kind[order] == _VEHICLE)]
+    # Rows off the road (lane '': parked in a parking area) are no ego rows: no window spans them.
+    ego = order[candidate_id[id_code[order]] & (kind[order] == _VEHICLE) & lane_is_set[lane_code[order]]]
     if len(ego) == 0:
         return []
 
     e_id, e_step, e_speed = id_code[ego], step[ego], speed[ego]
     e_lane, e_edge = lane_code[ego], edge_code[ego]
     new_segment = np.ones(len(ego), dtype=bool)
-    new_segment[1:] = (e_id[1:] != e_id[:-1]) | (e_step[1:] != e_step[:-1] + 1)
+    jump = np.hypot(np.diff(x[ego]), np.diff(y[ego]))
+    reach = np.maximum(e_speed[1:], e_speed[:-1]) * schema.DT + t.max_step_jump
+    new_segment[1:] = (e_id[1:] != e_id[:-1]) | (e_step[1:] != e_step[:-1] + 1) | (jump > reach)
     seg = np.cumsum(new_segment) - 1
     seg_first_row = np.flatnonzero(new_segment)
     seg_last_row = np.concatenate([seg_first_row[1:] - 1, [len(ego) - 1]])
@@ -365,7 +373,9 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     _leaders_ahead_on_path(e_gap, e_lead_length, e_step, e_lane, lane_pos[ego], new_segment, seg,
                            lane_length, step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes,
                            t.lead_lookahead_lanes)
-    has_lead = ~np.isnan(e_gap)
+    # A leader overlapping the ego (gap below min_lead_gap) is no leader: on a lane ahead, its
+    # rear lies on another approach to the junction.
+    has_lead = ~np.isnan(e_gap) & (e_gap >= t.min_lead_gap)
 
     # --- junction entries (turn direction) and lane changes ----------------------------------------
     entry = (~new_segment) & prev_normal & (e_lane != prev_lane) & (

@@ -320,9 +320,29 @@ def test_the_left_turn_entry_step_is_worked_out_by_hand(junction_net):
 
 
 def test_turn_found_when_the_log_skips_the_internal_lanes(junction_net):
-    ego, windows = _turn(junction_net, "north_out_1", through_junctions=False)
+    # Here the skipped junction is ~10 m wide (one 10 Hz sample never skips that much in SUMO,
+    # which is what max_step_jump says): allow the jump to test the connection look-up alone.
+    ego = drive(
+        junction_net, ["west_in_1", "north_out_1"], np.full(300, 6.0), start_pos=20.0, through_junctions=False
+    )
     assert not ego["lane"].str.startswith(":").any()
+    windows = mine_log(make_log(junction_net, ego), MiningThresholds(max_step_jump=30.0))
     assert [w.start_step for w in of_type(windows, "starting_left_turn")] == [_entry_step(ego) - 30]
+    assert of_type(mine_log(make_log(junction_net, ego)), "starting_left_turn") == []  # a teleport
+
+
+def test_teleport_splits_the_track(long_two_lane_net):
+    ego = _lane_change_track(long_two_lane_net, [100])
+    jumped = ego["step"] >= 60
+    ego.loc[jumped, "x"] += 50.0  # SUMO teleported it 50 m ahead inside the history
+    ego.loc[jumped, "lane_pos"] += 50.0
+    assert mine_log(make_log(long_two_lane_net, ego)) == []
+
+
+def test_parked_rows_off_the_road_split_the_track(long_two_lane_net):
+    ego = _lane_change_track(long_two_lane_net, [100])
+    ego.loc[ego["step"].between(180, 190), ["lane", "edge"]] = ""  # in a parking area, off the lane
+    assert mine_log(make_log(long_two_lane_net, ego)) == []
 
 
 def test_straight_through_unsignalised_junction_is_not_traffic_light_traversal(t_junction_net):
@@ -768,3 +788,15 @@ def test_net_facts_of_the_junction(junction_net):
     assert facts.connections[("west_in_1", "east_out_1")] == ("s", "C")
     assert facts.via_lanes[":C_9_0"] == ("r", "C")
     assert set(facts.crossing_shape) == {":C_c0", ":C_c1", ":C_c2", ":C_c3"}
+
+
+def test_overlapping_leader_is_no_leader(straight_net):
+    # Centres 2 m apart: gap = 2 - 4.5 = -2.5 m < min_lead_gap (-0.5): no leader, no following.
+    ego = drive(straight_net, ["E0_0"], np.full(250, 8.0), start_pos=5.0)
+    other = shifted(ego, "other", ahead=2.0).query("step >= 60")
+    assert of_type(mine_log(make_log(straight_net, ego, other)), "following_lane_with_lead") == []
+    other = shifted(ego, "other", ahead=5.0).query("step >= 60")  # gap 0.5 m: a leader
+    assert [
+        w.start_step
+        for w in of_type(mine_log(make_log(straight_net, ego, other)), "following_lane_with_lead")
+    ] == [30]
