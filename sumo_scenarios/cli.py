@@ -52,9 +52,10 @@ def register(subparsers) -> None:
     im.set_defaults(func=cmd_import)
 
 
-def _print_counts(scenarios, out=sys.stdout) -> None:
+def _print_counts(scenarios, out=None) -> None:
     from sumo_scenarios.catalogue import type_counts
 
+    out = out or sys.stdout  # looked up at call time (pytest swaps sys.stdout)
     counts = type_counts(scenarios)
     print("", file=out)
     print("per-type counts:", file=out)

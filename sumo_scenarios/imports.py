@@ -48,12 +48,14 @@ def _check_net(path: Path) -> None:
     try:
         opener = gzip.open if path.name.endswith(".gz") else open
         with opener(path, "rb") as f:
-            for _event, el in ET.iterparse(f, events=("start",)):
-                if el.tag != "net":
-                    raise InputFileError(path, f"not a SUMO network (root element <{el.tag}>)")
-                break
-            for _event, _el in ET.iterparse(f):  # the rest must parse too
-                pass
+            root_seen = False
+            for event, el in ET.iterparse(f, events=("start", "end")):
+                if not root_seen:
+                    if el.tag != "net":
+                        raise InputFileError(path, f"not a SUMO network (root element <{el.tag}>)")
+                    root_seen = True
+                elif event == "end":
+                    el.clear()  # the whole file must parse, without keeping it in memory
     except (ET.ParseError, OSError, EOFError) as exc:
         raise InputFileError(path, f"not a readable SUMO network ({exc})") from None
 

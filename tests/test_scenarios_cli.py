@@ -1,0 +1,137 @@
+"""`mbappe scenarios build|list|show|import` on the smoke split (built once per session, ~15 s),
+the loading API on it, import of a tiny .sumocfg, and bad input (exit 2, one line, no cache left)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import netfixtures
+import pytest
+
+from runner.cli import main
+from sumo_scenarios.build import build_split
+from sumo_scenarios.catalogue import get_scenario, load_agents, load_log_window, load_split
+from sumo_scenarios.schema import HISTORY_STEPS, SCENARIO_STEPS, SCENARIO_TYPES
+
+
+@pytest.fixture(scope="session")
+def smoke_cache(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("smoke_cache")
+    build_split("smoke", cache, jobs=2)
+    return cache
+
+
+def test_smoke_has_one_scenario_of_each_type(smoke_cache):
+    scenarios = load_split("smoke", smoke_cache)
+    assert len(scenarios) == 14
+    assert sorted(s.scenario_type for s in scenarios) == sorted(SCENARIO_TYPES)
+    assert len({s.map_family for s in scenarios}) >= 3
+
+
+def test_rebuild_skips_valid_logs_and_keeps_ids(smoke_cache):
+    meta = (smoke_cache / "logs" / "grid_tls_a.s0" / "meta.json")
+    before_ids = [s.scenario_id for s in load_split("smoke", smoke_cache)]
+    before_meta = meta.read_text()
+    again = build_split("smoke", smoke_cache)
+    assert [s.scenario_id for s in again] == before_ids
+    assert meta.read_text() == before_meta  # not re-recorded
+
+
+def test_log_window_covers_history_and_scenario(smoke_cache):
+    s = load_split("smoke", smoke_cache)[0]
+    objects, lights = load_log_window(s)
+    assert objects["step"].min() == s.start_step - HISTORY_STEPS
+    assert objects["step"].max() == s.start_step + SCENARIO_STEPS
+    ego = objects[objects["id"] == s.ego_id]
+    assert len(ego) == HISTORY_STEPS + SCENARIO_STEPS + 1
+    agents = load_agents(s)
+    assert s.ego_id in set(agents["id"])
+    assert get_scenario(s.scenario_id, smoke_cache) == s
+
+
+def test_list_formats_and_counts(smoke_cache, capsys):
+    assert main(["scenarios", "list", "--split", "smoke", "--cache-dir", str(smoke_cache)]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].split() == ["scenario_id", "scenario_type", "map", "ego_id", "start_time",
+                                           "duration"]
+    assert "per-type counts:" in out
+    assert "changing_lane" in out and out.rstrip().splitlines()[-1].split() == ["total", "14"]
+    assert main(["scenarios", "list", "--split", "smoke", "--type", "changing_lane", "--format", "json",
+                 "--cache-dir", str(smoke_cache)]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 1 and rows[0]["scenario_type"] == "changing_lane" and rows[0]["duration"] == 15.0
+    assert main(["scenarios", "list", "--split", "smoke", "--format", "csv",
+                 "--cache-dir", str(smoke_cache)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "scenario_id,scenario_type,map,ego_id,start_time,duration" and len(lines) == 15
+
+
+def test_show_prints_details_and_plots(smoke_cache, tmp_path, capsys):
+    s = load_split("smoke", smoke_cache)[0]
+    png = tmp_path / "s.png"
+    assert main(["scenarios", "show", s.scenario_id, "--plot", str(png),
+                 "--cache-dir", str(smoke_cache)]) == 0
+    out = capsys.readouterr().out
+    assert f"scenario_type {s.scenario_type}" in out and f"ego           {s.ego_id}" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _one_line_error(capsys, *needles):
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys):
+    cache = tmp_path / "cache"
+    args = ["--cache-dir", str(cache)]
+    assert main(["scenarios", "build", "--split", "nope", *args]) == 2
+    _one_line_error(capsys, "nope")
+    assert main(["scenarios", "list", "--type", "flying", *args]) == 2
+    _one_line_error(capsys, "flying")
+    missing = tmp_path / "missing.net.xml"
+    assert main(["scenarios", "import", str(missing), *args]) == 2
+    _one_line_error(capsys, str(missing))
+    corrupt = tmp_path / "corrupt.net.xml"
+    corrupt.write_text("<net><edge id='a'>")
+    assert main(["scenarios", "import", str(corrupt), *args]) == 2
+    _one_line_error(capsys, str(corrupt))
+    cfg = tmp_path / "bad.sumocfg"
+    net = netfixtures.straight_road(tmp_path)
+    cfg.write_text(f'<configuration><input><net-file value="{os.path.basename(net)}"/>'
+                   '<route-files value="nowhere.rou.xml"/></input></configuration>')
+    assert main(["scenarios", "import", str(cfg), *args]) == 2
+    _one_line_error(capsys, "nowhere.rou.xml")
+    # No partial cache entry: no map or log folder, no temporary leftovers.
+    for sub in ("maps", "logs"):
+        folder = cache / sub
+        assert not folder.exists() or list(folder.iterdir()) == []
+
+
+def test_import_tiny_sumocfg_copies_records_and_mines(tmp_path, capsys):
+    src = tmp_path / "src"
+    netfixtures.straight_road(src, length=1500.0, lanes=2, speed=22.0, name="road")
+    (src / "cars.rou.xml").write_text(
+        '<routes><vType id="car" vClass="passenger" length="4.5" minGap="1.5"/>'
+        '<flow id="f" type="car" begin="0" end="60" period="3" departSpeed="max" departLane="random">'
+        '<route edges="E0"/></flow></routes>')
+    (src / "det.add.xml").write_text(
+        '<additional><inductionLoop id="d" lane="E0_0" pos="10" period="60" file="out.xml"/></additional>')
+    (src / "run.sumocfg").write_text(
+        '<configuration><input><net-file value="road.net.xml"/><route-files value="cars.rou.xml"/>'
+        '<additional-files value="det.add.xml"/></input><gui_only>'
+        '<gui-settings-file value="settings.gui.xml"/></gui_only></configuration>')
+    before = sorted(p.name for p in src.iterdir())
+    cache = tmp_path / "cache"
+    assert main(["scenarios", "import", str(src / "run.sumocfg"), "--name", "tiny", "--end", "90",
+                 "--cache-dir", str(cache)]) == 0
+    assert sorted(p.name for p in src.iterdir()) == before  # nothing written next to the input
+    meta = json.loads((cache / "maps" / "tiny" / "meta.json").read_text())
+    assert meta["family"] == "real" and meta["skipped_files"] == [str(src / "det.add.xml")]
+    scenarios = load_split("tiny", cache)
+    assert scenarios and {s.map_id for s in scenarios} == {"tiny"}
+    assert all(s.ego_id.startswith("f.") and s.scenario_type in SCENARIO_TYPES for s in scenarios)
+    assert (cache / "logs" / "tiny.s0" / "objects.parquet").is_file()
