@@ -69,7 +69,7 @@ def build_case(num_agents: int, seed: int, net_dir: Path):
     return road_map, route, ego, agents
 
 
-def measure(num_agents: int = 40, repeats: int = 5, seed: int = 0) -> dict:
+def measure(num_agents: int = 200, repeats: int = 5, seed: int = 0) -> dict:
     from .metrics import evaluate_arrays
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -100,7 +100,8 @@ def _handle(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("metrics", help="time of the nuPlan metrics on one 15 s history")
-    parser.add_argument("--agents", type=int, default=40, help="other objects in the scene (default 40)")
+    parser.add_argument("--agents", type=int, default=200,
+                        help="other objects in the scene (default 200, a busy city window)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--format", choices=("text", "json"), default="text")

@@ -65,7 +65,7 @@ def metric_distributions(table: pd.DataFrame, path: Path) -> Path:
     for ax in axes.ravel()[len(names):]:
         ax.axis("off")
     handles, labels = axes.ravel()[0].get_legend_handles_labels()
-    fig.suptitle("Per-scenario metric values (failed scenarios count 0)")
+    fig.suptitle("Per-scenario metric values (failed scenarios count 0)", x=0.01, ha="left")
     fig.legend(handles, labels, loc="upper right", fontsize=8, ncol=min(3, max(1, len(configs))))
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.93))
     fig.savefig(path, dpi=100)

@@ -130,6 +130,14 @@ def time_to_collision(ego: EgoTrack, agents: AgentTracks, lanes: LaneContext,
     moving = ego.speed > TTC_STOPPED_EGO_SPEED
     candidate &= (moving & ~collisions.at_fault_frames)[None, :]
     a_idx, f_idx = np.nonzero(candidate)
+    # Broad phase: a pair can only meet within the horizon if the centres are closer than both
+    # travel distances plus both bounding radii (nuPlan filters with elongated boxes instead).
+    horizon = TTC_HORIZON - TTC_STEP
+    reach = (ego.speed[f_idx] + agents.speed[a_idx, f_idx]) * horizon + 0.5 * (
+        np.hypot(ego.length, ego.width) + np.hypot(agents.length[a_idx, f_idx], agents.width[a_idx, f_idx]))
+    gap = np.hypot(agents.x[a_idx, f_idx] - ego.x[f_idx], agents.y[a_idx, f_idx] - ego.y[f_idx])
+    near = gap <= reach
+    a_idx, f_idx = a_idx[near], f_idx[near]
     if a_idx.size:
         steps = np.arange(TTC_STEP, TTC_HORIZON, TTC_STEP)[None, :]  # (1, T)
         ex = ego.x[f_idx, None] + np.cos(ego.heading[f_idx, None]) * ego.speed[f_idx, None] * steps
