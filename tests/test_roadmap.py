@@ -171,6 +171,17 @@ def test_junction_centre_is_drivable_but_sidewalks_are_not(junction_net):
     np.testing.assert_array_equal(road_map.is_drivable(points), [True, True, False, True, False])
 
 
+def test_pedestrian_areas_are_found_only_when_asked(junction_net):
+    road_map = RoadMap.load(junction_net)
+    # The north-west corner walking area, the west_in sidewalk, the north crossing (y = 5.2).
+    points = np.array([[-5.5, 5.5], [-50.0, -4.2], [0.0, 5.2]])
+    found = road_map.lanes_at(points, car_only=False)
+    assert found[0] == (":C_w0_0",) and found[1] == ("west_in_0",) and ":C_c0_0" in found[2]
+    assert road_map.lanes_at(points[:2]) == [(), ()]
+    # Sidewalks end at the fringe nodes (+-100 m); the flat fringe walking areas add 1 m.
+    assert road_map.bounds == pytest.approx((-101.0, -101.0, 101.0, 101.0))
+
+
 def test_internal_speed_limit_is_the_max_of_its_ends(tmp_path):
     road_map = RoadMap.load(netfixtures.four_way_junction(tmp_path, minor_speed=8.33))
     links = {c.direction: c for c in road_map.connections_from("north_in_1")}

@@ -111,6 +111,16 @@ def _polyline_polygon(shape: np.ndarray, width: float):
     return line.buffer(width / 2.0, cap_style="flat", join_style="mitre", mitre_limit=2.0)
 
 
+def _walking_area_polygon(shape: np.ndarray, width: float):
+    """A walking area's shape is its outline, not a centreline; a degenerate outline (the
+    fringe ones are flat) is widened like a lane, with round joins to avoid mitre spikes."""
+    if len(shape) >= 3:
+        polygon = shapely.Polygon(shape)
+        if polygon.is_valid and polygon.area > 1e-6:
+            return polygon
+    return shapely.LineString(shape).buffer(width / 2.0, cap_style="flat", join_style="round")
+
+
 class RoadMap:
     net_file: str
     lanes: dict[str, Lane]
@@ -254,8 +264,12 @@ class RoadMap:
         self._car_lane_mask = np.array([self.lanes[i].allows_car for i in self.lane_ids], dtype=bool)
 
         # Polygons.
-        self._lane_polygons = np.array([_polyline_polygon(self.lanes[i].shape, self.lanes[i].width)
-                                        for i in self.lane_ids], dtype=object)
+        def lane_polygon(lane: Lane):
+            if self.edge_function[lane.edge_id] == "walkingarea":
+                return _walking_area_polygon(lane.shape, lane.width)
+            return _polyline_polygon(lane.shape, lane.width)
+
+        self._lane_polygons = np.array([lane_polygon(self.lanes[i]) for i in self.lane_ids], dtype=object)
         self.junction_shapes = {}
         car_junctions = {c.junction_id for c in self.connections
                          if self.lanes[c.from_lane].allows_car and self.lanes[c.to_lane].allows_car}
