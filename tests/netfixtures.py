@@ -108,7 +108,8 @@ def two_lane_road(directory, length: float = 300.0, speed: float = DEFAULT_SPEED
 
 def four_way_junction(directory, traffic_light: bool = True, sidewalks: bool = True, crossings: bool = True,
                       lanes: int = 1, arm_length: float = 100.0, speed: float = DEFAULT_SPEED,
-                      minor_speed: float | None = None, name: str | None = None) -> str:
+                      minor_speed: float | None = None, internal_links: bool = True,
+                      name: str | None = None) -> str:
     """A cross at node ``C`` (0, 0) with arms to ``N`` (0, L), ``E`` (L, 0), ``S`` (0, -L), ``W`` (-L, 0).
 
     Edges: ``<arm>_in`` (arm node -> C) and ``<arm>_out`` (C -> arm node) for arm in
@@ -117,7 +118,8 @@ def four_way_junction(directory, traffic_light: bool = True, sidewalks: bool = T
     East/west edges have ``speed``, north/south ones ``minor_speed`` (default: ``speed``).
     ``traffic_light``: C is a static SUMO traffic light with id ``C``; otherwise a priority
     junction with the east-west road as the main road. ``crossings``: guessed pedestrian
-    crossings on all four arms (needs sidewalks)."""
+    crossings on all four arms (needs sidewalks). ``internal_links=False``: no junction internal
+    lanes (netconvert ``--no-internal-links``), connections then have no ``via``."""
     length = float(arm_length)
     arms = {"north": ("N", 0.0, length), "east": ("E", length, 0.0), "south": ("S", 0.0, -length),
             "west": ("W", -length, 0.0)}
@@ -139,9 +141,13 @@ def four_way_junction(directory, traffic_light: bool = True, sidewalks: bool = T
         if not sidewalks:
             raise ValueError("crossings need sidewalks")
         options += ["--crossings.guess"]
+    if not internal_links:
+        options += ["--no-internal-links"]
     if name is None:
-        name = "junction" + ("_tls" if traffic_light else "_prio") + ("_sw" if sidewalks else "") + (
-            "_cr" if crossings else "") + f"_{lanes}l" + ("" if minor_speed is None else f"_{minor_speed:g}")
+        name = "".join(["junction", "_tls" if traffic_light else "_prio", "_sw" if sidewalks else "",
+                        "_cr" if crossings else "", f"_{lanes}l",
+                        "" if minor_speed is None else f"_{minor_speed:g}",
+                        "" if internal_links else "_noint"])
     return _netconvert(directory, name, _nodes_xml(node_rows), _edges_xml(edge_rows),
                        extra_options=tuple(options))
 

@@ -320,3 +320,17 @@ def test_t_junction_is_unsignalised_with_turns_from_the_stem(t_junction_net):
     assert from_west == {"s": "east_out_0", "r": "south_out_0"}
     # 3 arms x 2 links, no U-turns.
     assert len(road_map.connections) == 6
+
+
+def test_network_without_internal_lanes(tmp_path):
+    net = netfixtures.four_way_junction(tmp_path, sidewalks=False, crossings=False, internal_links=False)
+    road_map = RoadMap.load(net)
+    assert not any(lane.is_internal for lane in road_map.lanes.values())
+    links = road_map.connections_from("west_in_0")
+    assert {c.direction for c in links} == {"l", "s", "r"} and all(c.via_lane == "" for c in links)
+    assert set(road_map.lanes["west_in_0"].successors) == {c.to_lane for c in links}
+    assert road_map.route_lanes(["west_in", "north_out"]) == frozenset({"west_in_0", "north_out_0"})
+    # The centreline bridges the junction straight from lane end to lane start, still on the road.
+    line = road_map.route_centerline(["west_in", "north_out"], np.array([-50.0, -1.6]))
+    np.testing.assert_allclose(line[[0, -1]], [[-50.0, -1.6], [1.6, 100.0]])
+    assert road_map.is_drivable(line[1:-1]).all()
