@@ -48,6 +48,7 @@ class BatchSpec:
     planner: str
     planner_options: dict[str, Any] = field(default_factory=dict)
     run: RunConfig = field(default_factory=RunConfig)
+    metrics: bool = True  # score each history with reports.metrics (when that module exists)
 
 
 def _json_safe(value):
@@ -111,7 +112,8 @@ def run_one(scenario: Scenario, spec: BatchSpec, out_dir: str) -> dict[str, Any]
                        plan_time_p95_ms=float(np.percentile(plan_ms, 95)),
                        plan_time_max_ms=float(plan_ms.max()))
         try:
-            row.update(_metrics(history))
+            if spec.metrics:
+                row.update(_metrics(history))
         except Exception as exc:  # the run itself is fine: keep it, say why the metrics are missing
             row["metrics_error"] = f"{type(exc).__name__}: {exc}"
     except Exception as exc:
