@@ -164,19 +164,24 @@ class MapRaster:
         """Flat (slot, row, column) of the cell of each point, building missing tiles."""
         flat = np.asarray(points, dtype=float).reshape(-1, 2)
         n = self.cells_per_tile
-        cell = np.floor(flat / self.resolution).astype(np.int64)
-        tile = np.floor_divide(cell, n)
-        local = cell - tile * n
+        # x and y are handled as contiguous 1-D arrays: reductions over a strided (M, 2) column
+        # are several times slower.
+        cell_x = np.floor(flat[:, 0] / self.resolution).astype(np.int64)
+        cell_y = np.floor(flat[:, 1] / self.resolution).astype(np.int64)
+        tile_x, tile_y = cell_x // n, cell_y // n
+        column, row = cell_x - tile_x * n, cell_y - tile_y * n
         if len(flat) == 0:
-            return np.zeros(0, dtype=np.int64), local[:, 1], local[:, 0]
-        low, high = tile.min(axis=0), tile.max(axis=0)
+            return np.zeros(0, dtype=np.int64), row, column
+        low_x, high_x = int(tile_x.min()), int(tile_x.max())
+        low_y, high_y = int(tile_y.min()), int(tile_y.max())
+        if low_x == high_x and low_y == high_y:  # the usual case: all points in one tile
+            return np.full(len(flat), self._slot(low_x, low_y), dtype=np.int64), row, column
         # A small window of slots over the tiles the points span (a loop over tiles, not points).
-        window = np.empty((high[0] - low[0] + 1, high[1] - low[1] + 1), dtype=np.int64)
-        for i in range(window.shape[0]):
-            for j in range(window.shape[1]):
-                window[i, j] = self._slot(int(low[0] + i), int(low[1] + j))
-        slot = window[tile[:, 0] - low[0], tile[:, 1] - low[1]]
-        return slot, local[:, 1], local[:, 0]
+        span_y = high_y - low_y + 1
+        window = np.array([self._slot(tx, ty) for tx in range(low_x, high_x + 1)
+                           for ty in range(low_y, high_y + 1)], dtype=np.int64)
+        slot = window[(tile_x - low_x) * span_y + (tile_y - low_y)]
+        return slot, row, column
 
     def lookup(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(..., 2) -> (drivable bool (...), lane_index int32 (...)) in one pass."""
