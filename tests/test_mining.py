@@ -800,3 +800,102 @@ def test_overlapping_leader_is_no_leader(straight_net):
         w.start_step
         for w in of_type(mine_log(make_log(straight_net, ego, other)), "following_lane_with_lead")
     ] == [30]
+
+
+# ---------------------------------------------------------------------------------------------
+# real recorded logs (the recorder of sumo_scenarios.record on two small maps, 150 s each)
+# ---------------------------------------------------------------------------------------------
+
+
+def record_and_load(cache: Path, map_ids: tuple[str, ...], end_s: float, seed: int = 7) -> list[LogData]:
+    import json
+
+    from sumo_scenarios.maps import MAP_SPECS, build_map
+    from sumo_scenarios.mining_bench import load_log
+    from sumo_scenarios.record import record_log
+
+    logs = []
+    for map_id in map_ids:
+        spec = MAP_SPECS[map_id]
+        folder = build_map(spec, cache)
+        additional = [folder / f for f in json.loads((folder / "meta.json").read_text())["additional_files"]]
+        record_log(
+            cache,
+            f"{map_id}-{seed}",
+            map_id,
+            folder / "net.net.xml",
+            seed,
+            end_s,
+            additional_files=additional,
+            demand=spec.demand,
+            spec=spec,
+        )
+        logs.append(load_log(cache, f"{map_id}-{seed}"))
+    return logs
+
+
+@pytest.fixture(scope="module")
+def recorded_logs(tmp_path_factory):
+    return record_and_load(tmp_path_factory.mktemp("mining_cache"), ("grid_tls_a", "bus_stop_b"), 150.0)
+
+
+def test_windows_of_recorded_logs_keep_the_contract(recorded_logs):
+    found: set[str] = set()
+    for log in recorded_logs:
+        windows = mine_log(log)
+        assert windows == mine_log(log)
+        assert [(w.scenario_type, w.start_step, w.ego_id) for w in windows] == sorted(
+            (w.scenario_type, w.start_step, w.ego_id) for w in windows
+        )
+        net = sumolib.net.readNet(str(log.net_file), withInternal=True)
+        agents = log.agents.set_index("id")
+        objects = log.objects
+        tracks = {
+            ego: track.set_index("step")
+            for ego, track in objects[objects["id"].isin({w.ego_id for w in windows})].groupby("id")
+        }
+        last_start: dict[tuple[str, str], int] = {}
+        for w in windows:
+            found.add(w.scenario_type)
+            assert w.scenario_type in w.types
+            assert list(w.types) == [t for t in schema.SCENARIO_TYPES if t in w.types]
+            assert agents.loc[w.ego_id, "vclass"] in THRESHOLDS.ego_vclasses
+            track = tracks[w.ego_id]
+            span = track.loc[w.start_step - 20 : w.start_step + 150]
+            assert len(span) == 171 and (span["lane"] != "").all()  # logged, on lanes, no gap
+            assert w.route_edges and all(net.hasEdge(e) and not e.startswith(":") for e in w.route_edges)
+            assert len(set(w.route_edges)) == len(w.route_edges)
+            key = (w.ego_id, w.scenario_type)
+            assert w.start_step - last_start.get(key, -(10**6)) >= 150
+            last_start[key] = w.start_step
+            event = track.loc[w.start_step + 30]
+            if w.scenario_type == "high_magnitude_speed":
+                assert (track.loc[w.start_step + 30 : w.start_step + 79, "speed"] > 13.9).all()
+            if w.scenario_type == "changing_lane":
+                before = track.loc[w.start_step + 29]
+                assert event["edge"] == before["edge"] and event["lane"] != before["lane"]
+            if w.scenario_type in ("starting_left_turn", "starting_right_turn"):
+                before = track.loc[w.start_step + 29]
+                outgoing = net.getLane(before["lane"]).getOutgoing()
+                directions = {
+                    c.getDirection()
+                    for c in outgoing
+                    if event["lane"] in (c.getViaLaneID(), c.getToLane().getID())
+                }
+                assert directions <= ({"l", "L"} if w.scenario_type == "starting_left_turn" else {"r", "R"})
+                assert directions
+    # 150 s of two small maps already show these types.
+    assert {
+        "starting_left_turn",
+        "starting_right_turn",
+        "stopping_with_lead",
+        "high_lateral_acceleration",
+        "following_lane_with_lead",
+    } <= found
+
+
+@pytest.mark.slow
+def test_fifteen_minutes_of_six_families_show_every_type(tmp_path):
+    maps = ("grid_tls_b", "junctions_a", "arterial_b", "curvy_b", "highway_b", "bus_stop_b")
+    found = {w.scenario_type for log in record_and_load(tmp_path, maps, 900.0) for w in mine_log(log)}
+    assert found == set(schema.SCENARIO_TYPES)
