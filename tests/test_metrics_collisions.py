@@ -155,3 +155,14 @@ def test_ttc_ignores_objects_behind_and_beside_when_in_lane(straight_net, two_la
     straddling = run(two_lane_net, ego_table(50.0 + 1.0 * FRAMES, -3.2, speed=10.0),
                      agent_rows("beside", [10], 62.0, -7.6, heading=np.pi / 4, speed=10.0))
     assert straddling["min_ttc_s"] < 3.0
+
+
+def test_lateral_hit_with_a_corner_off_the_road_is_at_fault(straight_net):
+    # Ego with its left corners 0.2 m beyond the road edge (y = -0.8): not in a common lane.
+    # A car 1 m behind at its left drifts in from y = 3.1 (gap 0.1 m at f=9, overlap at f=10).
+    ego = ego_table(50.0 + 1.0 * FRAMES, -0.8, speed=10.0)
+    agents = agent_rows("side", FRAMES, 49.0 + 1.0 * FRAMES, 3.1 - 0.2 * FRAMES, speed=10.0)
+    row = run(straight_net, ego, agents)
+    assert row["collision_class"] == "active_lateral" and row["no_ego_at_fault_collisions"] == 0.0
+    # Inside the 0.3 m tolerance: the drivable area is still complied with.
+    assert row["drivable_area_compliance"] == 1.0

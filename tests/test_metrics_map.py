@@ -135,3 +135,55 @@ def test_off_lane_frames_count_no_overspeed(straight_net):
     row = run(straight_net, ego_table(10.0 + 3.0 * FRAMES, 20.0, speed=30.0))
     assert row["speed_limit_compliance"] == 1.0
     assert row["drivable_area_compliance"] == 0.0
+
+
+# --- whole histories through a junction ----------------------------------------------------------
+def _along_route(road_map, route, start, speed, frames=151, smoothing_m=0.0):
+    """Drive the route centreline at constant speed; ``smoothing_m`` averages the 0.5 m samples
+    over that length first (cutting the polyline's corners, as a driver would)."""
+    line = road_map.route_centerline(route, np.asarray(start, dtype=float))
+    half = int(round(smoothing_m / 0.5)) // 2
+    if half:
+        kernel = np.ones(2 * half + 1) / (2 * half + 1)
+        line = np.stack([np.convolve(np.pad(line[:, i], half, mode="edge"), kernel, "valid") for i in (0, 1)],
+                        axis=1)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(line, axis=0).T))])
+    travelled = speed * 0.1 * np.arange(frames)
+    x, y = np.interp(travelled, s, line[:, 0]), np.interp(travelled, s, line[:, 1])
+    heading = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
+    return ego_table(x, y, heading=heading, speed=speed)
+
+
+def test_careful_left_turn_through_the_junction_scores_one(junction_net):
+    # 5 m/s from 40 m before the junction, west_in -> north_out, on the route centreline smoothed
+    # over 10 m: lanes, internal lanes and the junction shape are drivable and connected, and
+    # the turn stays comfortable (yaw rate about 0.7 rad/s, v * yaw rate about 3.4 m/s^2).
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "north_out")
+    ego = _along_route(road_map, route, (-40.0, -1.6), 5.0, smoothing_m=10.0)
+    row = evaluate_arrays(ego, ego, None, road_map, route, 4.5, 1.8)
+    assert row["score"] == pytest.approx(1.0), row
+    assert row["max_da_violation_m"] == 0.0 and row["max_backward_m"] == 0.0
+
+
+def test_unsmoothed_sumo_polyline_turn_is_not_comfortable(junction_net):
+    # The raw centreline turns in steps at the internal lane's vertices: even at 2 m/s the
+    # heading derivative spikes past 0.95 rad/s (what SUMO's logged headings do on turns).
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "north_out")
+    ego = _along_route(road_map, route, (-12.0, -1.6), 2.0)
+    row = evaluate_arrays(ego, ego, None, road_map, route, 4.5, 1.8)
+    assert row["ego_is_comfortable"] == 0.0 and "yaw_rate" in row["comfort_failing_signals"]
+    assert row["score"] == pytest.approx(14.0 / 16.0)
+
+
+def test_wrong_way_driving_fails_direction_compliance(junction_net):
+    # Along east_out's lane (it heads east) but driving west at 5 m/s: 5 m backwards per second.
+    road_map = RoadMap.load(junction_net)
+    lane = road_map.edges["east_out"][-1]
+    shape = road_map.lanes[lane].shape
+    x = np.linspace(shape[-1, 0] - 10.0, shape[-1, 0] - 25.0, 31)
+    ego = ego_table(x, shape[0, 1], heading=np.pi, speed=5.0)
+    row = evaluate_arrays(ego, ego, None, road_map, (), 4.5, 1.8)
+    assert row["max_backward_m"] == pytest.approx(5.0, abs=1e-6)
+    assert row["driving_direction_compliance"] == 0.5
