@@ -220,6 +220,17 @@ def test_route_centerline_follows_a_left_turn(junction_net):
     assert road_map.is_drivable(line[1:-1]).all()
 
 
+def test_routes_may_list_internal_edges(junction_net):
+    road_map = RoadMap.load(junction_net)
+    left = next(c for c in road_map.connections_from("west_in_1") if c.direction == "l")
+    internal_edges = [road_map.lanes[i].edge_id for i in road_map.via_chain(left)]
+    with_internal = ["west_in", *internal_edges, "north_out"]
+    assert road_map.route_lanes(with_internal) == road_map.route_lanes(["west_in", "north_out"])
+    start = np.array([-50.0, -1.0])
+    np.testing.assert_allclose(road_map.route_centerline(with_internal, start),
+                               road_map.route_centerline(["west_in", "north_out"], start))
+
+
 def test_route_centerline_starting_inside_the_junction(junction_net):
     road_map = RoadMap.load(junction_net)
     right = next(c for c in road_map.connections_from("west_in_1") if c.direction == "r")

@@ -471,16 +471,24 @@ class RoadMap:
             raise MbappeError(f"route edge {unknown[0]!r} is not in {self.net_file}")
         return edges
 
+    def _route_road_edges(self, edges: list[str]) -> list[str]:
+        """The route's normal edges: internal edges (which a route built from poses may list)
+        are implied by the links between normal edges; repeated consecutive edges are merged."""
+        road = [e for e in edges if self.edge_function[e] == ""]
+        return [e for k, e in enumerate(road) if k == 0 or road[k - 1] != e]
+
     def via_chain(self, connection: Connection) -> tuple[str, ...]:
         """The internal lanes of a connection, in driving order (empty without internal lanes)."""
         return self._via_chain.get(connection, ())
 
     def route_lanes(self, route_edges) -> frozenset[str]:
-        """Every lane of the route's edges plus the internal lanes joining consecutive edges."""
-        edges = self._check_edges(route_edges)
+        """Every lane of the route's edges plus the internal lanes joining consecutive edges.
+        Internal edges in the route are allowed (their lanes are included)."""
+        listed = self._check_edges(route_edges)
         lanes: set[str] = set()
-        for edge in edges:
+        for edge in listed:
             lanes.update(self.edges[edge])
+        edges = self._route_road_edges(listed)
         for edge, next_edge in zip(edges[:-1], edges[1:], strict=True):
             for lane_id in self.edges[edge]:
                 for conn in self._connections_from.get(lane_id, ()):
@@ -524,7 +532,7 @@ class RoadMap:
         sibling over up to ``LANE_CHANGE_LENGTH`` metres ending ``LANE_CHANGE_MARGIN`` before the
         lane end. Where no lane of an edge links to the next route edge the line stops there.
         ``vclass`` (SUMO vehicle class, default passenger) chooses the lanes and links used."""
-        edges = self._check_edges(route_edges)
+        edges = self._route_road_edges(self._check_edges(route_edges))
         if not edges:
             return np.zeros((0, 2))
         start = _as_points(start_xy)[:1]
