@@ -43,7 +43,14 @@ class RunData:
     pending: list = field(default_factory=list)
 
 
+def _run_settings(config: dict) -> dict:
+    """run.json keeps the configuration under 'config' (runner/batch.py); accept it flat too."""
+    nested = config.get("config")
+    return {**config, **nested} if isinstance(nested, dict) else config
+
+
 def _expected_scenarios(config: dict) -> tuple[int | None, list]:
+    config = _run_settings(config)
     for key in ("scenario_ids", "scenarios"):
         value = config.get(key)
         if isinstance(value, list):
@@ -121,8 +128,9 @@ def combine_runs(runs: list[RunData]) -> pd.DataFrame:
         rows = run.rows.copy()
         if rows.empty:
             continue
-        for column, default in (("planner", run.config.get("planner", "?")), ("scenario_type", "?"),
-                                ("map", "?"), ("status", "ok"), ("error", "")):
+        planner = _run_settings(run.config).get("planner", "?")
+        for column, default in (("planner", planner), ("scenario_type", "?"), ("map", "?"), ("status", "ok"),
+                                ("error", "")):
             if column not in rows.columns:
                 rows[column] = default
         rows["run"] = run.path.name
@@ -135,11 +143,21 @@ def combine_runs(runs: list[RunData]) -> pd.DataFrame:
     runs_per_config = table.groupby("config")["run"].nunique()
     doubled = table["config"].map(runs_per_config) > 1
     table.loc[doubled, "config"] = table.loc[doubled, "config"] + " @" + table.loc[doubled, "run"]
-    failed = table["status"].astype(str) != "ok"
     for name in (*METRIC_NAMES, "score", "ep_ratio"):
         if name not in table.columns:
             table[name] = np.nan
         table[name] = pd.to_numeric(table[name], errors="coerce")
+    # A run that finished but whose metrics could not be computed is no success either.
+    no_metrics = (table["status"].astype(str) == "ok") & table["score"].isna()
+    if no_metrics.any():
+        if "metrics_error" in table.columns:
+            reason = table["metrics_error"]
+        else:
+            reason = pd.Series("missing", index=table.index)
+        table.loc[no_metrics, "status"] = "failed"
+        table.loc[no_metrics, "error"] = "metrics: " + reason[no_metrics].fillna("missing").astype(str)
+    failed = table["status"].astype(str) != "ok"
+    for name in (*METRIC_NAMES, "score", "ep_ratio"):
         table.loc[failed, name] = 0.0
     table["cr"] = np.where(failed, 1.0, (table["no_ego_at_fault_collisions"] < 1.0).astype(float))
     table["da_fail"] = np.where(failed, 1.0, (table["drivable_area_compliance"] == 0.0).astype(float))

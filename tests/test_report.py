@@ -48,8 +48,9 @@ def running_run(tmp_path):
     (path / "rows" / "s1.json").write_text(json.dumps(row("s1", "changing_lane", "constant_velocity",
                                                           score=0.8, drivable_area_compliance=0.0)))
     (path / "rows" / "s2.json").write_text('{"scenario_id": "s2", "trunc')  # being written
-    (path / "run.json").write_text(json.dumps({"planner": "constant_velocity",
-                                               "scenario_ids": ["s1", "s2", "s3"]}))
+    # runner/batch.py keeps the configuration under "config".
+    (path / "run.json").write_text(json.dumps({"config": {"planner": "constant_velocity",
+                                                          "scenario_ids": ["s1", "s2", "s3"]}, "seed": 0}))
     return path
 
 
@@ -104,3 +105,17 @@ def test_report_errors_exit_2(tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main(["report", str(empty)]) == 2
+
+
+def test_ok_row_without_metrics_counts_as_failed(tmp_path):
+    path = tmp_path / "run_x"
+    (path / "rows").mkdir(parents=True)
+    broken = {k: v for k, v in row("s1", "changing_lane", "idm").items() if k not in (*METRIC_NAMES, "score")}
+    broken["metrics_error"] = "KeyError: 'lane'"
+    (path / "rows" / "s1.json").write_text(json.dumps(broken))
+    (path / "rows" / "s2.json").write_text(json.dumps(row("s2", "changing_lane", "idm", score=0.6)))
+    table = aggregate.combine_runs([aggregate.load_run(path)])
+    overall = aggregate.paper_table(table).iloc[0]
+    assert (overall["ok"], overall["failed"]) == (1, 1)
+    assert overall["Score"] == pytest.approx(30.0)
+    assert aggregate.failed_rows(table)["error"].tolist() == ["metrics: KeyError: 'lane'"]
