@@ -62,7 +62,8 @@ VTYPES_XML = "".join(f"  <vType {attrs}/>\n" for attrs in [
 
 
 def _fringe_edges(net) -> tuple[list[str], list[str]]:
-    """(sources, sinks): road edges starting / ending at a dead-end node (one neighbour)."""
+    """(sources, sinks): road edges starting / ending at a dead-end node (typed dead_end, or with
+    one neighbour node)."""
     def neighbours(node):
         return {e.getFromNode().getID() for e in node.getIncoming()} | {
             e.getToNode().getID() for e in node.getOutgoing()}
@@ -71,9 +72,10 @@ def _fringe_edges(net) -> tuple[list[str], list[str]]:
     for edge in net.getEdges():
         if edge.getFunction() or not edge.allows("passenger"):
             continue
-        if len(neighbours(edge.getFromNode())) == 1:
+        a, b = edge.getFromNode(), edge.getToNode()
+        if a.getType() == "dead_end" or len(neighbours(a)) == 1:
             sources.append(edge.getID())
-        if len(neighbours(edge.getToNode())) == 1:
+        if b.getType() == "dead_end" or len(neighbours(b)) == 1:
             sinks.append(edge.getID())
     return sorted(sources), sorted(sinks)
 
