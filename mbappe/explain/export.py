@@ -1,0 +1,73 @@
+"""The tree of one tick as plain JSON: per node its time, action, P, N, Q, reward parts and the
+cause that ended the branch (collision, collision_static, offroad, offroute, horizon or '')."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mbappe.mcts.actions import ACCELERATIONS, DECISION_TIME, NUM_STEER, STEERINGS
+from mbappe.mcts.search import CAUSE_NAMES, TERM_NAMES
+from mbappe.mcts.tree import Tree
+
+
+def tree_to_dict(tree: Tree, visited_only: bool = False, meta: dict | None = None) -> dict:
+    """``nodes``: one record per node (the root first); ``chosen``: node ids of the chosen path.
+    ``time`` is the end of the node's 1 s segment (the root: 0); ``action`` the (a m/s^2,
+    delta rad) held over that segment; ``P``/``N``/``Q`` of the edge into the node."""
+    chosen = set(int(n) for n in tree.chosen)
+    nodes = []
+    for node in range(tree.num_nodes):
+        if visited_only and node != 0 and tree.visits[node] == 0:
+            continue
+        is_root = node == 0
+        record = {
+            "id": node,
+            "parent": int(tree.parent[node]),
+            "depth": int(tree.depth[node]),
+            "time": round(float(tree.depth[node] * DECISION_TIME), 3),
+            "action": None
+            if is_root
+            else {
+                "acceleration": float(ACCELERATIONS[tree.action[node] // NUM_STEER]),
+                "steering": round(float(STEERINGS[tree.action[node] % NUM_STEER]), 6),
+            },
+            "P": round(float(tree.prior[node]), 6),
+            "N": int(tree.visits[node]),
+            "Q": round(float(tree.q[node]), 6),
+            "reward": round(float(tree.reward[node]), 6),
+            "terms": {name: round(float(tree.terms[node, k]), 6) for k, name in enumerate(TERM_NAMES)},
+            "terminal": CAUSE_NAMES[int(tree.cause[node])],
+            "expanded": bool(tree.first_child[node] >= 0),
+            "chosen": node in chosen,
+            "end_pose": None if is_root else [round(float(v), 3) for v in tree.poses[node, -1]],
+        }
+        nodes.append(record)
+    return {
+        "meta": dict(meta or {}),
+        "simulations": int(tree.simulations),
+        "num_nodes": int(tree.num_nodes),
+        "root_pose": [round(float(v), 3) for v in tree.root_center],
+        "chosen": [int(n) for n in tree.chosen],
+        "nodes": nodes,
+    }
+
+
+def write_tree_json(
+    tree: Tree, path: str | Path, visited_only: bool = False, meta: dict | None = None
+) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = tree_to_dict(tree, visited_only=visited_only, meta=meta)
+    path.write_text(json.dumps(data, indent=1, default=_default), encoding="utf-8")
+    return path
+
+
+def _default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value)}")

@@ -1,0 +1,60 @@
+"""The action grid and the kinematic bicycle model of the MCTS (paper, "MCTS design").
+
+Actions are (acceleration a, steering angle delta): 13 accelerations in [-3, 3] m/s^2 (step 0.5)
+x 13 steering angles in [-pi/4, pi/4] (step pi/24). Action index = accel_index * 13 + steer_index.
+The model integrates the rear axle every 0.1 s:
+    v <- max(0, v + a dt);  yaw <- yaw + v tan(delta) / L dt;  p <- p + v [cos yaw, sin yaw] dt
+(the order of the spec: updated speed, then updated yaw, then position).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbappe.types import DT
+
+NUM_ACCEL = 13
+NUM_STEER = 13
+NUM_ACTIONS = NUM_ACCEL * NUM_STEER
+ACCELERATIONS = np.linspace(-3.0, 3.0, NUM_ACCEL)  # m/s^2, step 0.5
+STEERINGS = np.linspace(-np.pi / 4, np.pi / 4, NUM_STEER)  # rad, step pi/24
+ACCEL_STEP = float(ACCELERATIONS[1] - ACCELERATIONS[0])
+STEER_STEP = float(STEERINGS[1] - STEERINGS[0])
+STEPS_PER_DECISION = 10  # a decision every 1 s, held for 10 integration steps of DT
+DECISION_TIME = STEPS_PER_DECISION * DT
+
+
+def accel_index(acceleration: float) -> int:
+    """Nearest grid index of an acceleration (clipped to the grid)."""
+    return int(np.clip(np.rint((acceleration - ACCELERATIONS[0]) / ACCEL_STEP), 0, NUM_ACCEL - 1))
+
+
+def steer_index(steering: float) -> int:
+    return int(np.clip(np.rint((steering - STEERINGS[0]) / STEER_STEP), 0, NUM_STEER - 1))
+
+
+def rollout(
+    rear_x: float,
+    rear_y: float,
+    heading: float,
+    speed: float,
+    accels: np.ndarray,
+    steers: np.ndarray,
+    wheelbase: float,
+    dt: float = DT,
+) -> np.ndarray:
+    """Integrate per-step (a, delta) from a rear-axle state. Returns (T+1, 4): rear x, rear y,
+    heading, speed, row 0 the start state. Used once per tick for the output trajectory (the
+    tree has its own compiled copy of the same equations in ``search.py``)."""
+    steps = len(accels)
+    out = np.empty((steps + 1, 4))
+    out[0] = rear_x, rear_y, heading, speed
+    x, y, yaw, v = rear_x, rear_y, heading, speed
+    tan_steer = np.tan(np.asarray(steers, dtype=float))
+    for k in range(steps):
+        v = max(0.0, v + float(accels[k]) * dt)
+        yaw = yaw + v * tan_steer[k] / wheelbase * dt
+        x = x + v * np.cos(yaw) * dt
+        y = y + v * np.sin(yaw) * dt
+        out[k + 1] = x, y, yaw, v
+    return out

@@ -1,0 +1,382 @@
+"""The MCTS world model of one tick: what every node evaluation looks up in constant time.
+
+- ``MapIndex`` (built once per RoadMap and cached): the drivable area as raster tiles, a uniform
+  grid of car-lane centreline segments (nearest centreline, its heading and speed limit).
+- ``RouteIndex`` (once per scenario): the route lanes as raster tiles.
+- ``WorldModel`` (each tick): a window raster around the ego (bit 1 drivable, bit 2 route) in
+  which the lanes behind a red signal are cleared from both (they act as walls), and every
+  agent's predicted box at the 81 times 0, 0.1, ..., 8 s (pedestrians, bicycles and static
+  objects included).
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from PIL import Image, ImageDraw
+
+from mbappe.errors import MbappeError
+from mbappe.types import PLAN_STEPS, AgentKind, Observation, VehicleParameters
+
+TILE_SIZE = 64.0  # m, raster tiles are cached per map (drivable) and per route
+GRID_CELL = 4.0  # m, centreline segment grid cell
+CENTRE_MAX_DIST = 4.0  # m, farther than this the nearest centreline counts as this far
+DEFAULT_SPEED_LIMIT = 13.89  # m/s when no lane is found near the ego
+
+# Reference code collision margins (added to the box length / width), option collision_margins.
+MARGIN_VEHICLE = (0.7, 0.3)
+MARGIN_PEDESTRIAN = (0.5, 0.5)
+MARGIN_STATIC = (0.2, 0.2)
+
+
+def _polygons_of(geometry) -> list:
+    if geometry is None or geometry.is_empty:
+        return []
+    if geometry.geom_type == "Polygon":
+        return [geometry]
+    if hasattr(geometry, "geoms"):
+        out = []
+        for part in geometry.geoms:
+            out.extend(_polygons_of(part))
+        return out
+    return []
+
+
+def rasterize(polygons, x0: float, y0: float, width_px: int, height_px: int, res: float) -> np.ndarray:
+    """(height_px, width_px) uint8: 1 where a pixel centre lies in one of the polygons (holes kept).
+    Pixel (row i, column j) covers x in [x0 + j res, x0 + (j+1) res), y likewise with rows."""
+    image = Image.new("L", (width_px, height_px), 0)
+    draw = ImageDraw.Draw(image)
+
+    def to_px(coords):
+        c = np.asarray(coords, dtype=float)[:, :2]
+        return [
+            (float(u), float(v))
+            for u, v in zip((c[:, 0] - x0) / res - 0.5, (c[:, 1] - y0) / res - 0.5, strict=True)
+        ]
+
+    for polygon in polygons:
+        if len(polygon.exterior.coords) >= 3:
+            draw.polygon(to_px(polygon.exterior.coords), fill=1)
+        for hole in polygon.interiors:
+            if len(hole.coords) >= 3:
+                draw.polygon(to_px(hole.coords), fill=0)
+    return np.asarray(image, dtype=np.uint8)
+
+
+class TileRaster:
+    """A geometry rasterised lazily in square tiles aligned on a global grid, cached."""
+
+    def __init__(self, geometry, res: float, tile_size: float = TILE_SIZE):
+        self.res = float(res)
+        self.tile_px = int(round(tile_size / res))
+        self.tile_size = self.tile_px * self.res
+        self.polygons = _polygons_of(geometry)
+        self.tree = shapely.STRtree(self.polygons) if self.polygons else None
+        self.tiles: dict[tuple[int, int], np.ndarray] = {}
+
+    def tile(self, i: int, j: int) -> np.ndarray:
+        key = (i, j)
+        cached = self.tiles.get(key)
+        if cached is not None:
+            return cached
+        x0, y0 = i * self.tile_size, j * self.tile_size
+        box = shapely.box(x0, y0, x0 + self.tile_size, y0 + self.tile_size)
+        parts = []
+        if self.tree is not None:
+            for index in self.tree.query(box):
+                clipped = shapely.clip_by_rect(
+                    self.polygons[index], x0 - 1, y0 - 1, x0 + self.tile_size + 1, y0 + self.tile_size + 1
+                )
+                parts.extend(_polygons_of(clipped))
+        tile = rasterize(parts, x0, y0, self.tile_px, self.tile_px, self.res)
+        self.tiles[key] = tile
+        return tile
+
+    def window(self, i0: int, j0: int, ni: int, nj: int) -> np.ndarray:
+        """Tiles i0..i0+ni-1 (x) by j0..j0+nj-1 (y) as one array, rows = y."""
+        rows = [
+            np.concatenate([self.tile(i, j) for i in range(i0, i0 + ni)], axis=1) for j in range(j0, j0 + nj)
+        ]
+        return np.concatenate(rows, axis=0)
+
+
+def _segment_grid(road_map, cell: float, margin: float):
+    """Centreline segments of every car lane and a uniform grid: each cell lists the segments
+    within ``margin`` of it. Returns (seg (S, 7), cell_start, cell_items, x0, y0, nx, ny)."""
+    rows = []
+    for lane in road_map.lanes.values():
+        if not lane.allows_car:
+            continue
+        shape = np.asarray(lane.shape, dtype=float)
+        if shape.shape[0] < 2:
+            continue
+        speed = float(road_map.speed_limit(lane.id))
+        d = np.diff(shape, axis=0)
+        length2 = np.einsum("ij,ij->i", d, d)
+        keep = length2 > 1e-8
+        if not np.any(keep):
+            continue
+        p0, d, length2 = shape[:-1][keep], d[keep], length2[keep]
+        rows.append(np.column_stack([p0, d, length2, np.arctan2(d[:, 1], d[:, 0]), np.full(len(p0), speed)]))
+    if not rows:
+        raise MbappeError(f"{road_map.net_file}: the network has no car lanes")
+    seg = np.ascontiguousarray(np.concatenate(rows, axis=0))
+    xmin = min(seg[:, 0].min(), (seg[:, 0] + seg[:, 2]).min()) - margin - cell
+    ymin = min(seg[:, 1].min(), (seg[:, 1] + seg[:, 3]).min()) - margin - cell
+    xmax = max(seg[:, 0].max(), (seg[:, 0] + seg[:, 2]).max()) + margin + cell
+    ymax = max(seg[:, 1].max(), (seg[:, 1] + seg[:, 3]).max()) + margin + cell
+    nx = int(math.ceil((xmax - xmin) / cell))
+    ny = int(math.ceil((ymax - ymin) / cell))
+    lo_x = np.minimum(seg[:, 0], seg[:, 0] + seg[:, 2]) - margin
+    hi_x = np.maximum(seg[:, 0], seg[:, 0] + seg[:, 2]) + margin
+    lo_y = np.minimum(seg[:, 1], seg[:, 1] + seg[:, 3]) - margin
+    hi_y = np.maximum(seg[:, 1], seg[:, 1] + seg[:, 3]) + margin
+    ix0 = np.floor((lo_x - xmin) / cell).astype(np.int64)
+    ix1 = np.floor((hi_x - xmin) / cell).astype(np.int64)
+    iy0 = np.floor((lo_y - ymin) / cell).astype(np.int64)
+    iy1 = np.floor((hi_y - ymin) / cell).astype(np.int64)
+    # Expand each segment's cell rectangle into (cell, segment) pairs without a Python loop.
+    wx, wy = ix1 - ix0 + 1, iy1 - iy0 + 1
+    counts = wx * wy
+    seg_of = np.repeat(np.arange(len(seg)), counts)
+    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    cx = ix0[seg_of] + local % wx[seg_of]
+    cy = iy0[seg_of] + local // wx[seg_of]
+    cells = cy * nx + cx
+    order = np.lexsort((seg_of, cells))
+    cells, seg_of = cells[order], seg_of[order]
+    cell_start = np.searchsorted(cells, np.arange(nx * ny + 1)).astype(np.int64)
+    return seg, cell_start, seg_of.astype(np.int64), float(xmin), float(ymin), nx, ny
+
+
+class MapIndex:
+    """Everything about one RoadMap that the tree needs, built once."""
+
+    def __init__(self, road_map, res: float):
+        self.road_map = road_map
+        self.res = float(res)
+        self.drivable = TileRaster(road_map.drivable_area, res)
+        (
+            self.seg,
+            self.cell_start,
+            self.cell_items,
+            self.grid_x0,
+            self.grid_y0,
+            self.grid_nx,
+            self.grid_ny,
+        ) = _segment_grid(road_map, GRID_CELL, CENTRE_MAX_DIST)
+        self.route_cache: dict[tuple[str, ...], TileRaster] = {}
+
+    def route_raster(self, route_edges: tuple[str, ...]) -> TileRaster:
+        key = tuple(route_edges)
+        raster = self.route_cache.get(key)
+        if raster is None:
+            lanes = self.road_map.route_lanes(key)
+            polygons = [
+                self.road_map.lane_polygon(lane_id)
+                for lane_id in sorted(lanes)
+                if self.road_map.lanes[lane_id].allows_car
+            ]
+            raster = TileRaster(shapely.union_all(polygons) if polygons else None, self.res)
+            if len(self.route_cache) > 16:
+                self.route_cache.clear()
+            self.route_cache[key] = raster
+        return raster
+
+    def nearest_lane_speed(self, x: float, y: float, heading: float) -> float:
+        from mbappe.mcts.search import _centreline
+
+        _, _, speed = _centreline(
+            x,
+            y,
+            heading,
+            self.seg,
+            self.cell_start,
+            self.cell_items,
+            self.grid_x0,
+            self.grid_y0,
+            GRID_CELL,
+            self.grid_nx,
+            self.grid_ny,
+            CENTRE_MAX_DIST,
+        )
+        return speed if speed > 0 else DEFAULT_SPEED_LIMIT
+
+
+_MAP_INDEX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def map_index(road_map, res: float) -> MapIndex:
+    """The cached MapIndex of a RoadMap (one per map object and resolution)."""
+    per_map = _MAP_INDEX_CACHE.get(road_map)
+    if per_map is None:
+        per_map = {}
+        _MAP_INDEX_CACHE[road_map] = per_map
+    index = per_map.get(res)
+    if index is None:
+        index = MapIndex(road_map, res)
+        per_map[res] = index
+    return index
+
+
+@dataclass
+class WorldModel:
+    """One tick's world, as the arrays the compiled search reads."""
+
+    raster: np.ndarray  # (H, W) uint8, bit 1 drivable, bit 2 route
+    raster_x0: float
+    raster_y0: float
+    res: float
+    agent_ids: np.ndarray  # (A,) ids of the agents kept (within reach of the ego)
+    agent_kind: np.ndarray  # (A,) int8
+    agent_x: np.ndarray  # (A, 81) box centre at t = 0, 0.1, ..., 8 s
+    agent_y: np.ndarray
+    agent_cos: np.ndarray
+    agent_sin: np.ndarray
+    agent_half_length: np.ndarray  # (A,) with the collision margins when enabled
+    agent_half_width: np.ndarray
+    agent_radius: np.ndarray  # (A,) half diagonal (broad phase)
+    agent_static: np.ndarray  # (A,) int8, 1 = static object (penalty -2)
+    blocked_lanes: tuple[str, ...]  # lanes behind a stop signal, removed from route and drivable area
+    default_speed_limit: float  # m/s, of the ego's lane (when a pose finds no lane)
+    map_index: MapIndex
+
+
+def ego_box_polygon(x: float, y: float, heading: float, vehicle: VehicleParameters):
+    c, s = math.cos(heading), math.sin(heading)
+    hl, hw = vehicle.length / 2, vehicle.width / 2
+    corners = [
+        (x + lon * c - lat * s, y + lon * s + lat * c)
+        for lon, lat in ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))
+    ]
+    return shapely.Polygon(corners)
+
+
+def reach_radius(speed: float, speed_limit: float, horizon: float) -> float:
+    """How far from the ego the tree can plausibly go: progress is capped at the speed limit."""
+    return float(np.clip(max(speed, speed_limit) * horizon * 1.15 + 20.0, 40.0, 260.0))
+
+
+def stop_lanes(observation: Observation, route_lanes: frozenset, ego_polygon) -> tuple[str, ...]:
+    """Lanes just behind a stop signal (red, red-yellow, yellow) on the ego's route: the junction
+    lane of each such link (its outgoing lane when the net has no internal lanes), unless the ego
+    already overlaps it (it is past the stop line and must clear the junction)."""
+    lights = observation.lights
+    if len(lights.state) == 0:
+        return ()
+    road_map = observation.road_map
+    stop = lights.is_stop
+    lanes = []
+    for from_lane, via, to_lane, is_stop in zip(
+        lights.from_lane, lights.via_lane, lights.to_lane, stop, strict=True
+    ):
+        if not is_stop or from_lane not in route_lanes:
+            continue
+        lane_id = via if via else to_lane
+        if lane_id not in road_map.lanes or lane_id in lanes:
+            continue
+        if road_map.lane_polygon(lane_id).intersects(ego_polygon):
+            continue
+        lanes.append(lane_id)
+    # A link may be green for the same junction lane (another signal index): never block those.
+    green = {
+        via if via else to
+        for f, via, to, s in zip(lights.from_lane, lights.via_lane, lights.to_lane, lights.state, strict=True)
+        if s in ("g", "G", "s", "o", "O") and f in route_lanes
+    }
+    return tuple(lane for lane in lanes if lane not in green)
+
+
+def build_world(
+    observation: Observation,
+    prediction,
+    route_edges: tuple[str, ...],
+    res: float,
+    horizon: float,
+    collision_margins: bool,
+) -> WorldModel:
+    """The world model of one tick (see the module docstring)."""
+    road_map = observation.road_map
+    index = map_index(road_map, res)
+    ego = observation.ego
+    vehicle = observation.vehicle
+    speed_limit = index.nearest_lane_speed(ego.x, ego.y, ego.heading)
+    radius = reach_radius(ego.speed, speed_limit, horizon)
+    # --- window raster, aligned on the tile grid ----------------------------------------------
+    tile = index.drivable.tile_size
+    i0, i1 = int(math.floor((ego.x - radius) / tile)), int(math.floor((ego.x + radius) / tile))
+    j0, j1 = int(math.floor((ego.y - radius) / tile)), int(math.floor((ego.y + radius) / tile))
+    ni, nj = i1 - i0 + 1, j1 - j0 + 1
+    drivable = index.drivable.window(i0, j0, ni, nj)
+    route_raster = index.route_raster(tuple(route_edges)) if route_edges else None
+    raster = drivable.copy()
+    if route_raster is not None:
+        raster |= route_raster.window(i0, j0, ni, nj) << 1
+    x0, y0 = i0 * tile, j0 * tile
+    route_lanes = road_map.route_lanes(tuple(route_edges)) if route_edges else frozenset()
+    ego_poly = ego_box_polygon(ego.x, ego.y, ego.heading, vehicle)
+    blocked = stop_lanes(observation, route_lanes, ego_poly)
+    if blocked:
+        walls = rasterize(
+            [road_map.lane_polygon(lane) for lane in blocked], x0, y0, raster.shape[1], raster.shape[0], res
+        )
+        raster[walls > 0] = 0
+    # --- agents at 81 times ------------------------------------------------------------------
+    agents = observation.agents
+    current_valid = agents.valid[:, -1] if agents.num_agents else np.zeros(0, dtype=bool)
+    steps = PLAN_STEPS
+    if prediction.x.shape[1] < steps:
+        raise MbappeError(f"predictor returned {prediction.x.shape[1]} steps, the tree needs {steps}")
+    ax = np.concatenate([agents.x[:, -1:], prediction.x[:, :steps]], axis=1)
+    ay = np.concatenate([agents.y[:, -1:], prediction.y[:, :steps]], axis=1)
+    ah = np.concatenate([agents.heading[:, -1:], prediction.heading[:, :steps]], axis=1)
+    kind = agents.kind.astype(np.int8)
+    static = kind == AgentKind.STATIC
+    # Static objects never move: hold their current pose whatever the predictor says.
+    ax[static] = ax[static, :1]
+    ay[static] = ay[static, :1]
+    ah[static] = ah[static, :1]
+    length = agents.length.astype(float).copy()
+    width = agents.width.astype(float).copy()
+    if collision_margins:
+        pedestrian = kind == AgentKind.PEDESTRIAN
+        vehicle_like = ~(pedestrian | static)
+        length += np.where(
+            vehicle_like, MARGIN_VEHICLE[0], np.where(pedestrian, MARGIN_PEDESTRIAN[0], MARGIN_STATIC[0])
+        )
+        width += np.where(
+            vehicle_like, MARGIN_VEHICLE[1], np.where(pedestrian, MARGIN_PEDESTRIAN[1], MARGIN_STATIC[1])
+        )
+    half_diag = 0.5 * np.hypot(length, width)
+    ego_reach = radius + 0.5 * math.hypot(vehicle.length, vehicle.width)
+    # Keep the agents whose predicted path ever comes within the ego's reach.
+    near = (
+        np.min(np.hypot(ax - ego.x, ay - ego.y), axis=1) <= ego_reach + half_diag
+        if len(ax)
+        else np.zeros(0, dtype=bool)
+    )
+    keep = current_valid & near & np.all(np.isfinite(ax) & np.isfinite(ay) & np.isfinite(ah), axis=1)
+    return WorldModel(
+        raster=np.ascontiguousarray(raster),
+        raster_x0=float(x0),
+        raster_y0=float(y0),
+        res=float(res),
+        agent_ids=np.asarray(agents.ids)[keep],
+        agent_kind=kind[keep],
+        agent_x=np.ascontiguousarray(ax[keep]),
+        agent_y=np.ascontiguousarray(ay[keep]),
+        agent_cos=np.ascontiguousarray(np.cos(ah[keep])),
+        agent_sin=np.ascontiguousarray(np.sin(ah[keep])),
+        agent_half_length=0.5 * length[keep],
+        agent_half_width=0.5 * width[keep],
+        agent_radius=half_diag[keep],
+        agent_static=static[keep].astype(np.int8),
+        blocked_lanes=blocked,
+        default_speed_limit=float(speed_limit),
+        map_index=index,
+    )

@@ -1,0 +1,54 @@
+"""mbappe.explain: the tree JSON holds what the tree holds; the pictures are written."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from mbappe.explain import tree_to_dict, write_explanation
+from mbappe.map.roadmap import RoadMap
+from mbappe.mcts import scenes
+from mbappe.mcts.scenes import AgentSpec
+from mbappe.planners.mbappe_planner import MbappePlanner
+
+
+def planned(straight_net):
+    road_map = RoadMap.load(straight_net)
+    planner = MbappePlanner(predictor="constant_velocity", simulations=64)
+    planner.initialize(scenes.context(road_map, ("E0",)))
+    planner.plan(
+        scenes.observation(
+            road_map, (20.0, -1.6, 0.0, 10.0), ("E0",), [AgentSpec("car", 50.0, -1.6, 0.0, 0.0)]
+        )
+    )
+    return planner
+
+
+def test_tree_json_matches_the_tree(straight_net):
+    planner = planned(straight_net)
+    tree = planner.last_tree
+    data = tree_to_dict(tree)
+    assert data["num_nodes"] == tree.num_nodes == len(data["nodes"])
+    assert data["simulations"] == 64 and data["nodes"][0]["N"] == 64
+    node = data["nodes"][int(tree.chosen[0])]
+    assert node["chosen"] and node["time"] == 1.0 and node["parent"] == 0
+    assert node["Q"] == round(float(tree.q[tree.chosen[0]]), 6)
+    assert set(node["terms"]) == {"progress", "collision", "route", "drivable", "centreline"}
+    assert node["action"]["acceleration"] == tree.acceleration(int(tree.chosen[0]))
+    # the stopped car 30 m ahead makes some explored branches end in a collision
+    causes = {n["terminal"] for n in data["nodes"] if n["N"] > 0}
+    assert "collision" in causes
+    visited = tree_to_dict(tree, visited_only=True)
+    assert len(visited["nodes"]) == int((tree.visits > 0).sum())
+
+
+def test_write_explanation_files(straight_net, tmp_path):
+    planner = planned(straight_net)
+    paths = write_explanation(planner, tmp_path, stem="t0")
+    data = json.loads(paths["json"].read_text())
+    assert data["meta"]["tick"] == 0 and data["meta"]["predictor"] == "constant_velocity"
+    for key in ("birdseye", "decision_tree"):
+        png = paths[key].read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert np.isfinite([n["Q"] for n in data["nodes"]]).all()

@@ -1,0 +1,163 @@
+"""MBAPPE on hand-made scenes over the fixture nets: what it does, checked against the geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbappe.map.roadmap import RoadMap
+from mbappe.mcts import scenes
+from mbappe.mcts.scenes import AgentSpec
+from mbappe.mcts.search import CAUSE_NAMES
+from mbappe.planners.mbappe_planner import MbappePlanner
+from mbappe.types import AgentKind
+
+EGO_LENGTH, EGO_WIDTH = 5.0, 1.8
+
+
+def planner_for(road_map, route, **options):
+    planner = MbappePlanner(predictor="constant_velocity", **options)
+    planner.initialize(scenes.context(road_map, route))
+    return planner
+
+
+def box_corners(x, y, heading, length=EGO_LENGTH, width=EGO_WIDTH):
+    """(T, 4, 2) corners of boxes along a trajectory."""
+    c, s = np.cos(heading), np.sin(heading)
+    out = []
+    for lon, lat in ((0.5, 0.5), (0.5, -0.5), (-0.5, -0.5), (-0.5, 0.5)):
+        out.append(
+            np.stack([x + lon * length * c - lat * width * s, y + lon * length * s + lat * width * c], -1)
+        )
+    return np.stack(out, axis=1)
+
+
+def test_brakes_for_a_stopped_car_and_stays_on_the_road(straight_net):
+    """Ego at x=20 (lane E0_0, y=-1.6) at 10 m/s, a stopped car centred at x=60 (rear at 57.75).
+    Keeping 10 m/s would hit it after ~3.3 s; swerving left/right leaves the 3.2 m wide road.
+    Closed loop 6 s: the ego must slow below 3 m/s, its front must stay behind 57.75 m and every
+    corner of every executed pose must be drivable."""
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",))
+    obs = scenes.observation(
+        road_map, (20.0, -1.6, 0.0, 10.0), ("E0",), [AgentSpec("car", 60.0, -1.6, 0.0, 0.0, length=4.5)]
+    )
+    observations, plans = scenes.closed_loop(planner, obs, ticks=60)
+    xs = np.array([o.ego.x for o in observations])
+    speeds = np.array([o.ego.speed for o in observations])
+    heads = np.array([o.ego.heading for o in observations])
+    ys = np.array([o.ego.y for o in observations])
+    assert np.all(xs + EGO_LENGTH / 2 < 57.75)
+    assert speeds[-1] < 3.0
+    assert np.all(road_map.is_drivable(box_corners(xs, ys, heads).reshape(-1, 2)))
+
+
+def test_stops_for_a_pedestrian_on_the_crossing(junction_net):
+    """A pedestrian stands on the west crossing (:C_c3_0, x in [-7.2, -3.2]) at (-5.2, -1.6), in
+    the ego's lane. The ego approaches from the west at 8 m/s, 30 m before the crossing: its front
+    must never reach the pedestrian's box (x = -5.45) and after 10 s it must be (nearly) stopped."""
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "east_out")
+    planner = planner_for(road_map, route)
+    obs = scenes.observation(
+        road_map,
+        (-38.0, -1.6, 0.0, 8.0),
+        route,
+        [AgentSpec("ped", -5.2, -1.6, np.pi / 2, 0.0, kind=AgentKind.PEDESTRIAN)],
+    )
+    observations, _ = scenes.closed_loop(planner, obs, ticks=100)
+    xs = np.array([o.ego.x for o in observations])
+    assert np.all(xs + EGO_LENGTH / 2 < -5.45)
+    assert observations[-1].ego.speed < 0.5
+
+
+def test_stops_at_a_red_light(junction_net):
+    """All links of light C red. The ego comes from the west at 8 m/s, 33 m before the stop line
+    (x = -7.2, where west_in_1 ends): within 12 s it stops with its front behind the line (0.3 m of raster
+    tolerance). With the light green the same scene drives through the junction."""
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "east_out")
+    red = scenes.tls_lights(road_map, "C", "r")
+    planner = planner_for(road_map, route)
+    obs = scenes.observation(road_map, (-40.0, -1.6, 0.0, 8.0), route, lights=red)
+    observations, _ = scenes.closed_loop(planner, obs, ticks=120)
+    xs = np.array([o.ego.x for o in observations])
+    assert np.all(xs + EGO_LENGTH / 2 < -7.2 + 0.3)
+    assert observations[-1].ego.speed < 0.5
+    assert ":C_10_0" in planner.last_world.blocked_lanes
+
+    green = scenes.tls_lights(road_map, "C", "G")
+    planner = planner_for(road_map, route)
+    obs = scenes.observation(road_map, (-40.0, -1.6, 0.0, 8.0), route, lights=green)
+    observations, _ = scenes.closed_loop(planner, obs, ticks=60)
+    assert observations[-1].ego.x > 0.0
+    assert planner.last_world.blocked_lanes == ()
+
+
+def test_follows_the_curve_without_leaving_the_road(curve_net):
+    """The left bend of the curve fixture (approach -> arc -> exit, one 3.2 m lane). The ego enters
+    at 6 m/s from x=-20 and drives 20 s: every corner of every executed pose stays drivable, it
+    has turned by more than 45 deg, and its centre ends within 1 m of the lane centre."""
+    road_map = RoadMap.load(curve_net)
+    route = ("approach", "arc", "exit")
+    planner = planner_for(road_map, route)
+    obs = scenes.observation(road_map, (-20.0, -1.6, 0.0, 6.0), route)
+    observations, _ = scenes.closed_loop(planner, obs, ticks=200)
+    xs = np.array([o.ego.x for o in observations])
+    ys = np.array([o.ego.y for o in observations])
+    heads = np.array([o.ego.heading for o in observations])
+    assert np.all(road_map.is_drivable(box_corners(xs, ys, heads).reshape(-1, 2)))
+    assert heads[-1] > np.radians(45)
+    last = observations[-1].ego
+    assert road_map.project(np.array([[last.x, last.y]])).distance[0] < 1.0
+
+
+def test_tree_constraint_bounds_the_executed_action_between_ticks(straight_net):
+    """With constraints=tree every root child lies within +-3 accel bins (1.5 m/s^2) and +-1 steer
+    bin (pi/24) of the action executed at the previous tick, so the executed actions change by at
+    most that much from tick to tick. The scene (a stopped car 35 m ahead at 12 m/s) needs hard
+    braking, which the unconstrained tree reaches in one jump."""
+    road_map = RoadMap.load(straight_net)
+
+    def run(constraints):
+        planner = planner_for(road_map, ("E0",), constraints=constraints)
+        obs = scenes.observation(
+            road_map, (20.0, -1.6, 0.0, 12.0), ("E0",), [AgentSpec("car", 55.0, -1.6, 0.0, 0.0)]
+        )
+        executed = []
+        for _ in range(25):
+            previous = planner.previous_action
+            _, plans = scenes.closed_loop(planner, obs, ticks=1)
+            tree = planner.last_tree
+            if previous is not None and constraints == "tree":
+                kids = tree.children(0)
+                assert np.all(np.abs(tree.action[kids] // 13 - previous[0]) <= 3)
+                assert np.all(np.abs(tree.action[kids] % 13 - previous[1]) <= 1)
+            executed.append(planner.previous_action)
+            plan = plans[0]
+            obs = scenes.observation(
+                road_map,
+                (float(plan.x[1]), float(plan.y[1]), float(plan.heading[1]), float(plan.speed[1])),
+                ("E0",),
+                scenes.step_agents(obs.agents),
+                tick=obs.tick + 1,
+            )
+        return np.array(executed)
+
+    constrained = np.abs(np.diff(run("tree"), axis=0))
+    assert constrained[:, 0].max() <= 3 and constrained[:, 1].max() <= 1
+    free = np.abs(np.diff(np.vstack([[6, 6], run("none")]), axis=0))
+    assert free[:, 0].max() > 3  # from coasting (bin 6) to hard braking at once
+
+
+def test_terminal_causes_are_named():
+    assert CAUSE_NAMES[1] == "collision" and CAUSE_NAMES[3] == "offroad" and CAUSE_NAMES[4] == "offroute"
+
+
+@pytest.mark.parametrize("constraints", ["none", "node"])
+def test_other_constraint_settings_plan_valid_trajectories(straight_net, constraints):
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",), constraints=constraints, simulations=64)
+    trajectory = planner.plan(scenes.observation(road_map, (20.0, -1.6, 0.0, 10.0), ("E0",)))
+    trajectory.validate()
+    assert len(trajectory) == 81 and trajectory.time[-1] == pytest.approx(8.0)

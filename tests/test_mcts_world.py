@@ -1,0 +1,87 @@
+"""The per-tick world model: raster bits, lanes behind a red signal, agents at 81 times."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbappe.map.roadmap import RoadMap
+from mbappe.mcts import scenes
+from mbappe.mcts.scenes import AgentSpec
+from mbappe.mcts.world import build_world
+from mbappe.predictors.constant_velocity import ConstantVelocityPredictor
+from mbappe.types import AgentKind
+
+ROUTE = ("west_in", "east_out")
+
+
+def world_of(obs, margins=False):
+    prediction = ConstantVelocityPredictor().predict(obs, 80)
+    return build_world(obs, prediction, obs.route_edges, 0.5, 8.0, margins)
+
+
+def bits(world, x, y):
+    ix = int(np.floor((x - world.raster_x0) / world.res))
+    iy = int(np.floor((y - world.raster_y0) / world.res))
+    return int(world.raster[iy, ix])
+
+
+@pytest.fixture(scope="module")
+def junction(junction_net):
+    return RoadMap.load(junction_net)
+
+
+def test_route_and_drivable_bits(junction):
+    """On west_in_1 (y = -1.6): drivable and route. The opposite lane west_out_1 (y = +1.6):
+    drivable, not route. The sidewalk (y = -4.2): neither. Through the junction straight on
+    (:C_10_0, y = -1.6) and east_out_1: route."""
+    world = world_of(scenes.observation(junction, (-40.0, -1.6, 0.0, 8.0), ROUTE))
+    assert bits(world, -40.0, -1.6) == 3
+    assert bits(world, -40.0, 1.6) == 1
+    assert bits(world, -40.0, -4.4) == 0
+    assert bits(world, 0.0, -1.6) == 3 and bits(world, 30.0, -1.6) == 3
+    assert bits(world, -1.6, 30.0) == 1  # north_in_1: drivable, not on this route
+    assert world.blocked_lanes == ()
+
+
+def test_lanes_behind_a_red_signal_become_walls(junction):
+    """Red for west_in_1's links: its three junction lanes (:C_9_0 right, :C_10_0 straight,
+    :C_11_0 left) lose both bits; the approach lane keeps them. Green for the others only."""
+    red = scenes.tls_lights(junction, "C", {"west_in_1": "r"})
+    world = world_of(scenes.observation(junction, (-40.0, -1.6, 0.0, 8.0), ROUTE, lights=red))
+    assert set(world.blocked_lanes) == {":C_9_0", ":C_10_0", ":C_11_0"}
+    assert bits(world, -3.0, -1.6) == 0 and bits(world, 3.0, -1.6) == 0
+    assert bits(world, -20.0, -1.6) == 3
+    # a red light for another approach does not touch the ego's route
+    other = scenes.tls_lights(junction, "C", {"north_in_1": "r"})
+    world = world_of(scenes.observation(junction, (-40.0, -1.6, 0.0, 8.0), ROUTE, lights=other))
+    assert world.blocked_lanes == () and bits(world, 0.0, -1.6) == 3
+
+
+def test_an_ego_already_past_the_stop_line_is_not_walled_in(junction):
+    red = scenes.tls_lights(junction, "C", "r")
+    world = world_of(scenes.observation(junction, (-6.0, -1.6, 0.0, 8.0), ROUTE, lights=red))
+    assert ":C_10_0" not in world.blocked_lanes
+
+
+def test_agents_at_81_times_kinds_and_margins(junction):
+    agents = [
+        AgentSpec("car", -20.0, -1.6, 0.0, 5.0),
+        AgentSpec("cone", -30.0, 1.6, 0.3, 2.0, kind=AgentKind.STATIC),
+        AgentSpec("ped", -5.2, -4.0, np.pi / 2, 1.2, kind=AgentKind.PEDESTRIAN),
+        AgentSpec("far", 95.0, 95.0, 0.0, 0.0),
+    ]
+    obs = scenes.observation(junction, (-40.0, -1.6, 0.0, 2.0), ROUTE, agents)
+    world = world_of(obs)
+    assert list(world.agent_ids) == ["car", "cone", "ped"]  # 'far' is out of reach
+    assert world.agent_x.shape == (3, 81)
+    assert world.agent_x[0, 0] == pytest.approx(-20.0) and world.agent_x[0, 80] == pytest.approx(20.0)
+    assert np.all(world.agent_x[1] == -30.0)  # static objects never move
+    assert world.agent_y[2, 10] == pytest.approx(-4.0 + 1.2)
+    assert list(world.agent_static) == [0, 1, 0]
+    assert world.agent_half_length[0] == pytest.approx(4.5 / 2)
+    margins = world_of(obs, margins=True)
+    assert margins.agent_half_length[0] == pytest.approx((4.5 + 0.7) / 2)
+    assert margins.agent_half_width[0] == pytest.approx((1.8 + 0.3) / 2)
+    assert margins.agent_half_length[2] == pytest.approx((0.5 + 0.5) / 2)
+    assert margins.agent_half_width[1] == pytest.approx((1.8 + 0.2) / 2)
