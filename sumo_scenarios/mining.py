@@ -21,7 +21,6 @@ import numpy as np
 import pandas as pd
 import shapely
 import sumolib
-from scipy.spatial import cKDTree
 
 from mbappe.errors import InputFileError, MbappeError
 from mbappe.types import AgentKind, wrap_angle
@@ -171,8 +170,6 @@ _STATIC = int(AgentKind.STATIC)
 _LEAD_KINDS = (_VEHICLE, _BICYCLE)  # what counts as a leading vehicle on a lane
 _NEIGHBOUR_KINDS = (_VEHICLE,)  # what the 'vehicles within r' counts count (parked/cones are STATIC)
 _PARKED_KINDS = (_VEHICLE, _STATIC)  # what may stand in a bus stop / parking area
-# z offset per step in the neighbour KD-tree: larger than any radius, so no pair spans two steps.
-_STEP_SEPARATION = 1000.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -327,6 +324,7 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     length = objects["length"].to_numpy(np.float64)
     lane_pos = objects["lane_pos"].to_numpy(np.float64)
     id_code, id_names = pd.factorize(objects["id"].astype(str), sort=True)
+    id_names = np.asarray(id_names, dtype=object)
     lane_code, lane_names = pd.factorize(objects["lane"].fillna("").astype(str), sort=True)
     edge_code, edge_names = pd.factorize(objects["edge"].fillna("").astype(str), sort=True)
     lane_names = np.asarray(lane_names, dtype=object)
@@ -341,7 +339,7 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     # --- candidate egos ----------------------------------------------------------------------
     agents = log.agents
     car_like = agents[(agents["kind"] == _VEHICLE) & agents["vclass"].astype(str).isin(t.ego_vclasses)]
-    candidate_id = np.isin(np.asarray(id_names, dtype=object), car_like["id"].astype(str).to_numpy())
+    candidate_id = np.isin(id_names, car_like["id"].astype(str).to_numpy())
     max_speed = np.full(len(id_names), -np.inf)
     np.maximum.at(max_speed, id_code, speed)
     candidate_id &= max_speed >= t.ego_min_max_speed
@@ -368,10 +366,11 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     prev_normal = (prev_lane >= 0) & lane_is_normal[np.maximum(prev_lane, 0)]
 
     # --- leading vehicle: same lane, else the rear-most one on the ego's next lane ----------------
-    lead_gap, lead_length = _leaders(step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes)
+    sorted_rows, sorted_key = _lane_sorted_rows(step, kind, lane_code, lane_pos, lane_is_set, n_lanes)
+    lead_gap, lead_length = _leaders(sorted_rows, sorted_key, lane_pos, length, len(step))
     e_gap, e_lead_length = lead_gap[ego], lead_length[ego]
-    _leaders_ahead_on_path(e_gap, e_lead_length, e_step, e_lane, lane_pos[ego], new_segment, seg,
-                           lane_length, step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes,
+    _leaders_ahead_on_path(e_gap, e_lead_length, e_step, e_lane, lane_pos[ego], new_segment, seg, lane_length,
+                           _rear_most(sorted_rows, sorted_key, lane_pos, length), n_lanes,
                            t.lead_lookahead_lanes)
     # A leader overlapping the ego (gap below min_lead_gap) is no leader: on a lane ahead, its
     # rear lies on another approach to the junction.
@@ -478,44 +477,44 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     return windows
 
 
-def _leaders(step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes):
+def _lane_sorted_rows(step, kind, lane_code, lane_pos, lane_is_set, n_lanes):
+    """Rows of lead-kind objects on a lane, sorted by (step, lane, lane_pos), and their
+    (step, lane) keys step * n_lanes + lane."""
+    rows = np.flatnonzero(np.isin(kind, _LEAD_KINDS) & lane_is_set[lane_code])
+    rows = rows[np.argsort(lane_pos[rows], kind="stable")]
+    key = step[rows] * n_lanes + lane_code[rows]
+    order = np.argsort(key, kind="stable")
+    return rows[order], key[order]
+
+
+def _leaders(sorted_rows, sorted_key, lane_pos, length, n):
     """Per row: gap (m, leader's rear bumper - own front bumper) to the next lead-kind object ahead
     on the same lane at the same step, and that leader's length (NaN when none)."""
-    n = len(step)
     gap, lead_length = np.full(n, np.nan), np.full(n, np.nan)
-    rows = np.flatnonzero(np.isin(kind, _LEAD_KINDS) & lane_is_set[lane_code])
-    if len(rows) < 2:
-        return gap, lead_length
-    rows = rows[np.lexsort((lane_pos[rows], lane_code[rows], step[rows]))]
-    follower, leader = rows[:-1], rows[1:]
-    same = (step[follower] == step[leader]) & (lane_code[follower] == lane_code[leader])
-    follower, leader = follower[same], leader[same]
+    same = sorted_key[1:] == sorted_key[:-1]
+    follower, leader = sorted_rows[:-1][same], sorted_rows[1:][same]
     gap[follower] = lane_pos[leader] - length[leader] - lane_pos[follower]
     lead_length[follower] = length[leader]
     return gap, lead_length
 
 
-def _rear_most(step, kind, lane_code, lane_pos, length, lane_is_set, n_lanes):
-    """Sorted keys step * n_lanes + lane of every (step, lane) holding a lead-kind object, with the
-    lane_pos and length of the rear-most one there."""
-    rows = np.flatnonzero(np.isin(kind, _LEAD_KINDS) & lane_is_set[lane_code])
-    rows = rows[np.lexsort((lane_pos[rows], lane_code[rows], step[rows]))]
-    key = step[rows] * n_lanes + lane_code[rows]
-    first = np.ones(len(rows), dtype=bool)
-    first[1:] = key[1:] != key[:-1]
-    rows = rows[first]
-    return key[first], lane_pos[rows], length[rows]
+def _rear_most(sorted_rows, sorted_key, lane_pos, length):
+    """Sorted keys of every (step, lane) holding a lead-kind object, with the lane_pos and length
+    of the rear-most one there."""
+    first = np.ones(len(sorted_rows), dtype=bool)
+    first[1:] = sorted_key[1:] != sorted_key[:-1]
+    rows = sorted_rows[first]
+    return sorted_key[first], lane_pos[rows], length[rows]
 
 
-def _leaders_ahead_on_path(e_gap, e_lead_length, e_step, e_lane, e_pos, new_segment, seg, lane_length, step,
-                           kind, lane_code, lane_pos, length, lane_is_set, n_lanes, lookahead):
+def _leaders_ahead_on_path(e_gap, e_lead_length, e_step, e_lane, e_pos, new_segment, seg, lane_length,
+                           rear_most, n_lanes, lookahead):
     """Fill (in place) the leader of ego rows that have none on their own lane with the rear-most
     lead-kind object on the next ``lookahead`` lanes the ego is logged on later in its segment;
     the gap adds the rest of the own lane and the lengths of the lanes in between."""
     if lookahead <= 0 or not np.isnan(e_gap).any():
         return
-    rear_key, rear_pos, rear_length = _rear_most(step, kind, lane_code, lane_pos, length, lane_is_set,
-                                                 n_lanes)
+    rear_key, rear_pos, rear_length = rear_most
     if len(rear_key) == 0:
         return
     block_start = new_segment | (e_lane != _shift(e_lane, -1))
@@ -559,15 +558,38 @@ def _entry_connections(entry_rows, prev_lane, e_lane, cur_normal, new_segment, s
 
 def _neighbour_counts(step, kind, x, y, ego, query, radius):
     """Per ego row (0 where not ``query``): neighbour-kind objects within ``radius`` at the same
-    step, itself excluded."""
+    step, itself excluded. A grid of ``radius`` cells per step: each query row is compared with
+    the points of its 3 x 3 cells only (sorted keys + searchsorted, no loop over rows)."""
     counts = np.zeros(len(ego), dtype=np.int64)
     others = np.flatnonzero(np.isin(kind, _NEIGHBOUR_KINDS))
     rows = ego[query]
     if len(rows) == 0 or len(others) == 0:
         return counts
-    tree = cKDTree(np.column_stack([x[others], y[others], step[others] * _STEP_SEPARATION]))
-    found = tree.query_ball_point(np.column_stack([x[rows], y[rows], step[rows] * _STEP_SEPARATION]),
-                                  radius, return_length=True)
+    cell_x = np.floor(x / radius).astype(np.int64)
+    cell_y = np.floor(y / radius).astype(np.int64)
+    x0, y0 = cell_x[others].min() - 1, cell_y[others].min() - 1
+    width = cell_x[others].max() - x0 + 2
+    height = cell_y[others].max() - y0 + 2
+
+    def cell_key(index, dx=0, dy=0):
+        return (step[index] * width + (cell_x[index] + dx - x0)) * height + (cell_y[index] + dy - y0)
+
+    point_key = cell_key(others)
+    order = np.argsort(point_key, kind="stable")
+    sorted_key, sorted_rows = point_key[order], others[order]
+    found = np.zeros(len(rows), dtype=np.int64)
+    for dx in (-1, 0, 1):  # the three cells dy = -1, 0, 1 of a column have consecutive keys
+        lo = np.searchsorted(sorted_key, cell_key(rows, dx, -1), side="left")
+        n_in_cells = np.searchsorted(sorted_key, cell_key(rows, dx, 1), side="right") - lo
+        total = int(n_in_cells.sum())
+        if total == 0:
+            continue
+        query_index = np.repeat(np.arange(len(rows)), n_in_cells)
+        first = np.cumsum(n_in_cells) - n_in_cells
+        candidate = sorted_rows[np.repeat(lo - first, n_in_cells) + np.arange(total)]
+        query_row = rows[query_index]
+        close = (x[candidate] - x[query_row]) ** 2 + (y[candidate] - y[query_row]) ** 2 <= radius**2
+        found += np.bincount(query_index[close], minlength=len(rows))
     counts[query] = found - np.isin(kind[rows], _NEIGHBOUR_KINDS)
     return counts
 
