@@ -5,7 +5,7 @@ after the start), each predictor sees the logged observation (agents within ``ra
 ego) and is compared with the logged future. An agent counts at horizon h when it is logged at
 every step up to h: ADE_h is its mean displacement over steps 1..h, FDE_h the one at h. Rows are
 means over (agent, tick) samples. Static objects are left out; the ego is its own kind, for the
-predictors that forecast it."""
+predictors that forecast it (for the others, their forecast of the ego as an ordinary agent)."""
 
 from __future__ import annotations
 
@@ -42,7 +42,19 @@ def _expert(tracks: LogTracks, ego_id: str, start: int, last: int) -> Trajectory
     return Trajectory(time=0.1 * full, **columns)
 
 
-def evaluate(cases: list[EvalCase], predictors: dict, ticks=(0, 30, 60), radius: float = 50.0,
+def _ego_as_agent(obs):
+    """The observation with the ego as its only agent (for predictors with no ego output)."""
+    from mbappe.types import AgentsHistory
+
+    h = np.asarray(obs.ego_history, dtype=float)
+    agents = AgentsHistory(ids=np.array(["__ego__"], dtype=object), kind=np.zeros(1, dtype=np.int8),
+                           length=np.array([obs.vehicle.length]), width=np.array([obs.vehicle.width]),
+                           x=h[None, :, 0], y=h[None, :, 1], heading=h[None, :, 2], speed=h[None, :, 3],
+                           valid=np.ones((1, len(h)), dtype=bool))
+    return type(obs)(**{**obs.__dict__, "agents": agents})
+
+
+def evaluate(cases: list[EvalCase], predictors: dict, ticks=tuple(range(0, 80, 10)), radius: float = 50.0,
              future_steps: int = 80, progress: bool = False) -> pd.DataFrame:
     """DataFrame with ROW_COLUMNS, one row per (predictor, kind, horizon)."""
     from tqdm import tqdm
@@ -78,8 +90,12 @@ def evaluate(cases: list[EvalCase], predictors: dict, ticks=(0, 30, 60), radius:
                 groups = [(KIND_NAMES[k], error[kinds == k], future.agents_valid[kinds == k])
                           for k in KIND_NAMES]
                 if pred.ego is not None:
-                    ego_error = np.hypot(pred.ego[:, 0] - future.ego[:, 0], pred.ego[:, 1] - future.ego[:, 1])
-                    groups.append(("ego", ego_error[None], future.ego_valid[None]))
+                    ego_x, ego_y = pred.ego[:, 0], pred.ego[:, 1]
+                else:
+                    alone = predictor.predict(_ego_as_agent(obs), future_steps)
+                    ego_x, ego_y = alone.x[0], alone.y[0]
+                ego_error = np.hypot(ego_x - future.ego[:, 0], ego_y - future.ego[:, 1])
+                groups.append(("ego", ego_error[None], future.ego_valid[None]))
                 for kind, err, ok in groups:
                     for h, steps in zip(HORIZONS_S, horizon_steps, strict=True):
                         full = ok[:, :steps].all(axis=1)

@@ -125,6 +125,14 @@ def evaluate_loss(model: MultiAgentPredictor, data: TrainingSet, batch_size: int
     return {"ade": float(sums[0] / max(sums[1], 1)), "fde_8s": float(sums[2] / max(sums[3], 1))}
 
 
+def anchor_error(data: TrainingSet) -> dict[str, float]:
+    """The same figures as ``evaluate_loss`` for the anchor alone (lane following)."""
+    error = np.linalg.norm(data.batch["anchor"][..., :2] - data.target[..., :2], axis=-1)
+    valid = data.target_valid
+    return {"ade": float((error * valid).sum() / max(valid.sum(), 1)),
+            "fde_8s": float((error[..., -1] * valid[..., -1]).sum() / max(valid[..., -1].sum(), 1))}
+
+
 def train(train_sources: list[LogSource], out: str | Path, epochs: int = 10, seed: int = 0,
           config: ModelConfig | None = None, batch_size: int = 64, learning_rate: float = 2e-3,
           threads: int = 1, stride: int = 10, egos_per_step: int = 2, max_samples: int | None = None,
@@ -142,6 +150,8 @@ def train(train_sources: list[LogSource], out: str | Path, epochs: int = 10, see
     held = (build_training_set(held_out_sources, config, seed + 1, stride * 3, 1, 2000, progress)
             if held_out_sources else None)
     prepared = time.perf_counter() - started
+    baseline = {f"held_out_lane_following_{k}": v for k, v in anchor_error(held).items()} if held else {}
+    log.info("%d training samples, %d held-out; %s", len(data), len(held) if held else 0, baseline)
     model = MultiAgentPredictor(config)
     optimiser = torch.optim.AdamW(model.parameters(), lr=learning_rate, weight_decay=1e-4)
     steps_per_epoch = max(1, int(np.ceil(len(data) / batch_size)))
@@ -177,7 +187,8 @@ def train(train_sources: list[LogSource], out: str | Path, epochs: int = 10, see
         "learning_rate": learning_rate, "samples": len(data), "stride": stride,
         "egos_per_step": egos_per_step, "train_logs": [s.log_id for s in train_sources],
         "held_out_logs": [s.log_id for s in held_out_sources or []], "history": history,
-        "prepare_s": round(prepared, 1), "total_s": round(time.perf_counter() - started, 1),
+        "held_out_samples": len(held) if held else 0, **baseline, "prepare_s": round(prepared, 1),
+        "total_s": round(time.perf_counter() - started, 1),
         "torch": str(torch.__version__),
     }
     save_checkpoint(model, out, training)
