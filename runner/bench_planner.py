@@ -1,5 +1,235 @@
-"""Placeholder command module: its owner replaces it (see runner/cli.py)."""
+"""``mbappe bench planner``: time the MBAPPE planner per tick (median, p95, where the time goes).
+
+Observations come from a split's scenarios (``--split val14``: the expert's own drive replayed
+by ``runner.closed_loop.collect_observations``) or, without a split, from hand-built scenes on
+the Bologna (Andrea Costa) network: the ego on a car lane with ``--agents`` vehicles and
+pedestrians around it. The process is pinned to one core; the numba warm-up (first call: loading
+or compiling the cached search) is reported apart and left out of the per-tick figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mbappe.errors import MbappeError
+
+BOLOGNA_NET = Path("/work/shared/data/bologna_acosta/acosta_buslanes.net.xml")
 
 
 def register(subparsers) -> None:
-    pass
+    parser = subparsers.add_parser(
+        "planner",
+        help="MBAPPE time per tick: median, p95 and a profile",
+        description="Time the MBAPPE planner on recorded observations (--split) or hand-built scenes.",
+    )
+    add = parser.add_argument
+    add("--split", default=None, help="take observations from this split (e.g. val14); default: hand-built")
+    add("--ticks", type=int, default=100, metavar="N", help="observations to time (default 100)")
+    add("--simulations", type=int, default=256)
+    add("--agents", type=int, default=30, help="agents per hand-built scene (default 30)")
+    add("--net", default=str(BOLOGNA_NET), help="network of the hand-built scenes")
+    add("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="MBAPPE option (repeatable)")
+    add("--cache-dir", default=None, metavar="DIR", help="scenario cache (with --split)")
+    add("--cpu", type=int, default=0, help="pin the process to this core (-1: do not pin)")
+    add("--seed", type=int, default=0)
+    add("--format", choices=["text", "json"], default="text")
+    parser.set_defaults(func=handle)
+
+
+# --- observations -----------------------------------------------------------------------------
+def _route_from(road_map, lane_id: str, edges: int = 4) -> tuple[str, ...]:
+    """The lane's edge and the next edges, going straight where possible."""
+    route = [road_map.lanes[lane_id].edge_id]
+    lane = lane_id
+    for _ in range(edges - 1):
+        conns = [c for c in road_map.connections_from(lane) if road_map.lanes[c.to_lane].allows_car]
+        if not conns:
+            break
+        conn = next((c for c in conns if c.direction == "s"), conns[0])
+        if road_map.lanes[conn.to_lane].edge_id in route:
+            break
+        route.append(road_map.lanes[conn.to_lane].edge_id)
+        lane = conn.to_lane
+    return tuple(route)
+
+
+def hand_built_observations(net: str, count: int, agents: int, seed: int):
+    """``count`` scenes: the ego 15 m into a random car lane at 70 % of its speed limit, ``agents``
+    agents (one in six a pedestrian) on car lanes and sidewalks within 60 m, moving along them."""
+    from mbappe.map.roadmap import RoadMap
+    from mbappe.mcts import scenes
+    from mbappe.types import AgentKind
+
+    road_map = RoadMap.load(net)
+    rng = np.random.default_rng(seed)
+    car_lanes = [
+        lane
+        for lane in road_map.lanes.values()
+        if lane.allows_car and not lane.is_internal and lane.length > 40
+    ]
+    if not car_lanes:
+        raise MbappeError(f"{net}: no car lane longer than 40 m for the hand-built scenes")
+    # every lane's centreline points, to drop agents near the ego
+    points, headings, kinds = [], [], []
+    for lane in road_map.lanes.values():
+        shape = np.asarray(lane.shape, dtype=float)
+        if shape.shape[0] < 2 or lane.is_crossing:
+            continue
+        seg = np.diff(shape, axis=0)
+        n = np.maximum(1, (np.hypot(seg[:, 0], seg[:, 1]) / 5.0).astype(int))
+        for k in range(len(seg)):
+            t = np.arange(n[k]) / n[k]
+            points.append(shape[k] + t[:, None] * seg[k])
+            headings.append(np.full(n[k], np.arctan2(seg[k, 1], seg[k, 0])))
+            kinds.append(np.full(n[k], AgentKind.VEHICLE if lane.allows_car else AgentKind.PEDESTRIAN))
+    points, headings, kinds = np.concatenate(points), np.concatenate(headings), np.concatenate(kinds)
+    out = []
+    for _ in range(count):
+        lane = car_lanes[int(rng.integers(len(car_lanes)))]
+        shape = np.asarray(lane.shape, dtype=float)
+        d = shape[1] - shape[0]
+        direction = d / max(np.hypot(*d), 1e-9)
+        ego_xy = shape[0] + direction * min(15.0, lane.length / 3)
+        heading = float(np.arctan2(direction[1], direction[0]))
+        near = np.flatnonzero(
+            (np.hypot(points[:, 0] - ego_xy[0], points[:, 1] - ego_xy[1]) < 60.0)
+            & (np.hypot(points[:, 0] - ego_xy[0], points[:, 1] - ego_xy[1]) > 8.0)
+        )
+        pick = rng.choice(near, size=min(agents, near.size), replace=False) if near.size else []
+        specs = []
+        for i, p in enumerate(pick):
+            kind = int(kinds[p]) if i % 6 else AgentKind.PEDESTRIAN
+            speed = float(rng.uniform(0, 10)) if kind == AgentKind.VEHICLE else float(rng.uniform(0, 1.5))
+            specs.append(
+                scenes.AgentSpec(
+                    f"a{i}", float(points[p, 0]), float(points[p, 1]), float(headings[p]), speed, kind
+                )
+            )
+        route = _route_from(road_map, lane.id)
+        out.append(
+            scenes.observation(
+                road_map, (float(ego_xy[0]), float(ego_xy[1]), heading, 0.7 * lane.speed_limit), route, specs
+            )
+        )
+    return out
+
+
+def split_observations(split: str, count: int, cache_dir=None):
+    from runner.closed_loop import collect_observations
+    from sumo_scenarios.catalogue import load_split
+
+    scenarios = load_split(split, cache_dir=cache_dir)
+    if not scenarios:
+        raise MbappeError(f"split '{split}' has no scenario")
+    per = max(1, int(np.ceil(count / len(scenarios))))
+    ticks = sorted(set(np.linspace(0, 149, per).astype(int).tolist()))
+    out = []
+    for scenario in scenarios:
+        out.extend(collect_observations(scenario, ticks=ticks))
+        if len(out) >= count:
+            break
+    return out[:count]
+
+
+# --- timing -------------------------------------------------------------------------------------
+def time_planner(observations, options: dict) -> dict:
+    from mbappe.mcts import scenes
+    from mbappe.planners.mbappe_planner import MbappePlanner
+
+    options = dict(options)
+    options.setdefault("predictor", "constant_velocity")
+    planner = MbappePlanner(**options)
+    started = time.perf_counter()
+    planner.initialize(scenes.context(observations[0].road_map, observations[0].route_edges))
+    planner.plan(observations[0])  # numba warm-up (load / compile the cached search), map index
+    warmup_s = time.perf_counter() - started
+    totals, rows = [], []
+    for obs in observations:
+        planner.initialize(scenes.context(obs.road_map, obs.route_edges))
+        planner.plan(obs)  # per-map/route caches warm (they are built once per scenario in a run)
+        t0 = time.perf_counter()
+        planner.plan(obs)
+        totals.append(1e3 * (time.perf_counter() - t0))
+        rows.append(dict(planner.last_timing))
+    totals = np.array(totals)
+    phases = {
+        k: float(np.median([r[k] for r in rows]))
+        for k in ("predict_ms", "world_ms", "search_ms", "extract_ms")
+    }
+    # Inside the compiled search: the share of the collision checks (the same ticks without agents).
+    no_agents = []
+    for obs in observations[: min(20, len(observations))]:
+        planner.initialize(scenes.context(obs.road_map, obs.route_edges))
+        empty = obs.agents.__class__.empty(obs.agents.x.shape[1])
+        bare = obs.__class__(**{**obs.__dict__, "agents": empty})
+        planner.plan(bare)
+        no_agents.append(planner.last_timing["search_ms"] / max(planner.last_timing["nodes"], 1))
+    with_agents = [r["search_ms"] / max(r["nodes"], 1) for r in rows[: len(no_agents)]]
+    collision_share = float(max(0.0, 1.0 - np.median(no_agents) / max(np.median(with_agents), 1e-9)))
+    return {
+        "p50_ms": float(np.median(totals)),
+        "p95_ms": float(np.percentile(totals, 95)),
+        "max_ms": float(totals.max()),
+        "mean_ms": float(totals.mean()),
+        "simulations": int(planner.config.simulations),
+        "agents": int(np.median([r["agents"] for r in rows])),
+        "agents_max": int(max(r["agents"] for r in rows)),
+        "ticks": len(totals),
+        "nodes_median": int(np.median([r["nodes"] for r in rows])),
+        "phases_ms": phases,
+        "search_collision_share": collision_share,
+        "warmup_s": warmup_s,
+    }
+
+
+def handle(args: argparse.Namespace) -> int:
+    from mbappe.planning import parse_options
+
+    if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {args.cpu})
+        except OSError as exc:
+            raise MbappeError(f"--cpu {args.cpu}: cannot pin the process ({exc})") from exc
+    if args.ticks < 1:
+        raise MbappeError(f"--ticks must be at least 1, got {args.ticks}")
+    options = parse_options(args.planner_opt)
+    options["simulations"] = args.simulations
+    options.setdefault("seed", args.seed)
+    if args.split:
+        observations = split_observations(args.split, args.ticks, args.cache_dir)
+        source = f"split {args.split}"
+    else:
+        observations = hand_built_observations(args.net, args.ticks, args.agents, args.seed)
+        source = f"hand-built scenes on {Path(args.net).name}"
+    result = time_planner(observations, options)
+    result["source"] = source
+    result["options"] = {k: v for k, v in options.items()}
+    if args.format == "json":
+        print(json.dumps(result))
+        return 0
+    phases = result["phases_ms"]
+    total = sum(phases.values())
+    print(
+        f"MBAPPE planner, {result['ticks']} ticks ({source}), {result['simulations']} simulations, "
+        f"agents in the world model median {result['agents']} (max {result['agents_max']})"
+    )
+    print(
+        f"  per tick: median {result['p50_ms']:.1f} ms, p95 {result['p95_ms']:.1f} ms, "
+        f"max {result['max_ms']:.1f} ms "
+        f"(nodes median {result['nodes_median']})"
+    )
+    print(f"  numba warm-up (first call, left out): {result['warmup_s']:.2f} s")
+    print("  where the time goes (medians):")
+    for name, value in phases.items():
+        print(f"    {name[:-3]:<8} {value:7.2f} ms  {100 * value / max(total, 1e-9):5.1f} %")
+    print(
+        f"    collision checks ~{100 * result['search_collision_share']:.0f} % of the search "
+        "(per node, against the same ticks without agents)"
+    )
+    return 0

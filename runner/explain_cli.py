@@ -1,5 +1,75 @@
-"""Placeholder command module: its owner replaces it (see runner/cli.py)."""
+"""``mbappe explain --scenario ID --tick K --out DIR``: why MBAPPE did what it did at one tick.
+
+Runs MBAPPE in closed loop on the scenario up to tick K (``run_scenario`` with max_ticks = K+1,
+so the tree constraint sees the same previous actions as in a full run), or on the expert's own
+drive (``--replay``: ``collect_observations``, the planner sees ticks 0..K of the log), then
+writes the tree of tick K: ``tick<K>_tree.json``, ``tick<K>_birdseye.png`` (Fig. 1) and
+``tick<K>_decision_tree.png`` (Fig. 5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from mbappe.errors import MbappeError
 
 
 def register(subparsers) -> None:
-    pass
+    parser = subparsers.add_parser(
+        "explain",
+        help="MBAPPE's tree at one tick: JSON, bird's-eye plot, decision tree",
+        description="Write the MBAPPE tree of one tick of a scenario as JSON and two figures.",
+    )
+    add = parser.add_argument
+    add("--scenario", required=True, metavar="ID", help="scenario id (mbappe scenarios list)")
+    add("--tick", type=int, required=True, metavar="K", help="tick to explain (0 = the first)")
+    add("--out", required=True, metavar="DIR", help="output folder")
+    add("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="MBAPPE option (repeatable)")
+    add("--agents", choices=["non-reactive", "reactive"], default="non-reactive")
+    add("--controller", choices=["lqr", "perfect"], default="lqr")
+    add("--replay", action="store_true", help="plan along the expert's drive instead of closed loop")
+    add("--seed", type=int, default=0)
+    add("--cache-dir", default=None, metavar="DIR", help="scenario cache (default $MBAPPE_CACHE_DIR)")
+    parser.set_defaults(func=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    from mbappe.explain import write_explanation
+    from mbappe.planners.mbappe_planner import MbappePlanner
+    from mbappe.planning import parse_options
+    from sumo_scenarios.catalogue import get_scenario
+
+    if args.tick < 0:
+        raise MbappeError(f"--tick must be >= 0, got {args.tick}")
+    options = parse_options(args.planner_opt)
+    options.setdefault("seed", args.seed)
+    planner = MbappePlanner(**options)
+    scenario = get_scenario(args.scenario, cache_dir=args.cache_dir)
+    if args.replay:
+        from mbappe.mcts import scenes
+        from runner.closed_loop import collect_observations
+
+        observations = collect_observations(scenario, ticks=range(args.tick + 1), agents_mode=args.agents)
+        first = observations[0]
+        planner.initialize(scenes.context(first.road_map, first.route_edges, first.vehicle, args.seed))
+        for obs in observations:
+            planner.plan(obs)
+    else:
+        from runner.closed_loop import RunConfig, run_scenario
+
+        config = RunConfig(
+            agents=args.agents,
+            controller=args.controller,
+            seed=args.seed,
+            max_ticks=args.tick + 1,
+            planner_options=options,
+        )
+        run_scenario(scenario, planner, config)
+    if planner.last_tree is None or planner.last_observation.tick != args.tick:
+        got = None if planner.last_observation is None else planner.last_observation.tick
+        raise MbappeError(f"scenario {args.scenario}: tick {args.tick} was not reached (last tick {got})")
+    meta = {"scenario": args.scenario, "mode": "replay" if args.replay else "closed-loop"}
+    paths = write_explanation(planner, args.out, stem=f"tick{args.tick}", meta=meta)
+    print(json.dumps({k: str(v) for k, v in paths.items()}))
+    return 0

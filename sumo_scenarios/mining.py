@@ -310,6 +310,9 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     missing = [column for column in schema.OBJECT_COLUMNS if column not in objects.columns]
     if missing:
         raise MbappeError(f"log {log.log_id}: objects table lacks columns {', '.join(missing)}")
+    missing = [column for column in ("id", "kind", "vclass") if column not in log.agents.columns]
+    if missing:
+        raise MbappeError(f"log {log.log_id}: agents table lacks columns {', '.join(missing)}")
     if len(objects) == 0:
         return []
     net = load_net_facts(log.net_file)
@@ -384,7 +387,7 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     entry_rows = np.flatnonzero(entry)
     lane_change = (~new_segment) & cur_normal & prev_normal & (e_edge == prev_edge) & (e_lane != prev_lane)
 
-    # --- neighbour counts (KD-tree over (x, y, step)) ------------------------------------------------
+    # --- neighbour counts (per-step grid) ---------------------------------------------------------------
     e_x, e_y = x[ego], y[ego]
     stationary = e_speed < t.stationary_speed
     moving = e_speed > t.moving_speed
