@@ -5,14 +5,19 @@ before tick 0 so that everything present at tick 0 is inserted by the first ``si
 
 Modes:
 - ``non-reactive`` (default): every tick each logged agent is placed at its logged state
-  (``vehicle.moveToXY`` keepRoute=2 + ``setSpeed``; persons with ``person.moveToXY``), added on
+  (``vehicle.moveToXY`` keepRoute=2 + ``setSpeed``), added on
   its first appearance and removed when it leaves the log; traffic lights follow the log
   (``trafficlight.setRedYellowGreenState``).
 - ``reactive``: vehicles and bicycles are inserted at their exact logged state (lane position,
   speed, logged route and vType) when they appear in the log, then driven by SUMO's models
   (car following, yielding, lane changes); traffic lights run SUMO's programs, synchronised to
-  the logged phase at tick 0. Static objects and pedestrians are replayed from the log in both
-  modes (a parked car must not drive off; SUMO's pedestrian model is the log's own anyway).
+  the logged phase at tick 0. Static objects are replayed from the log in both modes (a parked
+  car must not drive off).
+
+Pedestrians are not put into SUMO: they come from the log in both modes (observation, history,
+metrics). Remote-controlling persons (person.moveToXY every tick) crashed SUMO 1.28 (SIGSEGV
+inside simulationStep) on the smoke grid and arterial maps, so reactive vehicles do not yield to
+them; SUMO's pedestrian model is the log's own anyway.
 
 The ego is the SUMO vehicle ``EGO_ID``, moved to its simulated pose every tick (moveToXY
 keepRoute=2, speed mode 0, lane changes off), so reactive agents follow it and yield to it.
@@ -83,10 +88,28 @@ class _Record:
     edge: str
 
 
-def _column_values(table: pd.DataFrame, column: str) -> list:
-    if column in ("id", "lane", "edge"):
-        return [v if isinstance(v, str) else "" for v in table[column].astype(object).tolist()]
-    return table[column].astype(float if column != "kind" else int).tolist()
+def _split_by_tick(objects: pd.DataFrame) -> tuple[dict[int, AgentFrame], dict[int, list[_Record]]]:
+    """Per tick, the logged objects as an AgentFrame (arrays) and as plain records (for the
+    per-agent SUMO calls): converted once, iterating pandas rows every tick is too slow."""
+    objects = objects.sort_values(["tick", "id"], kind="stable")
+    ticks = objects["tick"].to_numpy(np.int64)
+    columns = {c: objects[c].to_numpy(float) for c in ("x", "y", "heading", "speed", "length", "width")}
+    ids = objects["id"].astype(object).to_numpy()
+    kind = objects["kind"].to_numpy(np.int8)
+    text = {c: np.array([v if isinstance(v, str) else "" for v in objects[c].astype(object)], dtype=object)
+            for c in ("lane", "edge")}
+    frames, records = {}, {}
+    bounds = np.flatnonzero(np.diff(ticks)) + 1
+    for rows in np.split(np.arange(len(ticks)), bounds) if len(ticks) else []:
+        tick = int(ticks[rows[0]])
+        sl = slice(int(rows[0]), int(rows[-1]) + 1)
+        frames[tick] = AgentFrame(ids[sl], kind[sl], *(columns[c][sl] for c in
+                                                       ("x", "y", "heading", "speed", "length", "width")))
+        records[tick] = [_Record(*values) for values in zip(
+            ids[sl].tolist(), kind[sl].tolist(), *(columns[c][sl].tolist() for c in
+                                                   ("x", "y", "heading", "speed", "length", "width")),
+            text["lane"][sl].tolist(), text["edge"][sl].tolist(), strict=True)]
+    return frames, records
 
 
 def _text(value) -> str:
@@ -125,12 +148,7 @@ class SumoSession:
         self.work_dir = Path(work_dir) if work_dir is not None else None
         self.tick = -1
         self._started = False
-        self._objects_by_tick = {int(t): g for t, g in log_data.objects.groupby("tick", sort=True)}
-        # Plain Python records per tick: iterating pandas rows every tick is too slow.
-        columns = ["id", "kind", "x", "y", "heading", "speed", "length", "width", "lane", "edge"]
-        self._records_by_tick = {
-            t: [_Record(*values) for values in zip(*[_column_values(g, c) for c in columns], strict=True)]
-            for t, g in self._objects_by_tick.items()}
+        self._frames_by_tick, self._records_by_tick = _split_by_tick(log_data.objects)
         self._lights_by_tick = {int(t): dict(zip(g["tls_id"], g["state"], strict=False))
                                 for t, g in log_data.lights.groupby("tick", sort=True)}
         agents = log_data.agents.set_index("id")
@@ -138,7 +156,6 @@ class SumoSession:
         self._in_sumo: set[str] = set()  # agents we placed or inserted that SUMO holds
         self._driven: set[str] = set()  # reactive: agents handed to SUMO's models
         self._released: set[str] = set()  # reactive: every agent ever handed to SUMO
-        self._persons: set[str] = set()
         self._vtypes: set[str] = set()
         self._known_vtypes: set[str] = set()
         self.rejected: dict[str, str] = {}  # agent id -> why SUMO refused it (kept log-only)
@@ -268,20 +285,6 @@ class SumoSession:
         if not driven:
             libsumo.vehicle.setSpeed(agent_id, float(row.speed))
 
-    def _place_person(self, agent_id: str, row) -> None:
-        import libsumo
-
-        if agent_id not in self._persons:
-            route = self._logged_route(agent_id)
-            edge = _text(row.edge)
-            if not edge or edge.startswith(":"):
-                edge = route[0] if route else ""
-            libsumo.person.add(agent_id, edge, 0.0)
-            libsumo.person.appendWalkingStage(agent_id, [edge], -1.0)
-            self._persons.add(agent_id)
-        libsumo.person.moveToXY(agent_id, "", float(row.x), float(row.y),
-                                float(heading_to_sumo_angle(row.heading)), keepRoute=2)
-
     # --- per tick -----------------------------------------------------------------------------
     def place_ego(self, ego: EgoState, length: float, route_edges, first: bool = False) -> None:
         import libsumo
@@ -315,8 +318,7 @@ class SumoSession:
                     continue
                 try:
                     if row.kind == AgentKind.PEDESTRIAN:
-                        self._place_person(agent_id, row)
-                        continue
+                        continue  # log only (see the module docstring)
                     driven = self.mode == "reactive" and row.kind != AgentKind.STATIC
                     if agent_id in self._driven:
                         continue  # SUMO drives it
@@ -348,12 +350,6 @@ class SumoSession:
             except libsumo.TraCIException:
                 pass
             self._in_sumo.discard(agent_id)
-        for agent_id in list(self._persons - present):
-            try:
-                libsumo.person.removeStages(agent_id)
-            except libsumo.TraCIException:
-                pass
-            self._persons.discard(agent_id)
         states = self._lights_by_tick.get(tick, {})
         if self.mode == "non-reactive":
             for tls_id, state in states.items():
@@ -399,10 +395,8 @@ class SumoSession:
 
     # --- reading the state back ---------------------------------------------------------------
     def logged_frame(self, tick: int) -> AgentFrame:
-        table = self._objects_by_tick.get(tick)
-        if table is None:
-            return AgentFrame.from_table(self.log.objects.iloc[:0])
-        return AgentFrame.from_table(table)
+        frame = self._frames_by_tick.get(tick)
+        return frame if frame is not None else AgentFrame.from_table(self.log.objects.iloc[:0])
 
     def agent_frame(self, tick: int) -> AgentFrame:
         """The other agents at ``tick`` as simulated: the log (non-reactive), or SUMO's driven
