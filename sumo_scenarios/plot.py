@@ -35,8 +35,10 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
     start = objects[objects["step"] == scenario.start_step]
     ego0 = start[start["id"] == scenario.ego_id]
     xs, ys = ego["x"].to_numpy(), ego["y"].to_numpy()
-    xmin, xmax = xs.min() - margin, xs.max() + margin
-    ymin, ymax = ys.min() - margin, ys.max() + margin
+    # A square view around the whole track (history + 15 s), so the map around it shows.
+    half = max(xs.max() - xs.min(), ys.max() - ys.min()) / 2 + margin
+    cx, cy = (xs.max() + xs.min()) / 2, (ys.max() + ys.min()) / 2
+    xmin, xmax, ymin, ymax = cx - half, cx + half, cy - half, cy + half
 
     net = sumolib.net.readNet(str(scenario.net_file), withInternal=True)
     fig, ax = plt.subplots(figsize=(8, 8))
@@ -65,7 +67,7 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
             continue
         if not (xmin <= row.x <= xmax and ymin <= row.y <= ymax):
             continue
-        poly = _box(row.x, row.y, row.heading, max(row.length, 0.4), max(row.width, 0.4))
+        poly = _box(row.x, row.y, row.heading, max(row.length, 0.9), max(row.width, 0.9))  # VRUs visible
         ax.add_patch(Polygon(poly, closed=True, fc=KIND_COLOURS.get(int(row.kind), "k"), ec="k", lw=0.4,
                              alpha=0.8, zorder=4))
     ax.plot(future["x"], future["y"], color="tab:red", lw=2.0, zorder=5, label="ego expert path (15 s)")
