@@ -22,13 +22,23 @@ def register(subparsers) -> None:
         description="Write the MBAPPE tree of one tick of a scenario as JSON and two figures.",
     )
     add = parser.add_argument
-    add("--scenario", required=True, metavar="ID", help="scenario id (mbappe scenarios list)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--scenario", metavar="ID", help="scenario id (mbappe scenarios list)")
+    source.add_argument(
+        "--hand-built",
+        type=int,
+        metavar="SEED",
+        dest="hand_built",
+        help="a hand-built scene on the Bologna net (as mbappe bench planner), ticks run with "
+        "perfect tracking and constant-velocity agents",
+    )
     add("--tick", type=int, required=True, metavar="K", help="tick to explain (0 = the first)")
     add("--out", required=True, metavar="DIR", help="output folder")
     add("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="MBAPPE option (repeatable)")
     add("--agents", choices=["non-reactive", "reactive"], default="non-reactive")
     add("--controller", choices=["lqr", "perfect"], default="lqr")
     add("--replay", action="store_true", help="plan along the expert's drive instead of closed loop")
+    add("--visited-only", action="store_true", help="JSON: only the visited nodes (and the root)")
     add("--seed", type=int, default=0)
     add("--cache-dir", default=None, metavar="DIR", help="scenario cache (default $MBAPPE_CACHE_DIR)")
     parser.set_defaults(func=handle)
@@ -45,6 +55,19 @@ def handle(args: argparse.Namespace) -> int:
     options = parse_options(args.planner_opt)
     options.setdefault("seed", args.seed)
     planner = MbappePlanner(**options)
+    if args.hand_built is not None:
+        from mbappe.mcts import scenes
+        from runner.bench_planner import BOLOGNA_NET, hand_built_observations
+
+        first = hand_built_observations(str(BOLOGNA_NET), 1, 30, args.hand_built)[0]
+        planner.initialize(scenes.context(first.road_map, first.route_edges, first.vehicle, args.seed))
+        scenes.closed_loop(planner, first, ticks=args.tick + 1)
+        meta = {"scene": f"hand-built seed {args.hand_built} on {BOLOGNA_NET.name}", "mode": "hand-built"}
+        paths = write_explanation(
+            planner, args.out, stem=f"tick{args.tick}", meta=meta, visited_only=args.visited_only
+        )
+        print(json.dumps({k: str(v) for k, v in paths.items()}))
+        return 0
     scenario = get_scenario(args.scenario, cache_dir=args.cache_dir)
     if args.replay:
         from mbappe.mcts import scenes
@@ -70,6 +93,8 @@ def handle(args: argparse.Namespace) -> int:
         got = None if planner.last_observation is None else planner.last_observation.tick
         raise MbappeError(f"scenario {args.scenario}: tick {args.tick} was not reached (last tick {got})")
     meta = {"scenario": args.scenario, "mode": "replay" if args.replay else "closed-loop"}
-    paths = write_explanation(planner, args.out, stem=f"tick{args.tick}", meta=meta)
+    paths = write_explanation(
+        planner, args.out, stem=f"tick{args.tick}", meta=meta, visited_only=args.visited_only
+    )
     print(json.dumps({k: str(v) for k, v in paths.items()}))
     return 0

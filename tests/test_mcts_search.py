@@ -236,3 +236,9 @@ def test_options_reach_the_planner_and_bad_ones_are_user_errors():
         make_planner("mbappe", {"prior": "magic"})
     with pytest.raises(MbappeError, match="unknown option"):
         make_planner("mbappe", {"simulatons": 10})
+
+
+def test_an_explicit_predictor_that_cannot_start_is_a_user_error(road):
+    planner = MbappePlanner(predictor="learned", predictor_checkpoint="/nonexistent/learned.pt")
+    with pytest.raises(MbappeError, match="nonexistent"):
+        planner.initialize(scenes.context(road, ("E0",)))

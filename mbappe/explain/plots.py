@@ -253,7 +253,7 @@ def plot_decision_tree(tree: Tree, path: str | Path | None = None, title: str = 
             ax.scatter(fxy[:, 0], fxy[:, 1] - 0.18, marker=marker, c=colour, s=26, zorder=4, label=label)
     ax.scatter([pos[0][0]], [pos[0][1]], marker="*", s=200, c="black", zorder=5, label="root (now)")
     for n in others:
-        if tree.depth[n] <= label_depth:
+        if tree.depth[n] <= label_depth and tree.visits[n] >= 2:
             a = ACCELERATIONS[tree.action[n] // NUM_STEER]
             d = np.degrees(STEERINGS[tree.action[n] % NUM_STEER])
             ax.annotate(
@@ -283,7 +283,7 @@ def plot_decision_tree(tree: Tree, path: str | Path | None = None, title: str = 
 
 
 def write_explanation(
-    planner, out_dir: str | Path, stem: str = "tick", meta: dict | None = None
+    planner, out_dir: str | Path, stem: str = "tick", meta: dict | None = None, visited_only: bool = False
 ) -> dict[str, Path]:
     """Write the planner's last tree as ``<stem>_tree.json``, ``<stem>_birdseye.png`` and
     ``<stem>_decision_tree.png`` into ``out_dir``. Returns the paths."""
@@ -301,7 +301,7 @@ def write_explanation(
     meta.setdefault("predictor", planner.predictor_name)
     meta.setdefault("blocked_lanes", list(world.blocked_lanes))
     paths = {
-        "json": write_tree_json(tree, out / f"{stem}_tree.json", meta=meta),
+        "json": write_tree_json(tree, out / f"{stem}_tree.json", visited_only=visited_only, meta=meta),
         "birdseye": out / f"{stem}_birdseye.png",
         "decision_tree": out / f"{stem}_decision_tree.png",
     }

@@ -42,19 +42,25 @@ log = logging.getLogger(__name__)
 def default_predictor_name() -> str:
     """The paper's MBAPPE uses a learned predictor: 'learned' once that module exists in the
     project, 'constant_velocity' until then."""
-    return (
-        "learned"
-        if importlib.util.find_spec("mbappe.predictors.learned") is not None
-        else "constant_velocity"
-    )
+    found = importlib.util.find_spec("mbappe.predictors.learned") is not None
+    return "learned" if found else "constant_velocity"
+
+
+FALLBACK_PREDICTOR = "constant_velocity"
 
 
 class MbappePlanner:
     name = "mbappe"
 
-    def __init__(self, predictor: str | None = None, seed: int = 0, **options):
+    def __init__(
+        self, predictor: str | None = None, seed: int = 0, predictor_checkpoint: str | None = None, **options
+    ):
         self.config = MctsConfig.from_options(**options)
+        # An explicit predictor must work; the default one ('learned') falls back to constant
+        # velocity, with a warning, while no checkpoint has been trained.
+        self.predictor_explicit = bool(predictor)
         self.predictor_name = str(predictor) if predictor else default_predictor_name()
+        self.predictor_checkpoint = predictor_checkpoint
         self.seed = int(seed)
         self.predictor = None
         self.context: PlannerContext | None = None
@@ -72,16 +78,27 @@ class MbappePlanner:
         self.route_edges = tuple(context.route_edges)
         self.previous_action = None
         self.last_tree = None
+        if self.predictor is None:
+            self.predictor = self._make_predictor()
+        self.predictor.initialize(context)
+
+    def _make_predictor(self):
+        kwargs = {}
+        if self.predictor_checkpoint and self.predictor_name == "learned":
+            kwargs["checkpoint"] = self.predictor_checkpoint
         try:
-            self.predictor = make_predictor(self.predictor_name)
-            self.predictor.initialize(context)
-        except MbappeError:
-            raise
-        except (FileNotFoundError, OSError) as exc:
-            raise MbappeError(
-                f"mbappe planner: predictor '{self.predictor_name}' cannot start ({exc}); "
-                "train it or pass --planner-opt predictor=constant_velocity"
-            ) from exc
+            return make_predictor(self.predictor_name, **kwargs)
+        except MbappeError as exc:
+            if self.predictor_explicit or self.predictor_name == FALLBACK_PREDICTOR:
+                raise
+            log.warning(
+                "mbappe planner: default predictor '%s' unavailable (%s); using '%s'",
+                self.predictor_name,
+                exc,
+                FALLBACK_PREDICTOR,
+            )
+            self.predictor_name = FALLBACK_PREDICTOR
+            return make_predictor(FALLBACK_PREDICTOR)
 
     def plan(self, observation: Observation) -> Trajectory:
         if self.predictor is None:
