@@ -159,7 +159,7 @@ def time_planner(observations, options: dict) -> dict:
         rows.append(dict(planner.last_timing))
     totals = np.array(totals)
     phases = {
-        k: float(np.median([r[k] for r in rows]))
+        k: float(np.mean([r[k] for r in rows]))
         for k in ("predict_ms", "world_ms", "search_ms", "extract_ms")
     }
     # Inside the compiled search: the share of the collision checks (the same ticks without agents).
@@ -225,7 +225,7 @@ def handle(args: argparse.Namespace) -> int:
         f"(nodes median {result['nodes_median']})"
     )
     print(f"  numba warm-up (first call, left out): {result['warmup_s']:.2f} s")
-    print("  where the time goes (medians):")
+    print("  where the time goes (mean per tick; medians of parts do not add up):")
     for name, value in phases.items():
         print(f"    {name[:-3]:<8} {value:7.2f} ms  {100 * value / max(total, 1e-9):5.1f} %")
     print(

@@ -53,9 +53,13 @@ class MctsConfig:
             )
         values = {}
         for f in fields(cls):
-            if f.name not in options or options[f.name] is None:
+            if f.name not in options:
                 continue
             value = options[f.name]
+            if value is None:
+                if f.type != "str":
+                    continue
+                value = "none"  # parse_options turns the word 'none' into None
             try:
                 if f.type == "int":
                     value = int(value)
