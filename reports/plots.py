@@ -29,7 +29,7 @@ def score_bars(table: pd.DataFrame, path: Path, by: str = "scenario_type") -> Pa
     pivot.loc["(all)"] = overall
     groups, configs = list(pivot.index), list(pivot.columns)
     width = 0.8 / max(1, len(configs))
-    fig, ax = plt.subplots(figsize=(max(8.0, 0.6 * len(groups) * max(1, len(configs)) + 2), 5.0))
+    fig, ax = plt.subplots(figsize=(min(16.0, max(8.0, 0.3 * len(groups) * max(1, len(configs)) + 2)), 6.0))
     positions = np.arange(len(groups))
     for k, config in enumerate(configs):
         ax.bar(positions + (k - (len(configs) - 1) / 2) * width, pivot[config].to_numpy(), width,
