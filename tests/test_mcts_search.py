@@ -242,3 +242,12 @@ def test_an_explicit_predictor_that_cannot_start_is_a_user_error(road):
     planner = MbappePlanner(predictor="learned", predictor_checkpoint="/nonexistent/learned.pt")
     with pytest.raises(MbappeError, match="nonexistent"):
         planner.initialize(scenes.context(road, ("E0",)))
+
+
+def test_the_word_none_reaches_string_options():
+    from mbappe.planning import parse_options
+
+    planner = make_planner("mbappe", parse_options(["prior=none", "constraints=none", "terminal=collision"]))
+    assert planner.config.prior == "none" and planner.config.constraints == "none"
+    assert not planner.config.node_constraint and not planner.config.tree_constraint
+    assert planner.config.terminal_names == ("collision",)
