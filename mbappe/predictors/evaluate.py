@@ -103,8 +103,8 @@ def evaluate(cases: list[EvalCase], predictors: dict, ticks=tuple(range(0, 80, 1
                         acc[0] += err[full, :steps].mean(axis=1).sum() if full.any() else 0.0
                         acc[1] += err[full, steps - 1].sum()
                         acc[2] += full.sum()
-    rows = [(name, kind, h, acc[0] / acc[2] if acc[2] else np.nan, acc[1] / acc[2] if acc[2] else np.nan,
-             int(acc[2])) for (name, kind, h), acc in sums.items()]
+    rows = [(name, kind, h, acc[0] / acc[2], acc[1] / acc[2], int(acc[2]))
+            for (name, kind, h), acc in sums.items() if acc[2] > 0]
     table = pd.DataFrame(rows, columns=ROW_COLUMNS)
     kind_order = {k: i for i, k in enumerate(["vehicle", "bicycle", "pedestrian", "ego"])}
     order = {n: i for i, n in enumerate(predictors)}
