@@ -32,7 +32,7 @@ from mbappe.types import AgentKind, sumo_angle_to_heading
 from sumo_scenarios import schema
 from sumo_scenarios.maps import Demand, MapSpec, replace_dir, sha256_file, sumo_version
 
-RECORDER_VERSION = 2
+RECORDER_VERSION = 3
 STATIC_TYPE_PREFIXES = ("parked", "cone")  # vType ids of objects that never move
 FLUSH_STEPS = 300  # convert the Python lists of a chunk of steps to numpy arrays this often
 
@@ -272,7 +272,8 @@ def quantise(values: np.ndarray, column: str) -> np.ndarray:
 
 def _write_parquet(table: pa.Table, path: Path) -> None:
     names = set(table.column_names)
-    pq.write_table(table, path, compression="zstd",
+    # Row groups of 128 k rows: load_log_window's step filter then reads only the groups it needs.
+    pq.write_table(table, path, compression="zstd", row_group_size=1 << 17,
                    use_dictionary=[c for c in DICTIONARY_COLUMNS if c in names],
                    use_byte_stream_split=[c for c in BYTE_STREAM_SPLIT_COLUMNS if c in names])
 

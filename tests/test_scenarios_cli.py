@@ -135,3 +135,23 @@ def test_import_tiny_sumocfg_copies_records_and_mines(tmp_path, capsys):
     assert scenarios and {s.map_id for s in scenarios} == {"tiny"}
     assert all(s.ego_id.startswith("f.") and s.scenario_type in SCENARIO_TYPES for s in scenarios)
     assert (cache / "logs" / "tiny.s0" / "objects.parquet").is_file()
+
+
+def test_smoke_logs_hold_crossing_pedestrians_static_objects_and_lights(smoke_cache):
+    import pandas as pd
+
+    from mbappe.types import AgentKind
+
+    grid = smoke_cache / "logs" / "grid_tls_a.s0"
+    objects = pd.read_parquet(grid / "objects.parquet", columns=["kind", "lane", "edge"])
+    ped_lanes = objects.loc[objects["kind"] == int(AgentKind.PEDESTRIAN), "lane"]
+    assert ped_lanes.str.match(r"^:.*_c\d+_0$").any()  # on a crossing
+    lights = pd.read_parquet(grid / "lights.parquet")
+    assert lights["tls_id"].nunique() == 9 and lights["state"].str.fullmatch(r"[rRyYgGsuoO]+").all()
+    bus = pd.read_parquet(smoke_cache / "logs" / "bus_stop_a.s0" / "objects.parquet")
+    static = bus[bus["kind"] == int(AgentKind.STATIC)]
+    assert {i.rstrip("0123456789") for i in static["id"]} == {"parked", "cone"}
+    assert static["speed"].max() == 0.0
+    agents = pd.read_parquet(smoke_cache / "logs" / "bus_stop_a.s0" / "agents.parquet")
+    lengths = agents.loc[agents["vclass"].isin(["bus", "truck"]), "length"]
+    assert lengths.between(8.0, 15.0).all() and (lengths >= 12.0).any()
