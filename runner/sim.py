@@ -156,6 +156,8 @@ class SumoSession:
         self._in_sumo: set[str] = set()  # agents we placed or inserted that SUMO holds
         self._driven: set[str] = set()  # reactive: agents handed to SUMO's models
         self._released: set[str] = set()  # reactive: every agent ever handed to SUMO
+        self._route_count = 0
+        self._ego_route: list[str] = []
         self._vtypes: set[str] = set()
         self._known_vtypes: set[str] = set()
         self.rejected: dict[str, str] = {}  # agent id -> why SUMO refused it (kept log-only)
@@ -270,7 +272,7 @@ class SumoSession:
         type_id = str(info["type_id"]) if info is not None else ""
         vclass = str(info["vclass"]) if info is not None else ""
         vtype = self._vtype_for(type_id, vclass, int(row.kind), float(row.length), float(row.width))
-        route_id = f"__r_{agent_id}"
+        route_id = self._new_route_id(agent_id)
         libsumo.route.add(route_id, route)
         libsumo.vehicle.add(agent_id, route_id, vtype, depart="now",
                             departSpeed=f"{max(float(row.speed), 0.0)}", departLane="best", departPos="base")
@@ -292,18 +294,62 @@ class SumoSession:
         fx, fy = _front(ego.x, ego.y, ego.heading, length)
         angle = float(heading_to_sumo_angle(ego.heading))
         if first:
-            vtype = self._vtype_for(self.log.ego_type_id, "passenger", int(AgentKind.VEHICLE), length,
-                                    self.log.vehicle.width)
-            route = [e for e in route_edges if e] or []
-            if not route:
-                lane_edge = str(self.log.ego_track.loc[self.log.ego_track["tick"] == 0, "edge"].iloc[0])
-                route = [lane_edge]
-            libsumo.route.add("__r_ego", list(route))
-            libsumo.vehicle.add(EGO_ID, "__r_ego", vtype, depart="now", departSpeed=f"{ego.speed}")
-            libsumo.vehicle.setSpeedMode(EGO_ID, 0)
-            libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
-        libsumo.vehicle.moveToXY(EGO_ID, "", -1, float(fx), float(fy), angle, keepRoute=2)
+            self._ego_route = [e for e in route_edges if e]
+            if not self._ego_route:
+                ticks = self.log.ego_track["tick"] == 0
+                self._ego_route = [str(self.log.ego_track.loc[ticks, "edge"].iloc[0])]
+            self._add_ego(ego.speed, length)
+        try:
+            libsumo.vehicle.moveToXY(EGO_ID, "", -1, float(fx), float(fy), angle, keepRoute=2)
+        except libsumo.TraCIException:
+            # SUMO dropped the ego (moved past the end of its route onto a dead end): add it again.
+            self._add_ego(ego.speed, length)
+            libsumo.vehicle.moveToXY(EGO_ID, "", -1, float(fx), float(fy), angle, keepRoute=2)
         libsumo.vehicle.setSpeed(EGO_ID, float(max(ego.speed, 0.0)))
+
+    def _add_ego(self, speed: float, length: float) -> None:
+        import libsumo
+
+        vtype = self._vtype_for(self.log.ego_type_id, "passenger", int(AgentKind.VEHICLE), length,
+                                self.log.vehicle.width)
+        route_id = self._new_route_id("ego")
+        libsumo.route.add(route_id, list(self._ego_route))
+        libsumo.vehicle.add(EGO_ID, route_id, vtype, depart="now", departSpeed=f"{max(speed, 0.0)}")
+        libsumo.vehicle.setSpeedMode(EGO_ID, 0)
+        libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)
+
+    def _new_route_id(self, name: str) -> str:
+        self._route_count += 1
+        return f"__r{self._route_count}_{name}"
+
+    def _place_logged(self, agent_id: str, row: _Record, driven: bool, road_map) -> None:
+        """Insert an agent on its first appearance, else move a replayed one to its logged state."""
+        import libsumo
+
+        if agent_id in self._in_sumo:
+            fx, fy = _front(row.x, row.y, row.heading, row.length)
+            try:
+                libsumo.vehicle.moveToXY(agent_id, "", -1, float(fx), float(fy),
+                                         float(heading_to_sumo_angle(row.heading)), keepRoute=2)
+                libsumo.vehicle.setSpeed(agent_id, float(row.speed))
+                return
+            except libsumo.TraCIException:
+                self._in_sumo.discard(agent_id)  # SUMO dropped it (end of a dead end): add it again
+        route = self._route_from(agent_id, row.edge, row.lane, road_map)
+        if not route:
+            raise SumoError("no route")
+        try:
+            self._add_vehicle(agent_id, row, route, driven)
+        except libsumo.TraCIException:
+            try:  # a half-added vehicle would be inserted later at its route start: remove it
+                libsumo.vehicle.remove(agent_id)
+            except libsumo.TraCIException:
+                pass
+            raise
+        self._in_sumo.add(agent_id)
+        if driven:
+            self._driven.add(agent_id)
+            self._released.add(agent_id)
 
     def prepare_tick(self, tick: int, road_map=None) -> None:
         """Set the logged agents and lights for ``tick`` (executed by the next ``step``)."""
@@ -311,38 +357,20 @@ class SumoSession:
 
         records = self._records_by_tick.get(tick, [])
         present = {r.id for r in records}
-        if records:
-            for row in records:
-                agent_id = str(row.id)
-                if agent_id in self.rejected:
-                    continue
-                try:
-                    if row.kind == AgentKind.PEDESTRIAN:
-                        continue  # log only (see the module docstring)
-                    driven = self.mode == "reactive" and row.kind != AgentKind.STATIC
-                    if agent_id in self._driven:
-                        continue  # SUMO drives it
-                    if agent_id not in self._in_sumo:
-                        if agent_id in self._released:
-                            continue  # SUMO already drove it to the end of its route
-                        route = self._route_from(agent_id, _text(row.edge), _text(row.lane), road_map)
-                        if not route:
-                            raise SumoError("no route")
-                        self._add_vehicle(agent_id, row, route, driven)
-                        self._in_sumo.add(agent_id)
-                        if driven:
-                            self._driven.add(agent_id)
-                            self._released.add(agent_id)
-                        continue
-                    fx, fy = _front(row.x, row.y, row.heading, row.length)
-                    libsumo.vehicle.moveToXY(agent_id, "", -1, float(fx), float(fy),
-                                             float(heading_to_sumo_angle(row.heading)), keepRoute=2)
-                    libsumo.vehicle.setSpeed(agent_id, float(row.speed))
-                except (libsumo.TraCIException, SumoError) as exc:
-                    # SUMO refused this agent (e.g. no usable route): it stays in the log only.
-                    self.rejected[agent_id] = str(exc)
-                    self._in_sumo.discard(agent_id)
-                    self._driven.discard(agent_id)
+        for row in records:
+            agent_id = row.id
+            if agent_id in self.rejected or row.kind == AgentKind.PEDESTRIAN:
+                continue  # pedestrians: log only (see the module docstring)
+            if agent_id in self._driven or (agent_id in self._released and agent_id not in self._in_sumo):
+                continue  # SUMO drives it, or already drove it to the end of its route
+            driven = self.mode == "reactive" and row.kind != AgentKind.STATIC
+            try:
+                self._place_logged(agent_id, row, driven, road_map)
+            except (libsumo.TraCIException, SumoError) as exc:
+                # SUMO refused this agent (e.g. no usable route): it stays in the log only.
+                self.rejected[agent_id] = str(exc)
+                self._in_sumo.discard(agent_id)
+                self._driven.discard(agent_id)
         # Replayed agents that left the log leave the simulation.
         for agent_id in list(self._in_sumo - self._driven - present):
             try:
