@@ -85,3 +85,20 @@ def test_agents_at_81_times_kinds_and_margins(junction):
     assert margins.agent_half_width[0] == pytest.approx((1.8 + 0.3) / 2)
     assert margins.agent_half_length[2] == pytest.approx((0.5 + 0.5) / 2)
     assert margins.agent_half_width[1] == pytest.approx((1.8 + 0.2) / 2)
+
+
+def test_the_junction_the_route_crosses_is_route_unless_held_by_a_red_light(junction):
+    """Straight through C (west_in -> east_out): the junction corner at (-5, -5) is off the
+    straight internal lane :C_10_0 (y in [-3.2, 0]) but inside C's shape: route with
+    route_junctions, drivable only without; under a red light the junction is held back."""
+    obs = scenes.observation(junction, (-40.0, -1.6, 0.0, 8.0), ROUTE)
+    prediction = ConstantVelocityPredictor().predict(obs, 80)
+    with_junction = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, route_junctions=True)
+    lanes_only = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, route_junctions=False)
+    assert bits(with_junction, -5.5, -5.0) == 3 and bits(lanes_only, -5.5, -5.0) == 1
+    assert bits(with_junction, -1.6, 30.0) == 1  # the north arm stays off the route
+    red = scenes.observation(
+        junction, (-40.0, -1.6, 0.0, 8.0), ROUTE, lights=scenes.tls_lights(junction, "C", "r")
+    )
+    held = build_world(red, prediction, ROUTE, 0.5, 8.0, False, route_junctions=True)
+    assert bits(held, -5.5, -5.0) == 1 and bits(held, 0.0, -1.6) == 0

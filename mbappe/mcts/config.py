@@ -38,6 +38,7 @@ class MctsConfig:
     terminal: str = "collision,offroad,offroute"  # failures that end a branch ('' = none)
     lateral_accel_limit: float = 10.0  # m/s^2, steering mask v^2 tan(delta) / L >= limit
     raster_resolution: float = 0.5  # m per pixel of the drivable / route raster
+    route_junctions: bool = True  # the junction areas the route crosses count as route (nuPlan roadblocks)
     backup: str = "mean"  # paper (MuZero): Q = mean return | max: reward + best visited child
     drivable_check: str = (
         "centre"  # the box centre (reference code; the paper is silent) | corners (any box corner)

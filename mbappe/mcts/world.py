@@ -170,22 +170,52 @@ class MapIndex:
             self.grid_nx,
             self.grid_ny,
         ) = _segment_grid(road_map, GRID_CELL, CENTRE_MAX_DIST)
-        self.route_cache: dict[tuple[str, ...], TileRaster] = {}
+        self.route_cache: dict[tuple, object] = {}
 
     def route_raster(self, route_edges: tuple[str, ...]) -> TileRaster:
-        key = tuple(route_edges)
+        """The car lanes of ``RoadMap.route_lanes`` (route edges + the internal lanes joining them)."""
+        key = ("lanes", tuple(route_edges))
         raster = self.route_cache.get(key)
         if raster is None:
-            lanes = self.road_map.route_lanes(key)
+            lanes = self.road_map.route_lanes(tuple(route_edges))
             polygons = [
                 self.road_map.lane_polygon(lane_id)
                 for lane_id in sorted(lanes)
                 if self.road_map.lanes[lane_id].allows_car
             ]
-            raster = TileRaster(shapely.union_all(polygons) if polygons else None, self.res)
-            if len(self.route_cache) > 16:
-                self.route_cache.clear()
-            self.route_cache[key] = raster
+            raster = self._cache(key, shapely.union_all(polygons) if polygons else None)
+        return raster
+
+    def route_junctions(self, route_edges: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+        """Junctions the route crosses (a connection from one route edge to the next) -> the
+        incoming route lanes of those connections."""
+        key = ("junction_ids", tuple(route_edges))
+        cached = self.route_cache.get(key)
+        if cached is None:
+            edges = list(route_edges)
+            nxt = {a: b for a, b in zip(edges[:-1], edges[1:], strict=True)}
+            found: dict[str, set[str]] = {}
+            for c in self.road_map.connections:
+                from_edge = self.road_map.lanes[c.from_lane].edge_id
+                if nxt.get(from_edge) == self.road_map.lanes[c.to_lane].edge_id and c.junction_id:
+                    found.setdefault(c.junction_id, set()).add(c.from_lane)
+            cached = {j: tuple(sorted(v)) for j, v in found.items() if j in self.road_map.junction_shapes}
+            self.route_cache[key] = cached
+        return cached
+
+    def junction_raster(self, junction_ids: tuple[str, ...]) -> TileRaster:
+        key = ("junctions", tuple(sorted(junction_ids)))
+        raster = self.route_cache.get(key)
+        if raster is None:
+            shapes = [self.road_map.junction_shapes[j] for j in sorted(junction_ids)]
+            raster = self._cache(key, shapely.union_all(shapes) if shapes else None)
+        return raster
+
+    def _cache(self, key, geometry) -> TileRaster:
+        if len(self.route_cache) > 64:
+            self.route_cache.clear()
+        raster = TileRaster(geometry, self.res)
+        self.route_cache[key] = raster
         return raster
 
     def nearest_lane_speed(self, x: float, y: float, heading: float) -> float:
@@ -299,6 +329,7 @@ def build_world(
     res: float,
     horizon: float,
     collision_margins: bool,
+    route_junctions: bool = True,
 ) -> WorldModel:
     """The world model of one tick (see the module docstring)."""
     road_map = observation.road_map
@@ -313,14 +344,24 @@ def build_world(
     j0, j1 = int(math.floor((ego.y - radius) / tile)), int(math.floor((ego.y + radius) / tile))
     ni, nj = i1 - i0 + 1, j1 - j0 + 1
     drivable = index.drivable.window(i0, j0, ni, nj)
-    route_raster = index.route_raster(tuple(route_edges)) if route_edges else None
     raster = drivable.copy()
-    if route_raster is not None:
-        raster |= route_raster.window(i0, j0, ni, nj) << 1
     x0, y0 = i0 * tile, j0 * tile
     route_lanes = road_map.route_lanes(tuple(route_edges)) if route_edges else frozenset()
     ego_poly = ego_box_polygon(ego.x, ego.y, ego.heading, vehicle)
     blocked = stop_lanes(observation, route_lanes, ego_poly)
+    if route_edges:
+        raster |= index.route_raster(tuple(route_edges)).window(i0, j0, ni, nj) << 1
+        if route_junctions:
+            # nuPlan's route is roadblocks, intersections included: the whole junction area the
+            # route crosses is on the route, except where a stop signal holds the ego
+            held = set()
+            if blocked:
+                for conn in road_map.connections:
+                    if (conn.via_lane in blocked or conn.to_lane in blocked) and conn.junction_id:
+                        held.add(conn.junction_id)
+            junctions = tuple(j for j in index.route_junctions(tuple(route_edges)) if j not in held)
+            if junctions:
+                raster |= (index.junction_raster(junctions).window(i0, j0, ni, nj) << 1) & drivable << 1
     if blocked:
         walls = rasterize(
             [road_map.lane_polygon(lane) for lane in blocked], x0, y0, raster.shape[1], raster.shape[0], res

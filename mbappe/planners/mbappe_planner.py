@@ -115,6 +115,7 @@ class MbappePlanner:
             self.config.raster_resolution,
             self.config.horizon,
             self.config.collision_margins,
+            self.config.route_junctions,
         )
         t2 = time.perf_counter()
         early, late = self.prior_tables(observation, prediction, world)
