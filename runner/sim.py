@@ -112,6 +112,18 @@ def _split_by_tick(objects: pd.DataFrame) -> tuple[dict[int, AgentFrame], dict[i
     return frames, records
 
 
+def _move_to_xy(vehicle_id: str, x: float, y: float, angle: float, keep_route: int) -> None:
+    """``vehicle.moveToXY`` that first searches lanes within 5 m only: the default 100 m search
+    cost 1.3 ms a call on a grid map (18x more); an object off every lane falls back to it."""
+    import libsumo
+
+    try:
+        libsumo.vehicle.moveToXY(vehicle_id, "", -1, float(x), float(y), float(angle), keepRoute=keep_route,
+                                 matchThreshold=5.0)
+    except libsumo.TraCIException:
+        libsumo.vehicle.moveToXY(vehicle_id, "", -1, float(x), float(y), float(angle), keepRoute=keep_route)
+
+
 def _text(value) -> str:
     """A string column value ('' for missing)."""
     return value if isinstance(value, str) else ""
@@ -282,8 +294,7 @@ class SumoSession:
         fx, fy = _front(row.x, row.y, row.heading, row.length)
         # moveToXY before insertion inserts exactly there (no insertion-gap checks): keepRoute=1
         # keeps a driven vehicle on its route, 2 lets a replayed one sit anywhere.
-        libsumo.vehicle.moveToXY(agent_id, "", -1, float(fx), float(fy),
-                                 float(heading_to_sumo_angle(row.heading)), keepRoute=1 if driven else 2)
+        _move_to_xy(agent_id, fx, fy, heading_to_sumo_angle(row.heading), 1 if driven else 2)
         if not driven:
             libsumo.vehicle.setSpeed(agent_id, float(row.speed))
 
@@ -300,11 +311,11 @@ class SumoSession:
                 self._ego_route = [str(self.log.ego_track.loc[ticks, "edge"].iloc[0])]
             self._add_ego(ego.speed, length)
         try:
-            libsumo.vehicle.moveToXY(EGO_ID, "", -1, float(fx), float(fy), angle, keepRoute=2)
+            _move_to_xy(EGO_ID, fx, fy, angle, 2)
         except libsumo.TraCIException:
             # SUMO dropped the ego (moved past the end of its route onto a dead end): add it again.
             self._add_ego(ego.speed, length)
-            libsumo.vehicle.moveToXY(EGO_ID, "", -1, float(fx), float(fy), angle, keepRoute=2)
+            _move_to_xy(EGO_ID, fx, fy, angle, 2)
         libsumo.vehicle.setSpeed(EGO_ID, float(max(ego.speed, 0.0)))
 
     def _add_ego(self, speed: float, length: float) -> None:
@@ -329,8 +340,7 @@ class SumoSession:
         if agent_id in self._in_sumo:
             fx, fy = _front(row.x, row.y, row.heading, row.length)
             try:
-                libsumo.vehicle.moveToXY(agent_id, "", -1, float(fx), float(fy),
-                                         float(heading_to_sumo_angle(row.heading)), keepRoute=2)
+                _move_to_xy(agent_id, fx, fy, heading_to_sumo_angle(row.heading), 2)
                 libsumo.vehicle.setSpeed(agent_id, float(row.speed))
                 return
             except libsumo.TraCIException:
