@@ -170,6 +170,7 @@ _STATIC = int(AgentKind.STATIC)
 _LEAD_KINDS = (_VEHICLE, _BICYCLE)  # what counts as a leading vehicle on a lane
 _NEIGHBOUR_KINDS = (_VEHICLE,)  # what the 'vehicles within r' counts count (parked/cones are STATIC)
 _PARKED_KINDS = (_VEHICLE, _STATIC)  # what may stand in a bus stop / parking area
+_NEIGHBOUR_CHUNK = 400_000  # query rows per pass of the neighbour count
 
 
 # ---------------------------------------------------------------------------------------------
@@ -579,21 +580,37 @@ def _neighbour_counts(step, kind, x, y, ego, query, radius):
 
     point_key = cell_key(others)
     order = np.argsort(point_key, kind="stable")
-    sorted_key, sorted_rows = point_key[order], others[order]
+    sorted_key = point_key[order]
+    # Coordinates relative to the grid origin fit float32 (m precision far beyond the radius),
+    # stored in key order: candidate reads are near-contiguous.
+    origin_x, origin_y = x0 * radius, y0 * radius
+    sorted_x = (x[others[order]] - origin_x).astype(np.float32)
+    sorted_y = (y[others[order]] - origin_y).astype(np.float32)
+    # Queries in key order: searchsorted on sorted needles is cache-friendly; chunks bound the
+    # candidate arrays (rows x points in 3 cells) in dense traffic.
+    rows = rows[np.argsort(cell_key(rows), kind="stable")]
     found = np.zeros(len(rows), dtype=np.int64)
-    for dx in (-1, 0, 1):  # the three cells dy = -1, 0, 1 of a column have consecutive keys
-        lo = np.searchsorted(sorted_key, cell_key(rows, dx, -1), side="left")
-        n_in_cells = np.searchsorted(sorted_key, cell_key(rows, dx, 1), side="right") - lo
-        total = int(n_in_cells.sum())
-        if total == 0:
-            continue
-        query_index = np.repeat(np.arange(len(rows)), n_in_cells)
-        first = np.cumsum(n_in_cells) - n_in_cells
-        candidate = sorted_rows[np.repeat(lo - first, n_in_cells) + np.arange(total)]
-        query_row = rows[query_index]
-        close = (x[candidate] - x[query_row]) ** 2 + (y[candidate] - y[query_row]) ** 2 <= radius**2
-        found += np.bincount(query_index[close], minlength=len(rows))
-    counts[query] = found - np.isin(kind[rows], _NEIGHBOUR_KINDS)
+    radius_sq = np.float32(radius * radius)
+    for chunk_start in range(0, len(rows), _NEIGHBOUR_CHUNK):
+        chunk = rows[chunk_start:chunk_start + _NEIGHBOUR_CHUNK]
+        chunk_x = (x[chunk] - origin_x).astype(np.float32)
+        chunk_y = (y[chunk] - origin_y).astype(np.float32)
+        chunk_found = found[chunk_start:chunk_start + _NEIGHBOUR_CHUNK]
+        for dx in (-1, 0, 1):  # the three cells dy = -1, 0, 1 of a column have consecutive keys
+            lo = np.searchsorted(sorted_key, cell_key(chunk, dx, -1), side="left")
+            n_in_cells = np.searchsorted(sorted_key, cell_key(chunk, dx, 1), side="right") - lo
+            total = int(n_in_cells.sum())
+            if total == 0:
+                continue
+            first = np.cumsum(n_in_cells) - n_in_cells
+            candidate = np.repeat(lo - first, n_in_cells) + np.arange(total)
+            close = ((sorted_x[candidate] - np.repeat(chunk_x, n_in_cells)) ** 2
+                     + (sorted_y[candidate] - np.repeat(chunk_y, n_in_cells)) ** 2) <= radius_sq
+            close_sum = np.concatenate([[0], np.cumsum(close)])  # per query: its candidates are a range
+            chunk_found += close_sum[first + n_in_cells] - close_sum[first]
+    found_by_row = np.zeros(len(step), dtype=np.int64)
+    found_by_row[rows] = found - np.isin(kind[rows], _NEIGHBOUR_KINDS)
+    counts[query] = found_by_row[ego[query]]
     return counts
 
 
