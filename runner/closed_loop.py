@@ -194,7 +194,7 @@ class ClosedLoop:
         self.light_rows.append(_light_rows(tick, self._lights_obs))
 
     def observation(self) -> Observation:
-        return self.builder.build(self.tick, self.ego, self.lights_now)
+        return self.builder.build(self.tick, self.ego, self._lights_obs)
 
     def advance(self, next_ego: EgoState) -> None:
         """Put the ego at its new state, step SUMO one tick, record."""

@@ -32,6 +32,7 @@ class LightLinks:
     def __init__(self, road_map: RoadMap):
         self.road_map = road_map
         self._tables: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._expanded: dict[tuple, TrafficLights] = {}  # light states repeat for many ticks
 
     def _table(self, tls_id: str):
         table = self._tables.get(tls_id)
@@ -47,6 +48,15 @@ class LightLinks:
     def expand(self, states: dict[str, str]) -> TrafficLights:
         if not states:
             return TrafficLights.empty()
+        key = tuple(sorted(states.items()))
+        cached = self._expanded.get(key)
+        if cached is None:
+            if len(self._expanded) > 4096:
+                self._expanded.clear()
+            cached = self._expanded[key] = self._expand(states)
+        return cached
+
+    def _expand(self, states: dict[str, str]) -> TrafficLights:
         parts = []
         for tls_id in sorted(states):
             from_lane, via_lane, to_lane, index = self._table(tls_id)
@@ -100,7 +110,8 @@ class ObservationBuilder:
         for old in [t for t in self._ego if t < tick - self.history_steps]:
             del self._ego[old]
 
-    def build(self, tick: int, ego: EgoState, light_states: dict[str, str]) -> Observation:
+    def build(self, tick: int, ego: EgoState, lights: dict[str, str] | TrafficLights) -> Observation:
+        """``lights``: the tls states (expanded here) or already expanded ``TrafficLights``."""
         ticks = np.arange(tick - self.history_steps, tick + 1)
         ego_history = np.stack([self._ego.get(int(t), self._ego[min(self._ego, key=lambda k: abs(k - t))])
                                 for t in ticks])
@@ -111,7 +122,8 @@ class ObservationBuilder:
             near = np.hypot(current.x - ego.x, current.y - ego.y) <= self.radius
             agents = self._history(ticks, current, np.nonzero(near)[0])
         return Observation(tick=tick, time=tick * DT, ego=ego, ego_history=ego_history, agents=agents,
-                           lights=self.lights.expand(light_states), route_edges=self.route_edges,
+                           lights=lights if isinstance(lights, TrafficLights) else self.lights.expand(lights),
+                           route_edges=self.route_edges,
                            goal=self.goal, road_map=self.road_map, vehicle=self.vehicle)
 
     def _history(self, ticks: np.ndarray, current: AgentFrame, rows: np.ndarray) -> AgentsHistory:

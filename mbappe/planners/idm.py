@@ -19,6 +19,8 @@ acceleration 1.0 m/s^2, maximum deceleration 3.0 m/s^2, exponent 4.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mbappe.types import DT, PLAN_STEPS, AgentKind, Observation, PlannerContext, Trajectory, wrap_angle
@@ -52,27 +54,28 @@ def idm_rollout(speed: float, gap: float, lead_speed: float, target_speed: float
                 min_gap: float, headway: float, accel_max: float, decel_max: float,
                 exponent: float) -> tuple[np.ndarray, np.ndarray]:
     """Travelled distance and speed (steps + 1,) of the IDM with a leader at constant speed
-    (``gap`` = inf: free road)."""
-    distance = np.zeros(steps + 1)
-    speeds = np.zeros(steps + 1)
-    v, travelled, lead_gap = max(speed, 0.0), 0.0, gap
-    target = max(target_speed, 0.1)
+    (``gap`` = inf: free road). Plain floats: 80 scalar steps are faster without numpy."""
+    distance = [0.0] * (steps + 1)
+    speeds = [0.0] * (steps + 1)
+    v, travelled, lead_gap = max(float(speed), 0.0), 0.0, float(gap)
+    target = max(float(target_speed), 0.1)
+    braking_scale = 2.0 * math.sqrt(accel_max * decel_max)
+    has_leader = math.isfinite(lead_gap)
     speeds[0] = v
     for k in range(1, steps + 1):
         free = 1.0 - (v / target) ** exponent
-        if np.isfinite(lead_gap):
-            desired = min_gap + v * headway + v * (v - lead_speed) / (2.0 * np.sqrt(accel_max * decel_max))
+        interaction = 0.0
+        if has_leader:
+            desired = min_gap + v * headway + v * (v - lead_speed) / braking_scale
             interaction = (max(desired, 0.0) / max(lead_gap, 0.01)) ** 2
-        else:
-            interaction = 0.0
-        accel = float(np.clip(accel_max * (free - interaction), -decel_max, accel_max))
+        accel = min(max(accel_max * (free - interaction), -decel_max), accel_max)
         v_next = max(v + accel * dt, 0.0)
         step = 0.5 * (v + v_next) * dt
         travelled += step
         lead_gap += lead_speed * dt - step
         v = v_next
         distance[k], speeds[k] = travelled, v
-    return distance, speeds
+    return np.array(distance), np.array(speeds)
 
 
 class IDMPlanner:
@@ -92,6 +95,7 @@ class IDMPlanner:
         self._path: np.ndarray | None = None
         self._s: np.ndarray | None = None
         self._route_lanes: frozenset[str] = frozenset()
+        self._last_s: float | None = None
 
     def initialize(self, context: PlannerContext) -> None:
         self._road_map = context.road_map
@@ -115,6 +119,15 @@ class IDMPlanner:
         extension = path[-1][None] + np.arange(1, 101)[:, None] * 2.0 * direction[None]
         self._path = np.vstack([path, extension])
         self._s = _cumulative(self._path)
+        self._last_s = None
+
+    def _project_ego(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Projection on the path near the last one (the ego moves < 5 m a tick)."""
+        if self._last_s is None:
+            return project_on_path(self._path, self._s, xy)
+        lo = max(int(np.searchsorted(self._s, self._last_s - 20.0)) - 1, 0)
+        hi = min(int(np.searchsorted(self._s, self._last_s + 40.0)) + 1, len(self._s))
+        return project_on_path(self._path[lo:hi], self._s[lo:hi], xy)
 
     def _target_speed(self, observation: Observation) -> float:
         if self.target_speed is not None:
@@ -180,11 +193,12 @@ class IDMPlanner:
         xy = np.array([[ego.x, ego.y]])
         if self._path is None:
             self._build_path(observation)
-        s_ego, lateral = project_on_path(self._path, self._s, xy)
+        s_ego, lateral = self._project_ego(xy)
         if abs(lateral[0]) > self.replan_distance:
             self._build_path(observation)
-            s_ego, lateral = project_on_path(self._path, self._s, xy)
+            s_ego, lateral = self._project_ego(xy)
         s0 = float(s_ego[0])
+        self._last_s = s0
         gap, lead_speed = self._leader(observation, s0)
         distance, speeds = idm_rollout(ego.speed, gap, lead_speed, self._target_speed(observation),
                                        self.horizon, DT, self.min_gap, self.headway, self.accel_max,
