@@ -835,8 +835,33 @@ def record_and_load(cache: Path, map_ids: tuple[str, ...], end_s: float, seed: i
 
 
 @pytest.fixture(scope="module")
-def recorded_logs(tmp_path_factory):
-    return record_and_load(tmp_path_factory.mktemp("mining_cache"), ("grid_tls_a", "bus_stop_b"), 150.0)
+def recorded_cache(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("mining_cache")
+    return cache, record_and_load(cache, ("grid_tls_a", "bus_stop_b"), 150.0)
+
+
+@pytest.fixture(scope="module")
+def recorded_logs(recorded_cache):
+    return recorded_cache[1]
+
+
+def test_mining_bench_prints_counts_per_log_and_type(recorded_cache, capsys):
+    from sumo_scenarios.mining_bench import main
+
+    cache, logs = recorded_cache
+    assert main(["--cache-dir", str(cache)]) == 0
+    out = capsys.readouterr().out
+    counts = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0] in schema.SCENARIO_TYPES:
+            counts[parts[0]] = int(parts[1])
+    assert set(counts) == set(schema.SCENARIO_TYPES)
+    windows = [w for log in logs for w in mine_log(log)]
+    assert sum(counts.values()) == len(windows)
+    assert counts["starting_left_turn"] == sum(w.scenario_type == "starting_left_turn" for w in windows)
+    assert all(log.log_id in out for log in logs)
+    assert main(["--cache-dir", str(cache / "nowhere")]) == 1
 
 
 def test_windows_of_recorded_logs_keep_the_contract(recorded_logs):
