@@ -61,8 +61,10 @@ class ImportLogSpec:
         return f"{self.map_id}.s{self.seed}"
 
 
-# Small maps, one log each (arterial_b: its three lanes and turn lane give near_multiple_vehicles).
-SMOKE_LOGS = [LogSpec(map_id, 0, 300.0) for map_id in
+# Small maps, one log each. arterial_b (three lanes + a turn lane, dense) is the one that gives
+# near_multiple_vehicles, bus_stop_a traversing_pickup_dropoff: their logs are longer so smoke
+# keeps one of each when thresholds move a little.
+SMOKE_LOGS = [LogSpec(map_id, 0, 480.0 if map_id in ("arterial_b", "bus_stop_a") else 300.0) for map_id in
               ("grid_tls_a", "junctions_a", "arterial_b", "curvy_a", "highway_a", "bus_stop_a")]
 VAL14_LOGS = SMOKE_LOGS + [LogSpec(map_id, seed, 600.0) for map_id in MAP_SPECS for seed in (1, 2)]
 SPLIT_LOGS: dict[str, list] = {"smoke": SMOKE_LOGS, "val14": VAL14_LOGS}

@@ -32,7 +32,7 @@ from mbappe.types import AgentKind, sumo_angle_to_heading
 from sumo_scenarios import schema
 from sumo_scenarios.maps import Demand, MapSpec, replace_dir, sha256_file, sumo_version
 
-RECORDER_VERSION = 3
+RECORDER_VERSION = 4
 STATIC_TYPE_PREFIXES = ("parked", "cone")  # vType ids of objects that never move
 FLUSH_STEPS = 300  # convert the Python lists of a chunk of steps to numpy arrays this often
 
@@ -105,15 +105,29 @@ def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
         raise MbappeError(f"{net_file}: no dead-end road edges to start or end trips on")
     entries: list[tuple[float, str]] = []  # (depart, xml)
 
-    def trip(kind_id, vtype, depart, extra="", from_edge=None, to_edge=None, body=""):
+    reachable: dict[str, list[str]] = {}
+
+    def sinks_from(edge_id: str) -> list[str]:
+        """Sinks a car can reach from this edge (no turnarounds: some pairs are unconnected)."""
+        if edge_id not in reachable:
+            edge = net.getEdge(edge_id)
+            reachable[edge_id] = [
+                s for s in sinks
+                if s == edge_id or net.getShortestPath(edge, net.getEdge(s), vClass="passenger")[0]]
+        return reachable[edge_id]
+
+    def trip(kind_id, vtype, depart, from_edge=None, via_edge=None, body=""):
+        """A trip from a source (or from_edge) to a random sink reachable from its last stop's
+        edge (``via_edge``), never straight back where it came from when another sink exists."""
         a = from_edge or sources[rng.integers(len(sources))]
-        b = to_edge
-        for _ in range(10):
-            if b is not None and net.getEdge(b).getToNode() != net.getEdge(a).getFromNode():
-                break
-            b = sinks[rng.integers(len(sinks))]
+        candidates = sinks_from(via_edge or a)
+        if not candidates:
+            return
+        back = net.getEdge(a).getFromNode()
+        forward = [s for s in candidates if net.getEdge(s).getToNode() != back] or candidates
+        b = forward[rng.integers(len(forward))]
         xml = (f'  <trip id="{kind_id}" type="{vtype}" depart="{depart:.1f}" from="{a}" to="{b}" '
-               f'departLane="best" departSpeed="max"{extra}>{body}</trip>')
+               f'departLane="best" departSpeed="max">{body}</trip>')
         entries.append((depart, xml))
 
     motor = _poisson_times(rng, demand.cars_per_hour, end_s)
@@ -144,14 +158,14 @@ def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
             place = stops["bus_stop"][rng.integers(len(stops["bus_stop"]))]
             edge = place["lane"].rsplit("_", 1)[0]
             trip(f"line{i}", "bus" if rng.random() < 0.6 else "bus_long", t, from_edge=edge,
-                 body=f'<stop busStop="{place["id"]}" duration="{rng.uniform(15, 30):.0f}"/>')
+                 via_edge=edge, body=f'<stop busStop="{place["id"]}" duration="{rng.uniform(15, 30):.0f}"/>')
     for i, t in enumerate(_poisson_times(rng, demand.pickups_per_hour, end_s)):
         if stops["parking"]:
             place = stops["parking"][rng.integers(len(stops["parking"]))]
             edge = place["lane"].rsplit("_", 1)[0]
             upstream = [e.getID() for e in net.getEdge(edge).getIncoming() if e.getID() != edge]
             start = upstream[rng.integers(len(upstream))] if upstream else edge
-            trip(f"pickup{i}", "car", t, from_edge=start,
+            trip(f"pickup{i}", "car", t, from_edge=start, via_edge=edge,
                  body=f'<stop parkingArea="{place["id"]}" duration="{rng.uniform(20, 60):.0f}" '
                       f'parking="true"/>')
 
