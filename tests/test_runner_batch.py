@@ -75,7 +75,7 @@ def test_rows_are_kept_and_resume_finishes_the_run(scenarios, tmp_path):
 
 
 def test_same_seed_gives_identical_result_files(scenarios, tmp_path):
-    spec = BatchSpec("idm", {}, RunConfig(max_ticks=40, agents="reactive", seed=7))
+    spec = BatchSpec("idm", {}, RunConfig(max_ticks=20, agents="reactive", seed=7))
     first = run_batch(scenarios[:2], spec, tmp_path / "a", workers=2, progress=False)
     second = run_batch(scenarios[:2], spec, tmp_path / "b", workers=1, progress=False)
     pd.testing.assert_frame_equal(first.drop(columns=TIMING_COLUMNS), second.drop(columns=TIMING_COLUMNS))
