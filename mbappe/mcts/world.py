@@ -171,6 +171,14 @@ class MapIndex:
             self.grid_ny,
         ) = _segment_grid(road_map, GRID_CELL, CENTRE_MAX_DIST)
         self.route_cache: dict[tuple, object] = {}
+        # junction of every internal / outgoing lane of a connection (lanes behind a signal)
+        self.lane_junction: dict[str, str] = {}
+        for conn in road_map.connections:
+            for lane in (conn.via_lane, conn.to_lane):
+                if lane and conn.junction_id:
+                    self.lane_junction.setdefault(lane, conn.junction_id)
+        self.window_key: tuple | None = None  # the last tick's window (base raster, read-only)
+        self.window_base: np.ndarray | None = None
 
     def route_raster(self, route_edges: tuple[str, ...]) -> TileRaster:
         """The car lanes of ``RoadMap.route_lanes`` (route edges + the internal lanes joining them)."""
@@ -343,30 +351,41 @@ def build_world(
     i0, i1 = int(math.floor((ego.x - radius) / tile)), int(math.floor((ego.x + radius) / tile))
     j0, j1 = int(math.floor((ego.y - radius) / tile)), int(math.floor((ego.y + radius) / tile))
     ni, nj = i1 - i0 + 1, j1 - j0 + 1
-    drivable = index.drivable.window(i0, j0, ni, nj)
-    raster = drivable.copy()
     x0, y0 = i0 * tile, j0 * tile
-    route_lanes = road_map.route_lanes(tuple(route_edges)) if route_edges else frozenset()
+    route = tuple(route_edges)
+    route_lanes = road_map.route_lanes(route) if route else frozenset()
     ego_poly = ego_box_polygon(ego.x, ego.y, ego.heading, vehicle)
     blocked = stop_lanes(observation, route_lanes, ego_poly)
-    if route_edges:
-        raster |= index.route_raster(tuple(route_edges)).window(i0, j0, ni, nj) << 1
-        if route_junctions:
-            # nuPlan's route is roadblocks, intersections included: the whole junction area the
-            # route crosses is on the route, except where a stop signal holds the ego
-            held = set()
-            if blocked:
-                for conn in road_map.connections:
-                    if (conn.via_lane in blocked or conn.to_lane in blocked) and conn.junction_id:
-                        held.add(conn.junction_id)
-            junctions = tuple(j for j in index.route_junctions(tuple(route_edges)) if j not in held)
+    junctions: tuple[str, ...] = ()
+    if route and route_junctions:
+        # nuPlan's route is roadblocks, intersections included: the whole junction area the
+        # route crosses is on the route, except where a stop signal holds the ego
+        held = {index.lane_junction.get(lane, "") for lane in blocked}
+        junctions = tuple(j for j in index.route_junctions(route) if j not in held)
+    key = (i0, j0, ni, nj, route, junctions)
+    if index.window_key == key:
+        base = index.window_base  # consecutive ticks mostly share the tile range: reuse it
+    else:
+        drivable = index.drivable.window(i0, j0, ni, nj)
+        base = drivable.copy()
+        if route:
+            base |= index.route_raster(route).window(i0, j0, ni, nj) << 1
             if junctions:
-                raster |= (index.junction_raster(junctions).window(i0, j0, ni, nj) << 1) & drivable << 1
+                base |= (index.junction_raster(junctions).window(i0, j0, ni, nj) & drivable) << 1
+        base.setflags(write=False)
+        index.window_key, index.window_base = key, base
+    raster = base.copy() if blocked else base
     if blocked:
-        walls = rasterize(
-            [road_map.lane_polygon(lane) for lane in blocked], x0, y0, raster.shape[1], raster.shape[0], res
-        )
-        raster[walls > 0] = 0
+        # rasterise the walls on their own bounding box only (a few cells, not the whole window)
+        polygons = [road_map.lane_polygon(lane) for lane in blocked]
+        bx0, by0, bx1, by1 = shapely.total_bounds(np.array(polygons, dtype=object))
+        c0 = max(0, int(math.floor((bx0 - x0) / res)) - 1)
+        r0 = max(0, int(math.floor((by0 - y0) / res)) - 1)
+        c1 = min(raster.shape[1], int(math.ceil((bx1 - x0) / res)) + 2)
+        r1 = min(raster.shape[0], int(math.ceil((by1 - y0) / res)) + 2)
+        if c1 > c0 and r1 > r0:
+            walls = rasterize(polygons, x0 + c0 * res, y0 + r0 * res, c1 - c0, r1 - r0, res)
+            raster[r0:r1, c0:c1][walls > 0] = 0
     # --- agents at 81 times ------------------------------------------------------------------
     agents = observation.agents
     current_valid = agents.valid[:, -1] if agents.num_agents else np.zeros(0, dtype=bool)
