@@ -32,7 +32,7 @@ from mbappe.types import AgentKind, sumo_angle_to_heading
 from sumo_scenarios import schema
 from sumo_scenarios.maps import Demand, MapSpec, replace_dir, sha256_file, sumo_version
 
-RECORDER_VERSION = 4
+RECORDER_VERSION = 5
 STATIC_TYPE_PREFIXES = ("parked", "cone")  # vType ids of objects that never move
 FLUSH_STEPS = 300  # convert the Python lists of a chunk of steps to numpy arrays this often
 
@@ -234,8 +234,8 @@ class _Columns:
         self.buf = {n: [] for n in self.NUMERIC + self.STRINGS}
 
     def flush(self):
-        for n in self.NUMERIC:
-            dtype = np.int32 if n == "step" else np.float64
+        for n in self.NUMERIC:  # float32 is plenty for all but the coordinates (memory: 1 h of a city)
+            dtype = np.int32 if n == "step" else (np.float64 if n in ("x", "y") else np.float32)
             self.chunks[n].append(np.asarray(self.buf[n], dtype=dtype))
         for n in self.STRINGS:
             lut = self.lut[n]
