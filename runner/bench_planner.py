@@ -138,6 +138,39 @@ def split_observations(split: str, count: int, cache_dir=None):
 
 
 # --- timing -------------------------------------------------------------------------------------
+def _replay(tree, world, obs, config, which: int) -> float:
+    """Seconds to redo one kind of check on every pose of the tree (see search.replay_checks)."""
+    from mbappe.mcts import search as S
+    from mbappe.mcts.tree import pack_parameters
+
+    fp, ip = pack_parameters(world, obs.vehicle, config, None)
+    index = world.map_index
+    args = (
+        tree.poses,
+        tree.depth,
+        tree.num_nodes,
+        fp,
+        ip,
+        world.agent_x,
+        world.agent_y,
+        world.agent_cos,
+        world.agent_sin,
+        world.agent_half_length,
+        world.agent_half_width,
+        world.agent_radius,
+        world.agent_static,
+        world.raster,
+        index.seg,
+        index.cell_start,
+        index.cell_items,
+        which,
+    )
+    S.replay_checks(*args)  # compiled and warm
+    started = time.perf_counter()
+    S.replay_checks(*args)
+    return time.perf_counter() - started
+
+
 def time_planner(observations, options: dict) -> dict:
     from mbappe.mcts import scenes
     from mbappe.planners.mbappe_planner import MbappePlanner
@@ -159,19 +192,19 @@ def time_planner(observations, options: dict) -> dict:
         rows.append(dict(planner.last_timing))
     totals = np.array(totals)
     phases = {
-        k: float(np.mean([r[k] for r in rows]))
-        for k in ("predict_ms", "world_ms", "search_ms", "extract_ms")
+        k: float(np.mean([r[k] for r in rows])) for k in ("predict_ms", "world_ms", "search_ms", "extract_ms")
     }
-    # Inside the compiled search: the share of the collision checks (the same ticks without agents).
-    no_agents = []
+    # Inside the compiled search: redo each kind of check on the stored poses of the last trees
+    # (same trees, same poses), timed apart; the rest is integration, prior, selection, backup.
+    checks = {"collision_ms": [], "raster_ms": [], "centreline_ms": [], "search_ms": []}
     for obs in observations[: min(20, len(observations))]:
         planner.initialize(scenes.context(obs.road_map, obs.route_edges))
-        empty = obs.agents.__class__.empty(obs.agents.x.shape[1])
-        bare = obs.__class__(**{**obs.__dict__, "agents": empty})
-        planner.plan(bare)
-        no_agents.append(planner.last_timing["search_ms"] / max(planner.last_timing["nodes"], 1))
-    with_agents = [r["search_ms"] / max(r["nodes"], 1) for r in rows[: len(no_agents)]]
-    collision_share = float(max(0.0, 1.0 - np.median(no_agents) / max(np.median(with_agents), 1e-9)))
+        planner.plan(obs)
+        checks["search_ms"].append(planner.last_timing["search_ms"])
+        tree, world = planner.last_tree, planner.last_world
+        for which, name in enumerate(("collision_ms", "raster_ms", "centreline_ms")):
+            checks[name].append(1e3 * _replay(tree, world, obs, planner.config, which))
+    inner = {k: float(np.mean(v)) for k, v in checks.items()}
     return {
         "p50_ms": float(np.median(totals)),
         "p95_ms": float(np.percentile(totals, 95)),
@@ -183,7 +216,7 @@ def time_planner(observations, options: dict) -> dict:
         "ticks": len(totals),
         "nodes_median": int(np.median([r["nodes"] for r in rows])),
         "phases_ms": phases,
-        "search_collision_share": collision_share,
+        "search_inner_ms": inner,
         "warmup_s": warmup_s,
     }
 
@@ -228,8 +261,11 @@ def handle(args: argparse.Namespace) -> int:
     print("  where the time goes (mean per tick; medians of parts do not add up):")
     for name, value in phases.items():
         print(f"    {name[:-3]:<8} {value:7.2f} ms  {100 * value / max(total, 1e-9):5.1f} %")
-    print(
-        f"    collision checks ~{100 * result['search_collision_share']:.0f} % of the search "
-        "(per node, against the same ticks without agents)"
-    )
+    inner = result["search_inner_ms"]
+    print(f"  inside the search (mean of 20 trees, {inner['search_ms']:.2f} ms):")
+    for name in ("collision_ms", "raster_ms", "centreline_ms"):
+        share = 100 * inner[name] / max(inner["search_ms"], 1e-9)
+        print(f"    {name[:-3]:<10} {inner[name]:6.2f} ms  {share:5.1f} %")
+    rest = inner["search_ms"] - sum(inner[n] for n in ("collision_ms", "raster_ms", "centreline_ms"))
+    print(f"    {'rest':<10} {rest:6.2f} ms  (integration, prior, selection, backup, allocation)")
     return 0

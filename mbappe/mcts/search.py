@@ -583,3 +583,91 @@ def run_search(
             if cause[leaf] != 0:
                 greedy = False
     return n_nodes, sims
+
+
+@njit(cache=True)
+def replay_checks(
+    poses,
+    depth,
+    n_nodes,
+    fp,
+    ip,
+    ag_x,
+    ag_y,
+    ag_c,
+    ag_s,
+    ag_hl,
+    ag_hw,
+    ag_rad,
+    ag_static,
+    raster,
+    seg,
+    cell_start,
+    cell_items,
+    which,
+):
+    """Profiling aid (``mbappe bench planner``): redo one kind of check on every stored pose of a
+    finished tree: ``which`` 0 = collisions, 1 = raster lookups (4 corners + centre),
+    2 = centreline queries. Returns a checksum so the work is not optimised away."""
+    hl = fp[F_HALF_LENGTH]
+    hw = fp[F_HALF_WIDTH]
+    ego_radius = math.sqrt(hl * hl + hw * hw)
+    steps = ip[I_STEPS]
+    total = 0.0
+    for c in range(1, n_nodes):
+        for step in range(steps):
+            cx = poses[c, step, 0]
+            cy = poses[c, step, 1]
+            yaw = poses[c, step, 2]
+            if which == 0:
+                ti = (depth[c] - 1) * steps + step + 1
+                if ti < ag_x.shape[1]:
+                    total += _collides(
+                        cx,
+                        cy,
+                        yaw,
+                        ti,
+                        hl,
+                        hw,
+                        ego_radius,
+                        ag_x,
+                        ag_y,
+                        ag_c,
+                        ag_s,
+                        ag_hl,
+                        ag_hw,
+                        ag_rad,
+                        ag_static,
+                    )
+            elif which == 1:
+                cosh = math.cos(yaw)
+                sinh = math.sin(yaw)
+                for corner in range(4):
+                    lon = hl if corner < 2 else -hl
+                    lat = hw if corner % 2 == 0 else -hw
+                    total += _raster_bits(
+                        raster,
+                        cx + lon * cosh - lat * sinh,
+                        cy + lon * sinh + lat * cosh,
+                        fp[F_RASTER_X0],
+                        fp[F_RASTER_Y0],
+                        fp[F_RASTER_RES],
+                    )
+                total += _raster_bits(raster, cx, cy, fp[F_RASTER_X0], fp[F_RASTER_Y0], fp[F_RASTER_RES])
+            else:
+                d, s_abs, sp = _centreline(
+                    cx,
+                    cy,
+                    yaw,
+                    seg,
+                    cell_start,
+                    cell_items,
+                    fp[F_GRID_X0],
+                    fp[F_GRID_Y0],
+                    fp[F_GRID_CELL],
+                    ip[I_GRID_NX],
+                    ip[I_GRID_NY],
+                    fp[F_CENTRE_MAX_DIST],
+                )
+                total += d + s_abs + sp
+    return total

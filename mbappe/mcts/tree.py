@@ -114,44 +114,7 @@ def grow_tree(
     rear_x = x - vehicle.rear_axle_to_center * np.cos(heading)
     rear_y = y - vehicle.rear_axle_to_center * np.sin(heading)
     index = world.map_index
-    fp = np.zeros(S.NUM_F)
-    fp[S.F_CPUCT] = config.c_puct
-    fp[S.F_WHEELBASE] = vehicle.wheelbase
-    fp[S.F_REAR_TO_CENTER] = vehicle.rear_axle_to_center
-    fp[S.F_HALF_LENGTH] = vehicle.length / 2
-    fp[S.F_HALF_WIDTH] = vehicle.width / 2
-    fp[S.F_LAT_ACCEL_LIMIT] = config.lateral_accel_limit
-    fp[S.F_LEARNED_PRIOR_TIME] = config.learned_prior_time
-    fp[S.F_DEFAULT_SPEED_LIMIT] = world.default_speed_limit
-    fp[S.F_RASTER_X0], fp[S.F_RASTER_Y0], fp[S.F_RASTER_RES] = world.raster_x0, world.raster_y0, world.res
-    fp[S.F_GRID_X0], fp[S.F_GRID_Y0], fp[S.F_GRID_CELL] = index.grid_x0, index.grid_y0, GRID_CELL
-    fp[S.F_CENTRE_MAX_DIST] = CENTRE_MAX_DIST
-    fp[S.F_BRAKE_SLACK] = BRAKE_SLACK
-    fp[S.F_DT] = DT
-    fp[S.F_COLLISION_PENALTY] = PENALTY_COLLISION
-    fp[S.F_STATIC_PENALTY] = PENALTY_STATIC
-    fp[S.F_OFFROUTE_PENALTY] = PENALTY_OFFROUTE
-    fp[S.F_OFFROAD_PENALTY] = PENALTY_OFFROAD
-    ip = np.zeros(S.NUM_I, dtype=np.int64)
-    ip[S.I_SIMULATIONS] = config.simulations
-    ip[S.I_MAX_DEPTH] = config.max_depth
-    ip[S.I_NODE_CONSTRAINT] = int(config.node_constraint)
-    ip[S.I_NODE_ACCEL_BINS], ip[S.I_NODE_STEER_BINS] = config.node_bins
-    if config.tree_constraint and root_action is not None:
-        ip[S.I_ROOT_CONSTRAINT] = 1
-        ip[S.I_ROOT_ACCEL_CENTER], ip[S.I_ROOT_STEER_CENTER] = root_action
-        ip[S.I_ROOT_ACCEL_BINS], ip[S.I_ROOT_STEER_BINS] = config.root_bins
-    ip[S.I_GREEDY_FIRST] = int(config.greedy_first)
-    names = config.terminal_names
-    ip[S.I_TERMINAL_MASK] = (
-        (S.TERMINAL_COLLISION if "collision" in names else 0)
-        | (S.TERMINAL_OFFROAD if "offroad" in names else 0)
-        | (S.TERMINAL_OFFROUTE if "offroute" in names else 0)
-    )
-    ip[S.I_GRID_NX], ip[S.I_GRID_NY] = index.grid_nx, index.grid_ny
-    ip[S.I_STEPS] = STEPS_PER_DECISION
-    ip[S.I_DRIVABLE_CORNERS] = int(config.drivable_check == "corners")
-    ip[S.I_BACKUP_MAX] = int(config.backup == "max")
+    fp, ip = pack_parameters(world, vehicle, config, root_action)
     max_nodes = 1 + config.simulations * NUM_ACTIONS
     arrays = _allocate(max_nodes)
     root_state = np.array([rear_x, rear_y, heading, max(0.0, float(speed)), 0.0])
@@ -198,3 +161,50 @@ def grow_tree(
     )
     tree.chosen = tree.extract(config.select)
     return tree
+
+
+def pack_parameters(
+    world: WorldModel, vehicle: VehicleParameters, config: MctsConfig, root_action: tuple[int, int] | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The float and int parameter vectors of ``search.run_search`` (indices ``search.F_*``/``I_*``)."""
+    index = world.map_index
+    fp = np.zeros(S.NUM_F)
+
+    fp[S.F_CPUCT] = config.c_puct
+    fp[S.F_WHEELBASE] = vehicle.wheelbase
+    fp[S.F_REAR_TO_CENTER] = vehicle.rear_axle_to_center
+    fp[S.F_HALF_LENGTH] = vehicle.length / 2
+    fp[S.F_HALF_WIDTH] = vehicle.width / 2
+    fp[S.F_LAT_ACCEL_LIMIT] = config.lateral_accel_limit
+    fp[S.F_LEARNED_PRIOR_TIME] = config.learned_prior_time
+    fp[S.F_DEFAULT_SPEED_LIMIT] = world.default_speed_limit
+    fp[S.F_RASTER_X0], fp[S.F_RASTER_Y0], fp[S.F_RASTER_RES] = world.raster_x0, world.raster_y0, world.res
+    fp[S.F_GRID_X0], fp[S.F_GRID_Y0], fp[S.F_GRID_CELL] = index.grid_x0, index.grid_y0, GRID_CELL
+    fp[S.F_CENTRE_MAX_DIST] = CENTRE_MAX_DIST
+    fp[S.F_BRAKE_SLACK] = BRAKE_SLACK
+    fp[S.F_DT] = DT
+    fp[S.F_COLLISION_PENALTY] = PENALTY_COLLISION
+    fp[S.F_STATIC_PENALTY] = PENALTY_STATIC
+    fp[S.F_OFFROUTE_PENALTY] = PENALTY_OFFROUTE
+    fp[S.F_OFFROAD_PENALTY] = PENALTY_OFFROAD
+    ip = np.zeros(S.NUM_I, dtype=np.int64)
+    ip[S.I_SIMULATIONS] = config.simulations
+    ip[S.I_MAX_DEPTH] = config.max_depth
+    ip[S.I_NODE_CONSTRAINT] = int(config.node_constraint)
+    ip[S.I_NODE_ACCEL_BINS], ip[S.I_NODE_STEER_BINS] = config.node_bins
+    if config.tree_constraint and root_action is not None:
+        ip[S.I_ROOT_CONSTRAINT] = 1
+        ip[S.I_ROOT_ACCEL_CENTER], ip[S.I_ROOT_STEER_CENTER] = root_action
+        ip[S.I_ROOT_ACCEL_BINS], ip[S.I_ROOT_STEER_BINS] = config.root_bins
+    ip[S.I_GREEDY_FIRST] = int(config.greedy_first)
+    names = config.terminal_names
+    ip[S.I_TERMINAL_MASK] = (
+        (S.TERMINAL_COLLISION if "collision" in names else 0)
+        | (S.TERMINAL_OFFROAD if "offroad" in names else 0)
+        | (S.TERMINAL_OFFROUTE if "offroute" in names else 0)
+    )
+    ip[S.I_GRID_NX], ip[S.I_GRID_NY] = index.grid_nx, index.grid_ny
+    ip[S.I_STEPS] = STEPS_PER_DECISION
+    ip[S.I_DRIVABLE_CORNERS] = int(config.drivable_check == "corners")
+    ip[S.I_BACKUP_MAX] = int(config.backup == "max")
+    return fp, ip
