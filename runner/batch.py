@@ -117,7 +117,8 @@ def run_one(scenario: Scenario, spec: BatchSpec, out_dir: str) -> dict[str, Any]
         except Exception as exc:  # the run itself is fine: keep it, say why the metrics are missing
             row["metrics_error"] = f"{type(exc).__name__}: {exc}"
     except Exception as exc:
-        row.update(status="failed", error=f"{type(exc).__name__}: {exc}".splitlines()[0][:2000])
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}".splitlines()[0][:2000],
+                   ticks=int(getattr(exc, "ticks_done", 0)))
     row["wall_s"] = time.perf_counter() - started
     write_json_atomic(out / "rows" / f"{scenario.scenario_id}.json", row)
     return row

@@ -265,6 +265,9 @@ def run_scenario(scenario: Scenario, planner: Planner | str, config: RunConfig |
         return loop.history(plan_times, {"controller": config.controller, "seed": config.seed,
                                          "planner": getattr(planner, "name", type(planner).__name__),
                                          "ticks": loop.tick})
+    except Exception as exc:
+        exc.ticks_done = loop.tick  # how far the scenario got (the batch row's ``ticks``)
+        raise
     finally:
         loop.close()
 

@@ -46,6 +46,7 @@ def test_faults_become_failed_rows_and_the_batch_goes_on(scenarios, tmp_path):
                 "kill": "killed by SIGKILL mid-scenario"}
     for fault, text in expected.items():
         assert by_fault[fault].status == "failed"
+        assert by_fault[fault].ticks == (0 if fault == "kill" else 3)  # the tick it failed at
         assert text in by_fault[fault].error, (fault, by_fault[fault].error)
     stored = pd.read_parquet(tmp_path / "results.parquet")
     assert stored["status"].tolist() == results["status"].tolist()
