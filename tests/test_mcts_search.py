@@ -251,3 +251,18 @@ def test_the_word_none_reaches_string_options():
     assert planner.config.prior == "none" and planner.config.constraints == "none"
     assert not planner.config.node_constraint and not planner.config.tree_constraint
     assert planner.config.terminal_names == ("collision",)
+
+
+def test_drivable_check_centre_corners_and_margin(road):
+    """The ego 1.2 m left of the lane centre (y = -0.4; road edge at y = 0, car 1.8 m wide): its
+    left corners stick out 0.5 m (one raster cell). Coasting straight: on the road for the centre
+    check, off it for the corner check (-1), on it again when corners may stick out 0.6 m."""
+    coast = A0 * 13 + S0
+    for options, expected in (
+        ({"drivable_check": "centre"}, 0.0),
+        ({"drivable_check": "corners"}, -1.0),
+        ({"drivable_check": "corners", "drivable_margin": 0.4}, 0.0),
+    ):
+        planner, _ = plan(road, (50.0, -0.4, 0.0, 8.0), constraints="none", simulations=1, **options)
+        tree = planner.last_tree
+        assert tree.terms[root_child(tree, coast // 13, coast % 13), 3] == expected, options

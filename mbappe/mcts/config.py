@@ -40,9 +40,9 @@ class MctsConfig:
     raster_resolution: float = 0.5  # m per pixel of the drivable / route raster
     route_junctions: bool = True  # the junction areas the route crosses count as route (nuPlan roadblocks)
     backup: str = "mean"  # paper (MuZero): Q = mean return | max: reward + best visited child
-    drivable_check: str = (
-        "centre"  # the box centre (reference code; the paper is silent) | corners (any box corner)
-    )
+    # off the drivable area: the box centre (reference code; the paper is silent) | any box corner
+    drivable_check: str = "centre"
+    drivable_margin: float = 0.0  # m a corner may stick out with drivable_check=corners
 
     @classmethod
     def from_options(cls, **options) -> MctsConfig:

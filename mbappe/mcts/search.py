@@ -57,8 +57,9 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_STATIC_PENALTY,
     F_OFFROUTE_PENALTY,
     F_OFFROAD_PENALTY,
-) = range(21)
-NUM_F = 21
+    F_DRIVABLE_MARGIN,
+) = range(22)
+NUM_F = 22
 # Indices into the int parameter vector.
 (
     I_SIMULATIONS,
@@ -97,6 +98,22 @@ def _raster_bits(raster, x, y, x0, y0, res):
     if ix < 0 or iy < 0 or iy >= raster.shape[0] or ix >= raster.shape[1]:
         return 0
     return raster[iy, ix]
+
+
+@njit(cache=True)
+def _off_drivable(raster, cx, cy, yaw, hl, hw, corners, x0, y0, res):
+    """Whether the box (centre, heading, half sizes) leaves the drivable bit: its centre only, or
+    any of its 4 corners (``corners``; the caller shrinks the box by the allowed margin)."""
+    if not corners:
+        return (_raster_bits(raster, cx, cy, x0, y0, res) & 1) == 0
+    c = math.cos(yaw)
+    s = math.sin(yaw)
+    for corner in range(4):
+        lon = hl if corner < 2 else -hl
+        lat = hw if corner % 2 == 0 else -hw
+        if (_raster_bits(raster, cx + lon * c - lat * s, cy + lon * s + lat * c, x0, y0, res) & 1) == 0:
+            return True
+    return False
 
 
 @njit(cache=True)
@@ -280,6 +297,9 @@ def _expand(
     ry0 = fp[F_RASTER_Y0]
     rres = fp[F_RASTER_RES]
     terminal_mask = ip[I_TERMINAL_MASK]
+    corners_mode = ip[I_DRIVABLE_CORNERS] != 0
+    dhl = max(0.0, hl - fp[F_DRIVABLE_MARGIN])
+    dhw = max(0.0, hw - fp[F_DRIVABLE_MARGIN])
     start_heading = state[node, 2]
     start_cx = state[node, 0] + r2c * math.cos(start_heading)
     start_cy = state[node, 1] + r2c * math.sin(start_heading)
@@ -339,17 +359,8 @@ def _expand(
                     ag_rad,
                     ag_static,
                 )
-            if not off_road and ip[I_DRIVABLE_CORNERS] == 0:
-                off_road = (_raster_bits(raster, cx, cy, rx0, ry0, rres) & 1) == 0
-            elif not off_road:
-                for corner in range(4):
-                    lon = hl if corner < 2 else -hl
-                    lat = hw if corner % 2 == 0 else -hw
-                    px = cx + lon * cosh - lat * sinh
-                    py = cy + lon * sinh + lat * cosh
-                    if (_raster_bits(raster, px, py, rx0, ry0, rres) & 1) == 0:
-                        off_road = True
-                        break
+            if not off_road:
+                off_road = _off_drivable(raster, cx, cy, yaw, dhl, dhw, corners_mode, rx0, ry0, rres)
             if not off_route and (_raster_bits(raster, cx, cy, rx0, ry0, rres) & 2) == 0:
                 off_route = True
             d, s_abs, lane_speed = _centreline(
@@ -470,13 +481,18 @@ def run_search(
     yaw = root_state[2]
     cx = root_state[0] + r2c * math.cos(yaw)
     cy = root_state[1] + r2c * math.sin(yaw)
-    for corner in range(4):
-        lon = hl if corner < 2 else -hl
-        lat = hw if corner % 2 == 0 else -hw
-        px = cx + lon * math.cos(yaw) - lat * math.sin(yaw)
-        py = cy + lon * math.sin(yaw) + lat * math.cos(yaw)
-        if (_raster_bits(raster, px, py, fp[F_RASTER_X0], fp[F_RASTER_Y0], fp[F_RASTER_RES]) & 1) == 0:
-            root_flags[0] = True
+    root_flags[0] = _off_drivable(
+        raster,
+        cx,
+        cy,
+        yaw,
+        max(0.0, hl - fp[F_DRIVABLE_MARGIN]),
+        max(0.0, hw - fp[F_DRIVABLE_MARGIN]),
+        ip[I_DRIVABLE_CORNERS] != 0,
+        fp[F_RASTER_X0],
+        fp[F_RASTER_Y0],
+        fp[F_RASTER_RES],
+    )
     if (_raster_bits(raster, cx, cy, fp[F_RASTER_X0], fp[F_RASTER_Y0], fp[F_RASTER_RES]) & 2) == 0:
         root_flags[1] = True
 

@@ -187,6 +187,7 @@ def pack_parameters(
     fp[S.F_STATIC_PENALTY] = PENALTY_STATIC
     fp[S.F_OFFROUTE_PENALTY] = PENALTY_OFFROUTE
     fp[S.F_OFFROAD_PENALTY] = PENALTY_OFFROAD
+    fp[S.F_DRIVABLE_MARGIN] = config.drivable_margin
     ip = np.zeros(S.NUM_I, dtype=np.int64)
     ip[S.I_SIMULATIONS] = config.simulations
     ip[S.I_MAX_DEPTH] = config.max_depth
