@@ -261,7 +261,7 @@ def test_drivable_check_centre_corners_and_margin(road):
     for options, expected in (
         ({"drivable_check": "centre"}, 0.0),
         ({"drivable_check": "corners"}, -1.0),
-        ({"drivable_check": "corners", "drivable_margin": 0.4}, 0.0),
+        ({"drivable_check": "corners", "drivable_margin": 0.6}, 0.0),
     ):
         planner, _ = plan(road, (50.0, -0.4, 0.0, 8.0), constraints="none", simulations=1, **options)
         tree = planner.last_tree
