@@ -170,7 +170,7 @@ _STATIC = int(AgentKind.STATIC)
 _LEAD_KINDS = (_VEHICLE, _BICYCLE)  # what counts as a leading vehicle on a lane
 _NEIGHBOUR_KINDS = (_VEHICLE,)  # what the 'vehicles within r' counts count (parked/cones are STATIC)
 _PARKED_KINDS = (_VEHICLE, _STATIC)  # what may stand in a bus stop / parking area
-_NEIGHBOUR_CHUNK = 400_000  # query rows per pass of the neighbour count
+_NEIGHBOUR_CHUNK = 200_000  # query rows per pass of the neighbour count
 
 
 # ---------------------------------------------------------------------------------------------
@@ -320,17 +320,21 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
 
     # --- whole-log arrays (codes for the strings) ------------------------------------------------
     step = objects["step"].to_numpy(np.int64)
-    kind = objects["kind"].to_numpy(np.int64)
+    # float32 where the log stores float32 (speeds, lengths, positions along lanes: cm precision);
+    # a one-hour Bologna log has ~17 M rows, so every full-length array counts.
+    kind = objects["kind"].to_numpy(np.int8)
     x = objects["x"].to_numpy(np.float64)
     y = objects["y"].to_numpy(np.float64)
-    speed = objects["speed"].to_numpy(np.float64)
-    accel = objects["accel"].to_numpy(np.float64)
-    length = objects["length"].to_numpy(np.float64)
-    lane_pos = objects["lane_pos"].to_numpy(np.float64)
+    speed = objects["speed"].to_numpy(np.float32)
+    accel = objects["accel"].to_numpy(np.float32)
+    length = objects["length"].to_numpy(np.float32)
+    lane_pos = objects["lane_pos"].to_numpy(np.float32)
     id_code, id_names = pd.factorize(objects["id"].astype(str), sort=True)
     id_names = np.asarray(id_names, dtype=object)
+    id_code = id_code.astype(np.int32)
     lane_code, lane_names = pd.factorize(objects["lane"].fillna("").astype(str), sort=True)
     edge_code, edge_names = pd.factorize(objects["edge"].fillna("").astype(str), sort=True)
+    lane_code, edge_code = lane_code.astype(np.int32), edge_code.astype(np.int32)
     lane_names = np.asarray(lane_names, dtype=object)
     edge_names = np.asarray(edge_names, dtype=object)
     n_lanes = len(lane_names)
@@ -392,8 +396,11 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     e_x, e_y = x[ego], y[ego]
     stationary = e_speed < t.stationary_speed
     moving = e_speed > t.moving_speed
-    count_stationary = _neighbour_counts(step, kind, x, y, ego, stationary, t.stationary_radius)
-    count_near = _neighbour_counts(step, kind, x, y, ego, moving, t.near_radius)
+    # Only rows that can still qualify are queried (stationary: inside a long enough run).
+    stationary_long, _ = _qualifying_runs(stationary, new_segment, t.stationary_min_steps)
+    crowded_stationary = _has_neighbours(step, kind, x, y, ego, stationary_long, t.stationary_radius,
+                                         t.stationary_neighbours)
+    crowded_moving = _has_neighbours(step, kind, x, y, ego, moving, t.near_radius, t.near_neighbours)
 
     route_blocks = _route_blocks(e_edge, edge_is_normal, new_segment)
     # Edges of the ego's path: logged ones, and for rows inside a junction the connection's exit
@@ -428,7 +435,8 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
         stop_onset = stop_onset[prior >= t.stopping_prior_speed]
     masks["stopping_with_lead"] = point_event(stop_onset)
 
-    lateral = _lateral_acceleration(objects["heading"].to_numpy(np.float64)[ego], e_speed, new_segment,
+    e_heading = objects["heading"].to_numpy()[ego].astype(np.float64)  # float64: unwrapped sums
+    lateral = _lateral_acceleration(e_heading, e_speed.astype(np.float64), new_segment,
                                     seg_lo, seg_hi, schema.DT, t.heading_smoothing_steps)
     masks["high_lateral_acceleration"] = _qualifying_runs(np.abs(lateral) > t.lateral_accel, new_segment,
                                                           t.lateral_accel_min_steps)
@@ -443,15 +451,15 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
     slowing = (e_speed < t.stop_speed) | (accel[ego] < t.slowing_accel)
     masks["waiting_for_pedestrian_to_cross"] = _qualifying_runs(
         slowing & _near_occupied_crossing(net, step, kind, lane_code, lane_names, all_edges, ego, e_x, e_y,
-                                          objects["heading"].to_numpy(np.float64)[ego],
+                                          e_heading,
                                           (edge_here, edge_next), slowing, t.crossing_distance),
         new_segment, 1)
     masks["behind_long_vehicle"] = _qualifying_runs(
         has_lead & (e_lead_length >= t.long_vehicle_length) & (e_gap <= t.long_vehicle_distance),
         new_segment, 1)
     masks["stationary_in_traffic"] = _qualifying_runs(
-        stationary & (count_stationary >= t.stationary_neighbours), new_segment, t.stationary_min_steps)
-    masks["near_multiple_vehicles"] = _qualifying_runs(moving & (count_near >= t.near_neighbours),
+        stationary & crowded_stationary, new_segment, t.stationary_min_steps)
+    masks["near_multiple_vehicles"] = _qualifying_runs(moving & crowded_moving,
                                                        new_segment, 1)
     masks["changing_lane"] = point_event(np.flatnonzero(lane_change))
     masks["following_lane_with_lead"] = _qualifying_runs(
@@ -494,7 +502,7 @@ def _lane_sorted_rows(step, kind, lane_code, lane_pos, lane_is_set, n_lanes):
 def _leaders(sorted_rows, sorted_key, lane_pos, length, n):
     """Per row: gap (m, leader's rear bumper - own front bumper) to the next lead-kind object ahead
     on the same lane at the same step, and that leader's length (NaN when none)."""
-    gap, lead_length = np.full(n, np.nan), np.full(n, np.nan)
+    gap, lead_length = np.full(n, np.nan, dtype=np.float32), np.full(n, np.nan, dtype=np.float32)
     same = sorted_key[1:] == sorted_key[:-1]
     follower, leader = sorted_rows[:-1][same], sorted_rows[1:][same]
     gap[follower] = lane_pos[leader] - length[leader] - lane_pos[follower]
@@ -560,15 +568,18 @@ def _entry_connections(entry_rows, prev_lane, e_lane, cur_normal, new_segment, s
     return directions.astype(str), tls.astype(str) != ""
 
 
-def _neighbour_counts(step, kind, x, y, ego, query, radius):
-    """Per ego row (0 where not ``query``): neighbour-kind objects within ``radius`` at the same
-    step, itself excluded. A grid of ``radius`` cells per step: each query row is compared with
-    the points of its 3 x 3 cells only (sorted keys + searchsorted, no loop over rows)."""
-    counts = np.zeros(len(ego), dtype=np.int64)
+def _has_neighbours(step, kind, x, y, ego, query, radius, at_least):
+    """Per ego row (False where not ``query``): at least ``at_least`` neighbour-kind objects
+    (itself excluded) have their centre within ``radius`` at the same step.
+
+    A grid of ``radius`` cells per step: a query row can only see the points of its 3 x 3 cells
+    (three runs of consecutive sorted keys, found by searchsorted). Rows whose cells hold too few
+    points are decided from the cell counts alone; the others check the distances."""
+    result = np.zeros(len(ego), dtype=bool)
     others = np.flatnonzero(np.isin(kind, _NEIGHBOUR_KINDS))
     rows = ego[query]
     if len(rows) == 0 or len(others) == 0:
-        return counts
+        return result
     cell_x = np.floor(x / radius).astype(np.int64)
     cell_y = np.floor(y / radius).astype(np.int64)
     x0, y0 = cell_x[others].min() - 1, cell_y[others].min() - 1
@@ -581,37 +592,46 @@ def _neighbour_counts(step, kind, x, y, ego, query, radius):
     point_key = cell_key(others)
     order = np.argsort(point_key, kind="stable")
     sorted_key = point_key[order]
-    # Coordinates relative to the grid origin fit float32 (m precision far beyond the radius),
-    # stored in key order: candidate reads are near-contiguous.
+    # Coordinates relative to the grid origin fit float32 (mm precision at city scale), in key
+    # order so that candidate reads are near-contiguous.
     origin_x, origin_y = x0 * radius, y0 * radius
     sorted_x = (x[others[order]] - origin_x).astype(np.float32)
     sorted_y = (y[others[order]] - origin_y).astype(np.float32)
-    # Queries in key order: searchsorted on sorted needles is cache-friendly; chunks bound the
-    # candidate arrays (rows x points in 3 cells) in dense traffic.
+    # Queries in key order (searchsorted on sorted needles is cache-friendly), in chunks that
+    # bound the candidate arrays in dense traffic.
     rows = rows[np.argsort(cell_key(rows), kind="stable")]
-    found = np.zeros(len(rows), dtype=np.int64)
+    has = np.zeros(len(rows), dtype=bool)
     radius_sq = np.float32(radius * radius)
     for chunk_start in range(0, len(rows), _NEIGHBOUR_CHUNK):
         chunk = rows[chunk_start:chunk_start + _NEIGHBOUR_CHUNK]
-        chunk_x = (x[chunk] - origin_x).astype(np.float32)
-        chunk_y = (y[chunk] - origin_y).astype(np.float32)
-        chunk_found = found[chunk_start:chunk_start + _NEIGHBOUR_CHUNK]
-        for dx in (-1, 0, 1):  # the three cells dy = -1, 0, 1 of a column have consecutive keys
+        itself = np.isin(kind[chunk], _NEIGHBOUR_KINDS).astype(np.int64)
+        ranges = []
+        for dx in (-1, 0, 1):  # the cells dy = -1, 0, 1 of one column have consecutive keys
             lo = np.searchsorted(sorted_key, cell_key(chunk, dx, -1), side="left")
-            n_in_cells = np.searchsorted(sorted_key, cell_key(chunk, dx, 1), side="right") - lo
+            ranges.append((lo, np.searchsorted(sorted_key, cell_key(chunk, dx, 1), side="right") - lo))
+        in_cells = sum(n for _, n in ranges) - itself
+        open_rows = np.flatnonzero(in_cells >= at_least)  # the others cannot reach at_least
+        if len(open_rows) == 0:
+            continue
+        query_x = (x[chunk[open_rows]] - origin_x).astype(np.float32)
+        query_y = (y[chunk[open_rows]] - origin_y).astype(np.float32)
+        found = -itself[open_rows]
+        for lo, n_in_cells in ranges:
+            lo, n_in_cells = lo[open_rows], n_in_cells[open_rows]
             total = int(n_in_cells.sum())
             if total == 0:
                 continue
             first = np.cumsum(n_in_cells) - n_in_cells
             candidate = np.repeat(lo - first, n_in_cells) + np.arange(total)
-            close = ((sorted_x[candidate] - np.repeat(chunk_x, n_in_cells)) ** 2
-                     + (sorted_y[candidate] - np.repeat(chunk_y, n_in_cells)) ** 2) <= radius_sq
-            close_sum = np.concatenate([[0], np.cumsum(close)])  # per query: its candidates are a range
-            chunk_found += close_sum[first + n_in_cells] - close_sum[first]
-    found_by_row = np.zeros(len(step), dtype=np.int64)
-    found_by_row[rows] = found - np.isin(kind[rows], _NEIGHBOUR_KINDS)
-    counts[query] = found_by_row[ego[query]]
-    return counts
+            close = ((sorted_x[candidate] - np.repeat(query_x, n_in_cells)) ** 2
+                     + (sorted_y[candidate] - np.repeat(query_y, n_in_cells)) ** 2) <= radius_sq
+            close_sum = np.concatenate([[0], np.cumsum(close)])  # a query's candidates are one range
+            found = found + close_sum[first + n_in_cells] - close_sum[first]
+        has[chunk_start + open_rows] = found >= at_least
+    has_by_row = np.zeros(len(step), dtype=bool)
+    has_by_row[rows] = has
+    result[query] = has_by_row[ego[query]]
+    return result
 
 
 def _path_edges(blocks, seg_lo, seg_hi) -> tuple[np.ndarray, np.ndarray]:
@@ -695,8 +715,9 @@ def _beside_occupied_stopping_place(places, net, step, kind, lane_code, lane_pos
     if len(standing) == 0:
         return beside
     occupied = standing[["step", "place"]].drop_duplicates()
-    passing = pd.DataFrame({"row": np.arange(len(ego)), "step": step[ego], "edge": e_edge,
-                            "pos": lane_pos[ego]}).merge(table.drop(columns="lane"), on="edge")
+    near = np.flatnonzero(np.isin(e_edge, table["edge"].to_numpy()))
+    passing = pd.DataFrame({"row": near, "step": step[ego[near]], "edge": e_edge[near],
+                            "pos": lane_pos[ego[near]]}).merge(table.drop(columns="lane"), on="edge")
     passing = passing[(passing["pos"] >= passing["start_pos"]) & (passing["pos"] <= passing["end_pos"])]
     passing = passing.merge(occupied, on=["step", "place"])
     beside[passing["row"].to_numpy()] = True
