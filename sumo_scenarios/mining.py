@@ -468,7 +468,7 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
 
     # --- windows -------------------------------------------------------------------------------------
     seg_first_step, seg_last_step = e_step[seg_first_row], e_step[seg_last_row]
-    active_sums = {name: np.concatenate([[0], np.cumsum(active)]) for name, (active, _) in masks.items()}
+    active_rows = {name: np.flatnonzero(active) for name, (active, _) in masks.items()}
     windows: list[MinedWindow] = []
     for scenario_type in schema.SCENARIO_TYPES:
         onset_rows = np.flatnonzero(masks[scenario_type][1])
@@ -478,7 +478,8 @@ def mine_log(log: LogData, thresholds: MiningThresholds = THRESHOLDS) -> list[Mi
         kept = _separated(onset_rows[covered], e_id, e_step, t.min_event_separation_steps)
         first_rows = kept - t.event_offset_steps  # the segment is gap-free: rows are steps
         tag_end = np.minimum(first_rows + t.tag_horizon_steps, seg_hi[kept]) + 1
-        fits = {name: (sums[tag_end] - sums[first_rows]) > 0 for name, sums in active_sums.items()}
+        fits = {name: np.searchsorted(rows, tag_end) > np.searchsorted(rows, first_rows)
+                for name, rows in active_rows.items()}
         for k, row in enumerate(kept):
             types = tuple(name for name in schema.SCENARIO_TYPES if fits[name][k] or name == scenario_type)
             route = _route_edges(route_blocks, int(first_rows[k]), int(first_rows[k]) + t.scenario_steps,
@@ -493,9 +494,16 @@ def _lane_sorted_rows(step, kind, lane_code, lane_pos, lane_is_set, n_lanes):
     """Rows of lead-kind objects on a lane, sorted by (step, lane, lane_pos), and their
     (step, lane) keys step * n_lanes + lane."""
     rows = np.flatnonzero(np.isin(kind, _LEAD_KINDS) & lane_is_set[lane_code])
-    rows = rows[np.argsort(lane_pos[rows], kind="stable")]
     key = step[rows] * n_lanes + lane_code[rows]
-    order = np.argsort(key, kind="stable")
+    if len(rows) == 0:
+        return rows, key
+    pos = lane_pos[rows].astype(np.float64)
+    pos -= pos.min()
+    span = float(np.ceil(pos.max())) + 1.0
+    if float(key.max()) * span < 2.0**44:  # one sort on key * span + pos: exact to < 1 mm
+        order = np.argsort(key * span + pos, kind="stable")
+    else:
+        order = np.lexsort((pos, key))
     return rows[order], key[order]
 
 

@@ -3,7 +3,8 @@
     python -m sumo_scenarios.mining_bench [--cache-dir DIR] [--log LOG_ID ...] [--repeat N]
 
 Mines every log of ``<cache>/logs`` (or the named ones) with ``mine_log`` and prints, per log,
-its rows, the seconds to load it and to mine it (best of ``--repeat``), and the windows per
+its rows, the seconds to load it and to mine it (wall and CPU time of this process, best of
+``--repeat``: on a shared machine the CPU time is the steadier figure), and the windows per
 primary type; then the totals per primary type and per tag. Reads the logs only: writes nothing.
 """
 
@@ -59,23 +60,25 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     primary: Counter[str] = Counter()
     tagged: Counter[str] = Counter()
-    print(f"{'log':28s} {'rows':>9s} {'load_s':>7s} {'mine_s':>7s} {'windows':>7s}  per primary type")
+    columns = ("rows", "load_s", "mine_s", "cpu_s", "windows")
+    print(f"{'log':28s} {columns[0]:>9s} " + " ".join(f"{c:>7s}" for c in columns[1:]) + "  per primary type")
     for log_id in log_ids:
         started = time.perf_counter()
         log = load_log(args.cache_dir, log_id)
         load_s = time.perf_counter() - started
-        best = float("inf")
+        best = best_cpu = float("inf")
         windows: list[MinedWindow] = []
         for _ in range(max(args.repeat, 1)):
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             windows = mine_log(log)
             best = min(best, time.perf_counter() - started)
+            best_cpu = min(best_cpu, time.process_time() - started_cpu)
         counts = Counter(w.scenario_type for w in windows)
         primary.update(counts)
         tagged.update(t for w in windows for t in w.types)
         summary = " ".join(f"{name[:14]}={counts[name]}" for name in schema.SCENARIO_TYPES if counts[name])
-        print(f"{log_id:28s} {len(log.objects):9d} {load_s:7.2f} {best:7.2f} {len(windows):7d}  {summary}",
-              flush=True)
+        print(f"{log_id:28s} {len(log.objects):9d} {load_s:7.2f} {best:7.2f} {best_cpu:7.2f} "
+              f"{len(windows):7d}  {summary}", flush=True)
     print(f"\n{'type':56s} {'primary':>8s} {'tagged':>8s}")
     for name in schema.SCENARIO_TYPES:
         print(f"{name:56s} {primary[name]:8d} {tagged[name]:8d}")
