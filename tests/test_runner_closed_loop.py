@@ -181,3 +181,26 @@ def test_planner_faults_are_reported(follow_scenario, planner, message):
 def test_planner_timeout(follow_scenario):
     with pytest.raises(PlannerTimeout, match="0.1 s time limit at tick 0"):
         run_scenario(follow_scenario, _Slow(), RunConfig(max_ticks=3, planner_timeout=0.1))
+
+
+def test_lights_per_link_follow_the_log(junction_net, tmp_path):
+    from mbappe.map.roadmap import RoadMap
+
+    road_map = RoadMap.load(junction_net)
+    links = road_map.tls_links("C")
+    lane_y = float(road_map.lanes["west_in_1"].shape[-1][1])
+    ego = track_from_speeds("ego", (-80.0, lane_y), 0.0, np.full(STEPS, 5.0))
+    # west_in_1 -> east_out_1 is link 10: green for the first 25 log steps (ticks -20..4), then red
+    states = ["r" * 10 + ("G" if step < 25 else "r") + "r" * (len(links) - 11) for step in range(STEPS)]
+    scenario = write_scenario(tmp_path, junction_net, [ego], "ego", ["west_in", "east_out"],
+                              lights={"C": states})
+    observations = collect_observations(scenario, ticks=[4, 5])
+    for obs, expected in zip(observations, ["G", "r"], strict=True):
+        assert obs.lights.state.shape == (len(links),)
+        row = np.nonzero((obs.lights.from_lane == "west_in_1") & (obs.lights.to_lane == "east_out_1"))[0]
+        assert obs.lights.state[row].tolist() == [expected]
+        assert obs.lights.via_lane[row].tolist() == [":C_10_0"]
+    history = run_scenario(scenario, "constant_velocity", RunConfig(max_ticks=6))
+    lights = history.lights
+    link = lights[(lights["from_lane"] == "west_in_1") & (lights["to_lane"] == "east_out_1")]
+    assert link["state"].tolist() == ["G"] * 5 + ["r"] * 2  # ticks 0..6
