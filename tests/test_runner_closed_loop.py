@@ -204,3 +204,27 @@ def test_lights_per_link_follow_the_log(junction_net, tmp_path):
     lights = history.lights
     link = lights[(lights["from_lane"] == "west_in_1") & (lights["to_lane"] == "east_out_1")]
     assert link["state"].tolist() == ["G"] * 5 + ["r"] * 2  # ticks 0..6
+
+
+def test_reactive_lights_start_in_the_logged_phase(junction_net, tmp_path):
+    """The net's static program starts with phase 0 (north-south red); the log shows phase 3
+    (north-south green, 37 s) since 2 s before the start: SUMO's program must continue it."""
+    import libsumo
+
+    from mbappe.map.roadmap import RoadMap
+
+    road_map = RoadMap.load(junction_net)
+    lane_y = float(road_map.lanes["west_in_1"].shape[-1][1])
+    ego = track_from_speeds("ego", (-80.0, lane_y), 0.0, np.full(STEPS, 1.0))
+    libsumo.start(["sumo", "-n", junction_net, "--no-step-log", "true"])
+    try:
+        phases = [p.state for p in libsumo.trafficlight.getAllProgramLogics("C")[0].phases]
+    finally:
+        libsumo.close()
+    states = [phases[3]] * STEPS
+    scenario = write_scenario(tmp_path, junction_net, [ego], "ego", ["west_in", "east_out"],
+                              lights={"C": states})
+    history = run_scenario(scenario, "constant_velocity", RunConfig(agents="reactive", max_ticks=20))
+    link0 = history.lights[history.lights["from_lane"] == "north_in_1"].groupby("tick")["state"].first()
+    assert phases[0][0] == "r" and phases[3][0] == "g"
+    assert set(link0.tolist()) == {"g"}  # ticks 0..20 stay in the logged phase
