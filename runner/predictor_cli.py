@@ -60,7 +60,7 @@ def _train(args) -> int:
     train_logs, held_out = split_logs(sources)
     print(f"{len(train_logs)} training logs, {len(held_out)} held out: "
           f"{', '.join(s.log_id for s in held_out)}", file=sys.stderr)
-    command = "mbappe predictor " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    command = "mbappe " + " ".join(shlex.quote(a) for a in sys.argv[1:])  # as typed
     record = train(train_logs, args.out, epochs=args.epochs, seed=args.seed, batch_size=args.batch_size,
                    learning_rate=args.lr, threads=args.threads, stride=args.stride,
                    egos_per_step=args.egos_per_step, max_samples=args.max_samples,
