@@ -169,6 +169,7 @@ class SumoSession:
         self._driven: set[str] = set()  # reactive: agents handed to SUMO's models
         self._released: set[str] = set()  # reactive: every agent ever handed to SUMO
         self._route_count = 0
+        self._box: dict[str, tuple[int, float, float]] = {}  # driven agent -> kind, length, width
         self._ego_route: list[str] = []
         self._vtypes: set[str] = set()
         self._known_vtypes: set[str] = set()
@@ -360,6 +361,10 @@ class SumoSession:
         if driven:
             self._driven.add(agent_id)
             self._released.add(agent_id)
+            self._box[agent_id] = (int(row.kind), float(row.length), float(row.width))
+            # Read back once per tick for all driven vehicles (getAllSubscriptionResults).
+            c = libsumo.constants
+            libsumo.vehicle.subscribe(agent_id, [c.VAR_POSITION, c.VAR_ANGLE, c.VAR_SPEED])
 
     def prepare_tick(self, tick: int, road_map=None) -> None:
         """Set the logged agents and lights for ``tick`` (executed by the next ``step``)."""
@@ -444,14 +449,15 @@ class SumoSession:
             return logged
         import libsumo
 
-        ids = sorted(self._driven)
-        info = self._agent_info.reindex(ids)
-        kind = info["kind"].fillna(int(AgentKind.VEHICLE)).to_numpy(np.int8)
-        length = info["length"].to_numpy(float)
-        width = info["width"].to_numpy(float)
-        pos = np.array([libsumo.vehicle.getPosition(a) for a in ids], dtype=float).reshape(-1, 2)
-        angle = np.array([libsumo.vehicle.getAngle(a) for a in ids], dtype=float)
-        speed = np.array([libsumo.vehicle.getSpeed(a) for a in ids], dtype=float)
+        c = libsumo.constants
+        results = libsumo.vehicle.getAllSubscriptionResults()
+        ids = sorted(a for a in self._driven if a in results)
+        box = np.array([self._box[a] for a in ids], dtype=float).reshape(-1, 3)
+        kind = box[:, 0].astype(np.int8)
+        length, width = box[:, 1], box[:, 2]
+        pos = np.array([results[a][c.VAR_POSITION] for a in ids], dtype=float).reshape(-1, 2)
+        angle = np.array([results[a][c.VAR_ANGLE] for a in ids], dtype=float)
+        speed = np.array([results[a][c.VAR_SPEED] for a in ids], dtype=float)
         heading = sumo_angle_to_heading(angle)
         cx = pos[:, 0] - 0.5 * length * np.cos(heading)
         cy = pos[:, 1] - 0.5 * length * np.sin(heading)
