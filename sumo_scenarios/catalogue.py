@@ -52,6 +52,7 @@ def write_atomic(path: Path, data: bytes | str) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data.encode() if isinstance(data, str) else data)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -64,6 +65,7 @@ def write_parquet_atomic(table: pa.Table, path: Path) -> None:
     os.close(fd)
     try:
         pq.write_table(table, tmp, compression="zstd")
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -291,3 +293,17 @@ def type_counts(scenarios: list[Scenario]) -> dict[str, int]:
     for s in scenarios:
         counts[s.scenario_type] = counts.get(s.scenario_type, 0) + 1
     return counts
+
+
+def map_files(scenario: Scenario) -> dict[str, list[Path] | Path]:
+    """The SUMO inputs of the scenario's map: ``net`` (Path), ``additional`` and ``routes`` (lists
+    of Paths; bus stops, parking areas, tls programs of imported maps) - what a SUMO session
+    replaying the scenario loads besides the net."""
+    folder = Path(scenario.cache_dir) / "maps" / scenario.map_id
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise MbappeError(f"{folder / 'meta.json'}: cannot read the map ({exc})") from None
+    return {"net": folder / meta.get("net_file", "net.net.xml"),
+            "additional": [folder / f for f in meta.get("additional_files", [])],
+            "routes": [folder / f for f in meta.get("route_files", [])]}

@@ -384,6 +384,7 @@ def is_map_valid(cache_dir: Path, spec: MapSpec) -> bool:
 def replace_dir(tmp: Path, final: Path) -> None:
     """Move a finished temp folder into place. An existing one is moved aside first; when
     another process wins the race the folders are equivalent (same inputs), so ours is dropped."""
+    tmp.chmod(0o755)  # mkdtemp makes 0700 folders
     try:
         tmp.rename(final)
         return

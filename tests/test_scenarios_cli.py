@@ -155,3 +155,14 @@ def test_smoke_logs_hold_crossing_pedestrians_static_objects_and_lights(smoke_ca
     agents = pd.read_parquet(smoke_cache / "logs" / "bus_stop_a.s0" / "agents.parquet")
     lengths = agents.loc[agents["vclass"].isin(["bus", "truck"]), "length"]
     assert lengths.between(8.0, 15.0).all() and (lengths >= 12.0).any()
+
+
+def test_map_files_name_the_net_and_the_bus_stops(smoke_cache):
+    from sumo_scenarios.catalogue import map_files
+    from sumo_scenarios.schema import Scenario
+
+    s = Scenario("x", "changing_lane", ("changing_lane",), "bus_stop_a", "bus_stop_a.s0", "veh0", 300,
+                 cache_dir=str(smoke_cache))
+    files = map_files(s)
+    assert files["net"] == s.net_file and files["net"].is_file()
+    assert [p.name for p in files["additional"]] == ["stops.add.xml"] and files["routes"] == []
