@@ -161,6 +161,7 @@ def _replay(tree, world, obs, config, which: int) -> float:
         world.agent_static,
         world.raster,
         index.seg,
+        world.seg_route,
         index.cell_start,
         index.cell_items,
         which,

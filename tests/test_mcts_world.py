@@ -102,3 +102,26 @@ def test_the_junction_the_route_crosses_is_route_unless_held_by_a_red_light(junc
     )
     held = build_world(red, prediction, ROUTE, 0.5, 8.0, False, route_junctions=True)
     assert bits(held, -5.5, -5.0) == 1 and bits(held, 0.0, -1.6) == 0
+
+
+def test_centreline_prefers_the_route_connector(junction):
+    """Route west_in -> south_out (a right turn at C). Coasting straight into the junction at
+    8 m/s from the stop line follows the straight connector :C_10_0 (y = -1.6): measured against
+    any lane it is on a centreline (term ~0); measured against the route's right-turn connector
+    :C_9_0 it drifts away from it (clearly negative)."""
+    from mbappe.planners.mbappe_planner import MbappePlanner
+
+    route = ("west_in", "south_out")
+    terms = {}
+    for mode in ("route", "all"):
+        planner = MbappePlanner(
+            predictor="constant_velocity", constraints="none", simulations=1, centreline=mode
+        )
+        planner.initialize(scenes.context(junction, route))
+        planner.plan(scenes.observation(junction, (-9.0, -1.6, 0.0, 8.0), route))
+        tree = planner.last_tree
+        kids = tree.children(0)
+        coast = int(kids[tree.action[kids] == 6 * 13 + 6][0])
+        terms[mode] = tree.terms[coast, 4]
+    assert terms["all"] > -0.05
+    assert terms["route"] < terms["all"] - 0.2

@@ -18,6 +18,7 @@ CONSTRAINT_BINS = ("paper", "reference")
 TERMINAL_NAMES = ("collision", "offroad", "offroute")
 DRIVABLE_CHECKS = ("corners", "centre")
 BACKUPS = ("mean", "max")
+CENTRELINES = ("route", "all")
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,7 @@ class MctsConfig:
     terminal: str = "collision,offroad,offroute"  # failures that end a branch ('' = none)
     lateral_accel_limit: float = 10.0  # m/s^2, steering mask v^2 tan(delta) / L >= limit
     raster_resolution: float = 0.5  # m per pixel of the drivable / route raster
+    centreline: str = "route"  # nearest centreline among the route's lanes first | all (any car lane)
     route_junctions: bool = True  # the junction areas the route crosses count as route (nuPlan roadblocks)
     backup: str = "mean"  # paper (MuZero): Q = mean return | max: reward + best visited child
     # off the drivable area: the box centre (reference code; the paper is silent) | any box corner
@@ -94,6 +96,7 @@ class MctsConfig:
         choice("constraint_bins", self.constraint_bins, CONSTRAINT_BINS)
         choice("drivable_check", self.drivable_check, DRIVABLE_CHECKS)
         choice("backup", self.backup, BACKUPS)
+        choice("centreline", self.centreline, CENTRELINES)
         for name in self.terminal_names:
             choice("terminal", name, TERMINAL_NAMES)
         if self.simulations < 1:

@@ -117,15 +117,20 @@ def _off_drivable(raster, cx, cy, yaw, hl, hw, corners, x0, y0, res):
 
 
 @njit(cache=True)
-def _centreline(x, y, heading, seg, cell_start, cell_items, gx0, gy0, cell, gnx, gny, max_dist):
+def _centreline(x, y, heading, seg, seg_route, cell_start, cell_items, gx0, gy0, cell, gnx, gny, max_dist):
     """Distance to the nearest centreline segment whose direction is within 90 deg of ``heading``,
     |sin| of the heading difference and that lane's speed limit (-1 when none within reach).
+    Segments of the route (``seg_route`` 1) win when one is within reach, so that inside a
+    junction the ego is measured against the route's connector, not the straightest one.
     ``seg`` columns: x0, y0, dx, dy, length^2, heading, speed limit."""
     ix = int(math.floor((x - gx0) / cell))
     iy = int(math.floor((y - gy0) / cell))
     best_d2 = max_dist * max_dist
     best_sin = 0.0
     best_speed = -1.0
+    route_d2 = max_dist * max_dist
+    route_sin = 0.0
+    route_speed = -1.0
     if ix < 0 or iy < 0 or ix >= gnx or iy >= gny:
         return max_dist, best_sin, best_speed
     c = iy * gnx + ix
@@ -148,6 +153,12 @@ def _centreline(x, y, heading, seg, cell_start, cell_items, gx0, gy0, cell, gnx,
             best_d2 = d2
             best_sin = abs(math.sin(diff))
             best_speed = seg[s, 6]
+        if seg_route[s] != 0 and d2 < route_d2:
+            route_d2 = d2
+            route_sin = abs(math.sin(diff))
+            route_speed = seg[s, 6]
+    if route_speed > 0.0:
+        return math.sqrt(route_d2), route_sin, route_speed
     return math.sqrt(best_d2), best_sin, best_speed
 
 
@@ -225,6 +236,7 @@ def _expand(
     ag_static,
     raster,
     seg,
+    seg_route,
     cell_start,
     cell_items,
 ):
@@ -368,6 +380,7 @@ def _expand(
                 cy,
                 yaw,
                 seg,
+                seg_route,
                 cell_start,
                 cell_items,
                 fp[F_GRID_X0],
@@ -441,6 +454,7 @@ def run_search(
     ag_static,
     raster,
     seg,
+    seg_route,
     cell_start,
     cell_items,
     parent,
@@ -539,6 +553,7 @@ def run_search(
                     ag_static,
                     raster,
                     seg,
+                    seg_route,
                     cell_start,
                     cell_items,
                 )
@@ -618,6 +633,7 @@ def replay_checks(
     ag_static,
     raster,
     seg,
+    seg_route,
     cell_start,
     cell_items,
     which,
@@ -676,6 +692,7 @@ def replay_checks(
                     cy,
                     yaw,
                     seg,
+                    seg_route,
                     cell_start,
                     cell_items,
                     fp[F_GRID_X0],

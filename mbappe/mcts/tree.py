@@ -136,6 +136,7 @@ def grow_tree(
         world.agent_static,
         world.raster,
         index.seg,
+        world.seg_route,
         index.cell_start,
         index.cell_items,
         arrays["parent"],

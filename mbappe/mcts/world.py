@@ -108,7 +108,7 @@ class TileRaster:
 def _segment_grid(road_map, cell: float, margin: float):
     """Centreline segments of every car lane and a uniform grid: each cell lists the segments
     within ``margin`` of it. Returns (seg (S, 7), cell_start, cell_items, x0, y0, nx, ny)."""
-    rows = []
+    rows, owners = [], []
     for lane in road_map.lanes.values():
         if not lane.allows_car:
             continue
@@ -123,6 +123,7 @@ def _segment_grid(road_map, cell: float, margin: float):
             continue
         p0, d, length2 = shape[:-1][keep], d[keep], length2[keep]
         rows.append(np.column_stack([p0, d, length2, np.arctan2(d[:, 1], d[:, 0]), np.full(len(p0), speed)]))
+        owners.extend([lane.id] * len(p0))
     if not rows:
         raise MbappeError(f"{road_map.net_file}: the network has no car lanes")
     seg = np.ascontiguousarray(np.concatenate(rows, axis=0))
@@ -151,7 +152,16 @@ def _segment_grid(road_map, cell: float, margin: float):
     order = np.lexsort((seg_of, cells))
     cells, seg_of = cells[order], seg_of[order]
     cell_start = np.searchsorted(cells, np.arange(nx * ny + 1)).astype(np.int64)
-    return seg, cell_start, seg_of.astype(np.int64), float(xmin), float(ymin), nx, ny
+    return (
+        seg,
+        np.array(owners, dtype=object),
+        cell_start,
+        seg_of.astype(np.int64),
+        float(xmin),
+        float(ymin),
+        nx,
+        ny,
+    )
 
 
 class MapIndex:
@@ -163,6 +173,7 @@ class MapIndex:
         self.drivable = TileRaster(road_map.drivable_area, res)
         (
             self.seg,
+            self.seg_lane,
             self.cell_start,
             self.cell_items,
             self.grid_x0,
@@ -226,6 +237,16 @@ class MapIndex:
         self.route_cache[key] = raster
         return raster
 
+    def segments_on_route(self, route_edges: tuple[str, ...]) -> np.ndarray:
+        """(S,) uint8: 1 for the centreline segments of the route's lanes."""
+        key = ("segments", tuple(route_edges))
+        flags = self.route_cache.get(key)
+        if flags is None:
+            lanes = self.road_map.route_lanes(tuple(route_edges)) if route_edges else frozenset()
+            flags = np.isin(self.seg_lane, np.array(sorted(lanes), dtype=object)).astype(np.uint8)
+            self.route_cache[key] = flags
+        return flags
+
     def nearest_lane_speed(self, x: float, y: float, heading: float) -> float:
         from mbappe.mcts.search import _centreline
 
@@ -234,6 +255,7 @@ class MapIndex:
             y,
             heading,
             self.seg,
+            np.zeros(len(self.seg), dtype=np.uint8),
             self.cell_start,
             self.cell_items,
             self.grid_x0,
@@ -282,6 +304,7 @@ class WorldModel:
     agent_static: np.ndarray  # (A,) int8, 1 = static object (penalty -2)
     blocked_lanes: tuple[str, ...]  # lanes behind a stop signal, removed from route and drivable area
     default_speed_limit: float  # m/s, of the ego's lane (when a pose finds no lane)
+    seg_route: np.ndarray  # (S,) uint8, 1 for centreline segments of the route (preferred)
     map_index: MapIndex
 
 
@@ -338,6 +361,7 @@ def build_world(
     horizon: float,
     collision_margins: bool,
     route_junctions: bool = True,
+    centreline: str = "route",
 ) -> WorldModel:
     """The world model of one tick (see the module docstring)."""
     road_map = observation.road_map
@@ -438,5 +462,8 @@ def build_world(
         agent_static=static[keep].astype(np.int8),
         blocked_lanes=blocked,
         default_speed_limit=float(speed_limit),
+        seg_route=index.segments_on_route(route)
+        if centreline == "route"
+        else np.zeros(len(index.seg), np.uint8),
         map_index=index,
     )

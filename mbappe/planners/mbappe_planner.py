@@ -116,6 +116,7 @@ class MbappePlanner:
             self.config.horizon,
             self.config.collision_margins,
             self.config.route_junctions,
+            self.config.centreline,
         )
         t2 = time.perf_counter()
         early, late = self.prior_tables(observation, prediction, world)
