@@ -594,8 +594,8 @@ def _has_neighbours(step, kind, x, y, ego, query, radius, at_least):
     width = cell_x[others].max() - x0 + 2
     height = cell_y[others].max() - y0 + 2
 
-    def cell_key(index, dx=0, dy=0):
-        return (step[index] * width + (cell_x[index] + dx - x0)) * height + (cell_y[index] + dy - y0)
+    def cell_key(index):
+        return (step[index] * width + (cell_x[index] - x0)) * height + (cell_y[index] - y0)
 
     point_key = cell_key(others)
     order = np.argsort(point_key, kind="stable")
@@ -614,9 +614,10 @@ def _has_neighbours(step, kind, x, y, ego, query, radius, at_least):
         chunk = rows[chunk_start:chunk_start + _NEIGHBOUR_CHUNK]
         itself = np.isin(kind[chunk], _NEIGHBOUR_KINDS).astype(np.int64)
         ranges = []
-        for dx in (-1, 0, 1):  # the cells dy = -1, 0, 1 of one column have consecutive keys
-            lo = np.searchsorted(sorted_key, cell_key(chunk, dx, -1), side="left")
-            ranges.append((lo, np.searchsorted(sorted_key, cell_key(chunk, dx, 1), side="right") - lo))
+        own_key = cell_key(chunk)
+        for dx in (-1, 0, 1):  # cell (dx, dy) has key own + dx * height + dy: a column is one range
+            lo = np.searchsorted(sorted_key, own_key + (dx * height - 1), side="left")
+            ranges.append((lo, np.searchsorted(sorted_key, own_key + (dx * height + 1), side="right") - lo))
         in_cells = sum(n for _, n in ranges) - itself
         open_rows = np.flatnonzero(in_cells >= at_least)  # the others cannot reach at_least
         if len(open_rows) == 0:
