@@ -218,7 +218,8 @@ def run_batch(scenarios: list[Scenario], spec: BatchSpec, out_dir, workers: int 
         if changed:
             raise MbappeError(f"{run_json}: --resume with a different configuration ({', '.join(changed)})")
     write_json_atomic(run_json, {"config": config, "seed": spec.run.seed, "versions": package_versions(),
-                                 "git": _git_commit(), "argv": sys.argv})
+                                 "git": _git_commit(), "argv": sys.argv,
+                                 "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
     todo = [s for s in scenarios if s.scenario_id not in done]
     from tqdm import tqdm
 

@@ -70,7 +70,10 @@ def handle(args: argparse.Namespace) -> int:
     safe_planner = args.planner.replace(":", ".").replace("/", "_")
     out = Path(args.out) if args.out else Path("runs") / (
         f"{safe_planner}-{args.split}-{args.agents}-{args.controller}-s{args.seed}")
-    info = {"split": args.split, "types": args.types, "limit": args.limit, "cache_dir": args.cache_dir}
+    from sumo_scenarios.catalogue import resolve_cache
+
+    info = {"split": args.split, "types": args.types, "limit": args.limit,
+            "cache_dir": str(resolve_cache(args.cache_dir))}
     results = run_batch(scenarios, BatchSpec(args.planner, options, run), out, workers=args.workers,
                         resume=args.resume, progress=not args.no_progress, run_info=info)
     ok = int((results["status"] == "ok").sum())
