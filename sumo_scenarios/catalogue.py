@@ -250,6 +250,9 @@ def load_split(split: str, cache_dir=None) -> list[Scenario]:
     ids = [line.strip() for line in path.read_text().splitlines() if line.strip()]
     df = _read_catalogue(cache).set_index("scenario_id", drop=False)
     missing = [i for i in ids if i not in df.index]
+    if missing:  # another build may have rewritten the catalogue meanwhile: regather it once
+        df = write_catalogue(cache).set_index("scenario_id", drop=False)
+        missing = [i for i in ids if i not in df.index]
     if missing:
         raise MbappeError(f"{path}: {len(missing)} ids are not in the catalogue (e.g. {missing[0]}); "
                           f"rebuild the split")
@@ -260,6 +263,9 @@ def get_scenario(scenario_id: str, cache_dir=None) -> Scenario:
     cache = resolve_cache(cache_dir)
     df = _read_catalogue(cache)
     row = df[df["scenario_id"] == scenario_id]
+    if row.empty and (cache / "logs").is_dir():  # maybe mined by a build that ran meanwhile
+        df = write_catalogue(cache)
+        row = df[df["scenario_id"] == scenario_id]
     if row.empty:
         raise MbappeError(f"unknown scenario id '{scenario_id}' in {cache / 'catalogue.parquet'}")
     return scenarios_from_frame(row, cache)[0]
