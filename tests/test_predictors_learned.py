@@ -120,3 +120,16 @@ def test_learned_with_a_zero_head_follows_the_lane_like_its_anchor(tmp_path):
     assert np.allclose(pred.x, lane.x, atol=1e-3) and np.allclose(pred.y, lane.y, atol=1e-3)
     # The ego's anchor too: 40 m along A_0 at 5 m/s in 8 s.
     assert pred.ego[-1, :2] == pytest.approx([90.0, 0.0], abs=1e-3)
+
+
+def test_features_accept_a_short_history_as_unobserved_old_samples():
+    obs = observation_with([dict(id="a", x=10.0, y=0.0, heading=0.0, speed=5.0)])
+    a = obs.agents
+    short = type(a)(ids=a.ids, kind=a.kind, length=a.length, width=a.width, x=a.x[:, -5:], y=a.y[:, -5:],
+                    heading=a.heading[:, -5:], speed=a.speed[:, -5:], valid=a.valid[:, -5:])
+    obs = type(obs)(**{**obs.__dict__, "agents": short, "ego_history": obs.ego_history[-3:]})
+    scene = encode_scene(obs, max_agents=4, max_lanes=4)
+    # 5 samples at 10 Hz -> the last 3 of the 11 points at 5 Hz are observed (t = -0.4, -0.2, 0 s).
+    assert scene.agent_point_mask[1].tolist() == [False] * 8 + [True] * 3
+    assert scene.agent_point_mask[0].tolist() == [False] * 9 + [True] * 2
+    assert scene.agent_points[1, -1, 0] == pytest.approx(10.0 / 20.0)

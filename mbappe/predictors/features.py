@@ -100,9 +100,6 @@ def encode_scene(observation: Observation, max_agents: int = 24, max_lanes: int 
     ego = observation.ego
     origin = np.array([ego.x, ego.y, ego.heading], dtype=float)
     agents = observation.agents
-    history = agents.x.shape[1] if agents.num_agents else HISTORY_POINTS
-    if history != HISTORY_POINTS:
-        raise ValueError(f"the learned predictor needs {HISTORY_POINTS} history samples, got {history}")
 
     # --- agent selection: the ego, then the nearest valid agents ---------------------------
     if agents.num_agents:
@@ -115,13 +112,17 @@ def encode_scene(observation: Observation, max_agents: int = 24, max_lanes: int 
     hx = np.zeros((max_agents, HISTORY_POINTS))
     hy, hh, hv = hx.copy(), hx.copy(), hx.copy()
     valid = np.zeros((max_agents, HISTORY_POINTS), dtype=bool)
-    eh = np.asarray(observation.ego_history, dtype=float)
-    hx[0], hy[0], hh[0], hv[0] = eh[-HISTORY_POINTS:, 0], eh[-HISTORY_POINTS:, 1], eh[-HISTORY_POINTS:, 2], \
-        eh[-HISTORY_POINTS:, 3]
-    valid[0] = np.isfinite(eh[-HISTORY_POINTS:, 0])
-    hx[1:n], hy[1:n], hh[1:n], hv[1:n] = (agents.x[chosen], agents.y[chosen], agents.heading[chosen],
-                                          agents.speed[chosen])
-    valid[1:n] = agents.valid[chosen]
+    # Histories longer than 2 s keep their last 21 samples; shorter ones are padded as unobserved
+    # at the old end (the current sample is always the last column).
+    eh = np.asarray(observation.ego_history, dtype=float)[-HISTORY_POINTS:]
+    k = eh.shape[0]
+    hx[0, -k:], hy[0, -k:], hh[0, -k:], hv[0, -k:] = eh[:, 0], eh[:, 1], eh[:, 2], eh[:, 3]
+    valid[0, -k:] = np.all(np.isfinite(eh), axis=1)
+    k = min(agents.x.shape[1], HISTORY_POINTS)
+    hx[1:n, -k:], hy[1:n, -k:] = agents.x[chosen, -k:], agents.y[chosen, -k:]
+    hh[1:n, -k:], hv[1:n, -k:] = agents.heading[chosen, -k:], agents.speed[chosen, -k:]
+    valid[1:n, -k:] = agents.valid[chosen, -k:]
+    hx, hy, hh, hv = (np.nan_to_num(a) for a in (hx, hy, hh, hv))
     fx, fy, fh = to_frame(hx, hy, hh, origin)
     times = np.linspace(-HISTORY_STEPS * 0.1, 0.0, HISTORY_POINTS)
     points = np.stack([fx / POSITION_SCALE, fy / POSITION_SCALE, np.cos(fh), np.sin(fh), hv / 10.0,
