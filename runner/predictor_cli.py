@@ -20,7 +20,7 @@ def register(subparsers) -> None:
 
     train = sub.add_parser("train", help="train the learned predictor on the logs of a split (CPU)")
     train.add_argument("--split", default="full", help="scenario split whose logs are used (default full)")
-    train.add_argument("--epochs", type=int, default=10)
+    train.add_argument("--epochs", type=int, default=4, help="default 4: the shipped recipe")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--out", required=True, help="checkpoint file to write (.pt)")
     train.add_argument("--threads", type=int, default=1, help="torch threads (1 = bitwise reproducible)")

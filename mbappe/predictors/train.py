@@ -133,7 +133,7 @@ def anchor_error(data: TrainingSet) -> dict[str, float]:
             "fde_8s": float((error[..., -1] * valid[..., -1]).sum() / max(valid[..., -1].sum(), 1))}
 
 
-def train(train_sources: list[LogSource], out: str | Path, epochs: int = 10, seed: int = 0,
+def train(train_sources: list[LogSource], out: str | Path, epochs: int = 4, seed: int = 0,
           config: ModelConfig | None = None, batch_size: int = 64, learning_rate: float = 2e-3,
           threads: int = 1, stride: int = 10, egos_per_step: int = 2, max_samples: int | None = None,
           held_out_sources: list[LogSource] | None = None, command: str = "",
