@@ -26,6 +26,7 @@ from mbappe.errors import InputFileError, MbappeError
 from mbappe.types import AgentKind, wrap_angle
 from sumo_scenarios import schema
 
+STOPPING_PLACE_KINDS = ("bus_stop", "parking")
 STOPPING_PLACE_COLUMNS = {
     "id": "string",
     "kind": "string",  # 'bus_stop' | 'parking'
@@ -704,6 +705,8 @@ def _beside_occupied_stopping_place(places, net, step, kind, lane_code, lane_pos
     """Per ego row: its front bumper is within [start_pos, end_pos] of a stopping place on a lane
     of its edge while another vehicle stands (speed < pickup_stopped_speed) inside that place."""
     beside = np.zeros(len(ego), dtype=bool)
+    if places is not None and "kind" in places.columns:
+        places = places[places["kind"].isin(STOPPING_PLACE_KINDS)]  # e.g. not the recorder's 'works'
     if places is None or len(places) == 0:
         return beside
     place_lane = places["lane"].astype(str).to_numpy()

@@ -924,3 +924,17 @@ def test_fifteen_minutes_of_six_families_show_every_type(tmp_path):
     maps = ("grid_tls_b", "junctions_a", "arterial_b", "curvy_b", "highway_b", "bus_stop_b")
     found = {w.scenario_type for log in record_and_load(tmp_path, maps, 900.0) for w in mine_log(log)}
     assert found == set(schema.SCENARIO_TYPES)
+
+
+def test_other_stopping_place_kinds_are_ignored(long_two_lane_net):
+    places = pd.DataFrame(
+        {"id": ["works0"], "kind": ["works"], "lane": ["E0_0"], "start_pos": [100.0], "end_pos": [120.0]}
+    )
+    ego = drive(long_two_lane_net, ["E0_1"], np.full(300, 8.0), start_pos=5.0)
+    cone = standing(
+        "cone", range(0, 300), 110.0, -1.6, "E0_0", "E0", 110.25, length=0.5, kind=int(AgentKind.STATIC)
+    )
+    windows = mine_log(make_log(long_two_lane_net, ego, cone, stopping_places=places))
+    assert of_type(windows, "traversing_pickup_dropoff") == []
+    windows = mine_log(make_log(long_two_lane_net, ego, cone, stopping_places=places.assign(kind="parking")))
+    assert [w.start_step for w in of_type(windows, "traversing_pickup_dropoff")] == [89]
