@@ -137,27 +137,29 @@ def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int
 
         bar = tqdm(total=len(specs), desc=f"build {split}", unit="log")
         bar.update(len(specs) - len(todo))
-    if jobs > 1 and len(todo) > 1:
-        import multiprocessing as mp
+    try:
+        if jobs > 1 and len(todo) > 1:
+            import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork")) as pool:
-            list(pool.map(_ensure_map_worker, [(str(cache), m) for m in synthetic_maps]))
-            futures = [pool.submit(_ensure_log_worker, (str(cache), s)) for s in todo]
-            for fut in as_completed(futures):
-                log_id, scenarios = fut.result()
-                by_log[log_id] = scenarios
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork")) as pool:
+                list(pool.map(_ensure_map_worker, [(str(cache), m) for m in synthetic_maps]))
+                futures = [pool.submit(_ensure_log_worker, (str(cache), s)) for s in todo]
+                for fut in as_completed(futures):
+                    log_id, scenarios = fut.result()
+                    by_log[log_id] = scenarios
+                    if bar is not None:
+                        bar.update(1)
+        else:
+            for s in todo:
+                by_log[s.log_id] = ensure_log(str(cache), s)
                 if bar is not None:
                     bar.update(1)
-    else:
-        for s in todo:
-            by_log[s.log_id] = ensure_log(str(cache), s)
-            if bar is not None:
-                bar.update(1)
-    for s in specs:  # already valid logs: mined (or read from their mining cache) here
-        if s.log_id not in by_log:
-            by_log[s.log_id] = mine_log_dir(cache, s.log_id)
-    if bar is not None:
-        bar.close()
+        for s in specs:  # already valid logs: mined (or read from their mining cache) here
+            if s.log_id not in by_log:
+                by_log[s.log_id] = mine_log_dir(cache, s.log_id)
+    finally:
+        if bar is not None:
+            bar.close()  # also on failure, so the error starts on its own line
     write_catalogue(cache)
     order = [s.log_id for s in specs]
     everything = [sc for log_id in order for sc in by_log[log_id]]

@@ -196,6 +196,12 @@ def import_scenario(path, name: str | None = None, end_s: float | None = None,
         spec = build.ImportLogSpec(inputs.name, int(seed), float(end_s))
         return build.build_logs_and_split(cache, [spec], split_name or inputs.name,
                                           per_type=MAX_PER_TYPE, progress=progress, jobs=1)
+    except MbappeError as exc:
+        if not existed:
+            shutil.rmtree(cache / "maps" / inputs.name, ignore_errors=True)
+        if str(inputs.source) in str(exc):
+            raise
+        raise MbappeError(f"{inputs.source}: {exc}") from None
     except BaseException:
         if not existed:
             shutil.rmtree(cache / "maps" / inputs.name, ignore_errors=True)

@@ -318,7 +318,8 @@ def run_sumo_and_record(net_file: Path, route_files, additional_files, seed: int
     try:
         libsumo.start(cmd)
     except Exception as exc:  # libsumo raises a generic error for bad inputs
-        raise MbappeError(f"{net_file}: SUMO could not load the scenario ({exc})") from None
+        reason = " ".join(str(exc).split())  # SUMO's message spans lines: keep one
+        raise MbappeError(f"{net_file}: SUMO could not load the scenario ({reason})") from None
     cols = _Columns()
     agents: dict[str, dict] = {}
     tls_ids = list(libsumo.trafficlight.getIDList())

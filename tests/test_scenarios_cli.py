@@ -78,8 +78,11 @@ def test_show_prints_details_and_plots(smoke_cache, tmp_path, capsys):
 
 
 def _one_line_error(capsys, *needles):
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
+    lines = [line for line in capsys.readouterr().err.splitlines()
+             if line.strip() and "it/s]" not in line and "log/s]" not in line]  # not the progress bar
+    assert len(lines) == 1, lines
+    err = lines[0]
+    assert err.startswith("mbappe: error: "), err
     for needle in needles:
         assert needle in err, err
     return err
@@ -105,6 +108,11 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys):
                    '<route-files value="nowhere.rou.xml"/></input></configuration>')
     assert main(["scenarios", "import", str(cfg), *args]) == 2
     _one_line_error(capsys, "nowhere.rou.xml")
+    (tmp_path / "broken.rou.xml").write_text('<routes><vehicle id="x" depart="0"><route edges="nope"/>')
+    cfg.write_text(f'<configuration><input><net-file value="{os.path.basename(net)}"/>'
+                   '<route-files value="broken.rou.xml"/></input></configuration>')
+    assert main(["scenarios", "import", str(cfg), "--end", "60", *args]) == 2
+    _one_line_error(capsys, str(cfg), "SUMO could not load")
     # No partial cache entry: no map or log folder, no temporary leftovers.
     for sub in ("maps", "logs"):
         folder = cache / sub
