@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from mbappe.errors import MbappeError
@@ -23,7 +24,9 @@ def register(subparsers) -> None:
 
     b = sub.add_parser("build", help="build the maps, logs and scenarios of a split")
     b.add_argument("--split", default="smoke", help=f"one of {', '.join(SPLITS)} (default smoke)")
-    b.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    default_jobs = min(4, os.cpu_count() or 1)
+    b.add_argument("--jobs", type=int, default=default_jobs,
+                   help=f"worker processes (default: cores, at most 4; here {default_jobs})")
     cache_arg(b)
     b.set_defaults(func=cmd_build)
 
