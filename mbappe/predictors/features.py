@@ -95,8 +95,11 @@ def _on_route(lane, route: set[str]) -> bool:
 
 def encode_scene(observation: Observation, max_agents: int = 24, max_lanes: int = 48,
                  agent_radius: float = 60.0, lane_radius: float = 60.0,
-                 route_edges: tuple[str, ...] | None = None, future_steps: int = PLAN_STEPS) -> SceneFeatures:
-    """The features of one observation. ``route_edges`` overrides ``observation.route_edges``."""
+                 route_edges: tuple[str, ...] | None = None, future_steps: int = PLAN_STEPS,
+                 lane_futures: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> SceneFeatures:
+    """The features of one observation. ``route_edges`` overrides ``observation.route_edges``;
+    ``lane_futures`` (x, y, heading, each (N, future_steps), of every observed agent) is the
+    lane-following forecast when the caller already has it (it is computed otherwise)."""
     ego = observation.ego
     origin = np.array([ego.x, ego.y, ego.heading], dtype=float)
     agents = observation.agents
@@ -144,9 +147,16 @@ def encode_scene(observation: Observation, max_agents: int = 24, max_lanes: int 
     state[~agent_mask] = 0.0
 
     # --- anchors: lane following from each token's current state, in its own frame ----------
-    token_kind = np.concatenate([[int(AgentKind.VEHICLE)], agents.kind[chosen].astype(int)])
-    ax, ay, ah, _ = lane_following_futures(observation.road_map, hx[:n, -1], hy[:n, -1], hh[:n, -1],
-                                           hv[:n, -1], token_kind, future_steps)
+    if lane_futures is None:
+        token_kind = np.concatenate([[int(AgentKind.VEHICLE)], agents.kind[chosen].astype(int)])
+        ax, ay, ah, _ = lane_following_futures(observation.road_map, hx[:n, -1], hy[:n, -1], hh[:n, -1],
+                                               hv[:n, -1], token_kind, future_steps)
+    else:
+        ego_x, ego_y, ego_h, _ = lane_following_futures(observation.road_map, hx[:1, -1], hy[:1, -1],
+                                                        hh[:1, -1], hv[:1, -1],
+                                                        np.array([int(AgentKind.VEHICLE)]), future_steps)
+        ax, ay, ah = (np.concatenate([e, f[chosen]]) for e, f in zip((ego_x, ego_y, ego_h), lane_futures,
+                                                                   strict=True))
     pose = (hx[:n, -1:], hy[:n, -1:], hh[:n, -1:])
     lx, ly, lh = to_frame(ax, ay, ah, pose)
     anchor = np.zeros((max_agents, future_steps, 3), dtype=np.float32)

@@ -12,7 +12,7 @@ import numpy as np
 from mbappe.errors import MbappeError
 from mbappe.predictors.base import Prediction
 from mbappe.predictors.features import encode_scene, from_frame, stack_scenes
-from mbappe.predictors.lane_following import LaneFollowingPredictor
+from mbappe.predictors.lane_following import LaneFollowingPredictor, lane_following_futures
 from mbappe.types import DT, PLAN_STEPS, Observation, PlannerContext, wrap_angle
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "learned.pt"
@@ -74,8 +74,16 @@ class LearnedPredictor:
 
         torch.set_num_threads(self.threads)
         config = self.model.config
+        a = observation.agents
+        # Lane following once for every agent: the anchors of the modelled ones, the forecast of
+        # the others.
+        lane_x, lane_y, lane_h, lane_v = lane_following_futures(
+            observation.road_map, a.x[:, -1], a.y[:, -1], a.heading[:, -1], a.speed[:, -1], a.kind,
+            max(num_steps, config.future_steps))
+        t_model = config.future_steps
         scene = encode_scene(observation, self.max_agents, config.max_lanes, self.agent_radius,
-                             future_steps=config.future_steps)
+                             future_steps=t_model,
+                             lane_futures=(lane_x[:, :t_model], lane_y[:, :t_model], lane_h[:, :t_model]))
         batch = {k: torch.from_numpy(v) for k, v in stack_scenes([scene]).items()}
         with torch.no_grad():
             local = self.model(batch)[0].numpy().astype(float)  # (A, T_model, 3)
@@ -100,8 +108,8 @@ class LearnedPredictor:
             my = np.concatenate([my, my[:, -1:] + speed[:, -1:] * np.sin(mh[:, -1:]) * extra], axis=1)
             mh = np.concatenate([mh, np.repeat(mh[:, -1:], len(extra), axis=1)], axis=1)
             speed = np.concatenate([speed, np.repeat(speed[:, -1:], len(extra), axis=1)], axis=1)
-        base = self._fallback.predict(observation, num_steps)  # the agents beyond the model's reach
-        x, y, h, v = base.x.copy(), base.y.copy(), base.heading.copy(), base.speed.copy()
+        # The agents beyond the model's reach keep their lane-following forecast.
+        x, y, h, v = (f[:, :num_steps].copy() for f in (lane_x, lane_y, lane_h, lane_v))
         tokens = np.nonzero(scene.agent_rows >= 0)[0]
         rows = scene.agent_rows[tokens]
         x[rows], y[rows], h[rows], v[rows] = mx[tokens], my[tokens], mh[tokens], speed[tokens]
