@@ -107,9 +107,17 @@ def cmd_list(args: argparse.Namespace) -> int:
     if args.map:
         scenarios = [s for s in scenarios if s.map_id == args.map]
     rows = _rows(scenarios)
-    if args.format == "json":
+    try:
+        _print_rows(rows, scenarios, args.format)
+    except BrokenPipeError:  # `mbappe scenarios list | head`
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
+def _print_rows(rows, scenarios, fmt: str) -> None:
+    if fmt == "json":
         print(json.dumps(rows, indent=1))
-    elif args.format == "csv":
+    elif fmt == "csv":
         import csv
 
         writer = csv.DictWriter(sys.stdout, fieldnames=LIST_COLUMNS, lineterminator="\n")
@@ -121,7 +129,6 @@ def cmd_list(args: argparse.Namespace) -> int:
         for r in rows:
             print("  ".join(str(r[c]).ljust(widths[c]) for c in LIST_COLUMNS))
         _print_counts(scenarios)
-    return 0
 
 
 def cmd_show(args: argparse.Namespace) -> int:
