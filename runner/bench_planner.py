@@ -120,17 +120,21 @@ def hand_built_observations(net: str, count: int, agents: int, seed: int):
     return out
 
 
-def split_observations(split: str, count: int, cache_dir=None):
+def split_observations(split: str, count: int, cache_dir=None, per_scenario: int = 10):
+    """``count`` observations: ``per_scenario`` ticks spread over 0..149 of scenarios taken at an
+    even stride through the split (so every scenario type is sampled)."""
     from runner.closed_loop import collect_observations
     from sumo_scenarios.catalogue import load_split
 
     scenarios = load_split(split, cache_dir=cache_dir)
     if not scenarios:
         raise MbappeError(f"split '{split}' has no scenario")
-    per = max(1, int(np.ceil(count / len(scenarios))))
+    per = max(1, min(per_scenario, count))
+    wanted = int(np.ceil(count / per))
+    stride = max(1, len(scenarios) // wanted)
     ticks = sorted(set(np.linspace(0, 149, per).astype(int).tolist()))
     out = []
-    for scenario in scenarios:
+    for scenario in scenarios[::stride]:
         out.extend(collect_observations(scenario, ticks=ticks))
         if len(out) >= count:
             break
