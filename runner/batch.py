@@ -40,7 +40,11 @@ ROW_COLUMNS = ["scenario_id", "scenario_type", "map", "planner", "planner_option
                "seed", "status", "error", "ticks", "wall_s", "plan_time_mean_ms", "plan_time_p50_ms",
                "plan_time_p95_ms", "plan_time_max_ms"]
 TIMING_COLUMNS = ["wall_s", "plan_time_mean_ms", "plan_time_p50_ms", "plan_time_p95_ms", "plan_time_max_ms"]
-PRELOAD = ["numpy", "pandas", "pyarrow", "shapely", "libsumo", "runner.closed_loop"]
+# Imported once by the forkserver, so each scenario's worker starts warm (reports.metrics pulls in
+# scipy.signal: 1.4 s per worker otherwise). Missing modules are skipped by multiprocessing.
+PRELOAD = ["numpy", "pandas", "pyarrow", "pyarrow.parquet", "shapely", "libsumo", "runner.closed_loop",
+           "sumo_scenarios.catalogue", "mbappe.planners.log_replay", "mbappe.planners.constant_velocity",
+           "mbappe.planners.idm", "reports.metrics"]
 
 
 @dataclass(frozen=True)
