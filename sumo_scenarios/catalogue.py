@@ -25,6 +25,7 @@ from collections import defaultdict
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -76,12 +77,44 @@ def write_parquet_atomic(table: pa.Table, path: Path) -> None:
 # Mining a log into Scenario records
 
 
+MINING_INPUT_VERSION = 2  # bump when mine_log_dir changes what it hands to mine_log
+
+
 def mining_fingerprint() -> str:
-    """Changes whenever the mining code or its thresholds change (then logs are re-mined)."""
+    """Changes whenever the mining code, its thresholds or its input change (then logs are
+    re-mined)."""
     from sumo_scenarios import mining
 
     src = inspect.getsource(mining)
-    return hashlib.sha256((src + repr(mining.THRESHOLDS)).encode()).hexdigest()[:16]
+    payload = f"{src}{mining.THRESHOLDS!r}{MINING_INPUT_VERSION}"
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def place_parked_on_lanes(objects: pd.DataFrame, stopping_places: pd.DataFrame) -> pd.DataFrame:
+    """SUMO reports no lane for a vehicle parked in a (roadside) parking area, only its edge and
+    position. For mining, STATIC objects standing inside a parking area get that area's lane, so
+    'a stopped vehicle beside the ego's lane' sees parked cars. (STATIC objects are never leaders
+    or neighbours in the rules; the stored log keeps SUMO's ''.)"""
+    parking = stopping_places[stopping_places["kind"] == "parking"]
+    if parking.empty:
+        return objects
+    static = (objects["kind"].to_numpy() == 3) & (objects["lane"].fillna("").to_numpy() == "")
+    if not static.any():
+        return objects
+    rows = pd.DataFrame({"row": np.flatnonzero(static),
+                         "edge": objects["edge"].to_numpy()[static],
+                         "pos": objects["lane_pos"].to_numpy(np.float64)[static]})
+    areas = pd.DataFrame({"edge": parking["lane"].str.rsplit("_", n=1).str[0], "lane": parking["lane"],
+                          "start": parking["start_pos"], "end": parking["end_pos"]})
+    hits = rows.merge(areas, on="edge")
+    hits = hits[(hits["pos"] >= hits["start"]) & (hits["pos"] <= hits["end"])].drop_duplicates("row")
+    if hits.empty:
+        return objects
+    out = objects.copy()
+    lane = out["lane"].to_numpy(dtype=object).copy()
+    lane[hits["row"].to_numpy()] = hits["lane"].to_numpy(dtype=object)
+    out["lane"] = lane
+    return out
 
 
 def windows_to_scenarios(windows, log_id: str, map_id: str, map_family: str, seed: int) -> list[Scenario]:
@@ -150,7 +183,7 @@ def mine_log_dir(cache_dir: Path, log_id: str, force: bool = False) -> list[Scen
     stops = read_stopping_places([map_folder / f for f in map_meta.get("additional_files", [])])
     stops = stops[stops["kind"] != "works"].reset_index(drop=True)
     log = LogData(log_id=log_id, map_id=meta["map_id"], net_file=map_folder / "net.net.xml",
-                  objects=pd.read_parquet(folder / "objects.parquet"),
+                  objects=place_parked_on_lanes(pd.read_parquet(folder / "objects.parquet"), stops),
                   agents=pd.read_parquet(folder / "agents.parquet"),
                   lights=pd.read_parquet(folder / "lights.parquet"), stopping_places=stops)
     scenarios = windows_to_scenarios(mine_log(log), log_id, meta["map_id"],

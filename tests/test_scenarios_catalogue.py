@@ -59,3 +59,23 @@ def test_unknown_split_and_id_raise_one_line_errors(tmp_path):
         load_split("val14", tmp_path)
     with pytest.raises(MbappeError, match="no catalogue"):
         get_scenario("x-y-1", tmp_path)
+
+
+def test_parked_static_rows_get_their_parking_lane_for_mining():
+    import pandas as pd
+
+    from sumo_scenarios.catalogue import place_parked_on_lanes
+
+    places = pd.DataFrame({"id": ["p0", "b0"], "kind": ["parking", "bus_stop"], "lane": ["M_E_1", "W_M_1"],
+                           "start_pos": [70.0, 10.0], "end_pos": [130.0, 30.0]})
+    objects = pd.DataFrame({
+        "id": ["parked0", "parked1", "cone0", "pickup0", "car0"],
+        "kind": [3, 3, 3, 0, 0],
+        "lane": ["", "", "", "", "M_E_1"],
+        "edge": ["M_E", "M_E", "W_M", "M_E", "M_E"],
+        "lane_pos": [83.3, 140.0, 20.0, 90.0, 100.0]})
+    out = place_parked_on_lanes(objects, places)
+    # Inside the parking area: its lane. Beyond its end, beside a bus stop (not a parking area),
+    # or not STATIC (a car parked for a pick-up): unchanged.
+    assert list(out["lane"]) == ["M_E_1", "", "", "", "M_E_1"]
+    assert list(objects["lane"]) == ["", "", "", "", "M_E_1"]  # the input is not modified
