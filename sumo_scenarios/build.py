@@ -151,7 +151,17 @@ def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int
                         bar.update(1)
         else:
             for s in todo:
-                by_log[s.log_id] = ensure_log(str(cache), s)
+                steps = None
+                if bar is not None:  # one log at a time: also show its simulated steps
+                    from tqdm import tqdm
+
+                    steps = tqdm(total=int(round(s.duration_s / schema.DT)), desc=f"  {s.log_id}",
+                                 unit="step", leave=False)
+                try:
+                    by_log[s.log_id] = ensure_log(str(cache), s, progress=steps.update if steps else None)
+                finally:
+                    if steps is not None:
+                        steps.close()
                 if bar is not None:
                     bar.update(1)
         for s in specs:  # already valid logs: mined (or read from their mining cache) here
