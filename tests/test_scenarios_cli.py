@@ -78,11 +78,12 @@ def test_show_prints_details_and_plots(smoke_cache, tmp_path, capsys):
 
 
 def _one_line_error(capsys, *needles):
-    lines = [line for line in capsys.readouterr().err.splitlines()
-             if line.strip() and "it/s]" not in line and "log/s]" not in line]  # not the progress bar
-    assert len(lines) == 1, lines
-    err = lines[0]
-    assert err.startswith("mbappe: error: "), err
+    # stderr may also hold progress bars (carriage returns); the error itself is one line.
+    err_text = capsys.readouterr().err
+    lines = [line for line in err_text.replace("\r", "\n").splitlines() if "mbappe: error: " in line]
+    assert len(lines) == 1, err_text
+    err = lines[0][lines[0].index("mbappe: error: "):]
+    assert err_text.rstrip().endswith(err), err_text  # nothing after it: the message is one line
     for needle in needles:
         assert needle in err, err
     return err
