@@ -139,9 +139,24 @@ def _context():
     os.environ.setdefault("MKL_NUM_THREADS", "1")
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(PRELOAD)
+        ctx.set_forkserver_preload(_importable(PRELOAD))
         return ctx
     return mp.get_context("spawn")
+
+
+def _importable(modules: list[str]) -> list[str]:
+    """The modules that import here: the forkserver skips a missing module but dies on any other
+    import error (a module being edited), which would stop every worker."""
+    import importlib
+
+    fine = []
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except Exception:  # any failure: leave it to the worker, which reports it per scenario
+            continue
+        fine.append(name)
+    return fine
 
 
 def _death_message(exitcode: int | None) -> str:
