@@ -253,7 +253,15 @@ def run_batch(scenarios: list[Scenario], spec: BatchSpec, out_dir, workers: int 
                 scenario = queue.pop(0)
                 process = ctx.Process(target=_worker, args=(scenario, spec, str(out)),
                                       name=f"mbappe-{scenario.scenario_id}")
-                process.start()
+                try:
+                    process.start()
+                except Exception as exc:  # no worker (fork failed, forkserver gone): a failed row
+                    row = _base_row(scenario, spec)
+                    row["error"] = (f"WorkerDied: could not start the worker process: "
+                                    f"{type(exc).__name__}: {exc}")
+                    write_json_atomic(out / "rows" / f"{scenario.scenario_id}.json", row)
+                    bar.update(1)
+                    continue
                 running[process.sentinel] = (process, scenario)
             for sentinel in wait(list(running), timeout=1.0):
                 process, scenario = running.pop(sentinel)
