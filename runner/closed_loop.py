@@ -28,7 +28,7 @@ from mbappe.planning import Planner, make_planner
 from mbappe.types import DT, EgoState, Observation, PlannerContext, Trajectory
 from runner.logdata import ScenarioLog, load_scenario_log
 from runner.observation import DEFAULT_RADIUS, ObservationBuilder
-from runner.sim import AGENT_MODES, AgentFrame, SumoSession
+from runner.sim import AGENT_MODES, AgentFrame, SumoError, SumoSession
 from sumo_scenarios.schema import Scenario
 
 
@@ -200,9 +200,14 @@ class ClosedLoop:
         """Put the ego at its new state, step SUMO one tick, record."""
         self.ego = next_ego
         self.tick += 1
-        self.session.place_ego(self.ego, self.vehicle.length, self.route_edges)
-        self.session.prepare_tick(self.tick, self.road_map)
-        self.session.step()
+        try:
+            self.session.place_ego(self.ego, self.vehicle.length, self.route_edges)
+            self.session.prepare_tick(self.tick, self.road_map)
+            self.session.step()
+        except SumoError:
+            raise
+        except Exception as exc:  # libsumo's TraCIException / FatalTraCIError (SUMO died or refused)
+            raise SumoError(f"SUMO failed at tick {self.tick}: {type(exc).__name__}: {exc}") from exc
         self._record_tick(self.tick)
 
     def close(self) -> None:

@@ -4,7 +4,9 @@
 It drives at constant velocity until ``at_tick``, then shows its fault:
 - ``raise``: raises RuntimeError; ``nan``: returns NaN poses; ``shape``: arrays of different lengths;
 - ``slow``: sleeps ``sleep_s`` in every call (for ``--planner-timeout``);
-- ``kill``: SIGKILLs its own process (a worker dying mid-scenario: OOM killer, segfault);
+- ``kill``: SIGKILLs its own process (a worker dying mid-scenario: the OOM killer);
+- ``segv``: SIGSEGV to its own process (as when SUMO segfaults inside libsumo);
+- ``sumo``: closes the libsumo session under the loop (SUMO gone: the next SUMO call fails);
 - ``none``: behaves.
 ``fault`` may also map scenario ids to faults, ``"id1=raise;id2=kill"`` (others: none), so one
 batch can show every fault beside healthy scenarios."""
@@ -20,7 +22,7 @@ import numpy as np
 from mbappe.planners.constant_velocity import ConstantVelocityPlanner
 from mbappe.types import Observation, PlannerContext, Trajectory
 
-FAULTS = ("none", "raise", "nan", "shape", "slow", "kill")
+FAULTS = ("none", "raise", "nan", "shape", "slow", "kill", "segv", "sumo")
 
 
 class FaultPlanner(ConstantVelocityPlanner):
@@ -57,5 +59,10 @@ class FaultPlanner(ConstantVelocityPlanner):
         if self.fault == "slow":
             time.sleep(self.sleep_s)
             return trajectory
-        os.kill(os.getpid(), signal.SIGKILL)  # "kill"
+        if self.fault == "sumo":
+            import libsumo
+
+            libsumo.close()
+            return trajectory
+        os.kill(os.getpid(), signal.SIGSEGV if self.fault == "segv" else signal.SIGKILL)
         return trajectory

@@ -19,10 +19,10 @@ STEPS = 171
 
 @pytest.fixture(scope="module")
 def scenarios(straight_net, tmp_path_factory):
-    """Six scenarios on the straight road: ego at 10 m/s, a lead a little further each time."""
+    """Eight scenarios on the straight road: ego at 10 m/s, a lead a little further each time."""
     cache = tmp_path_factory.mktemp("batch_cache")
     out = []
-    for i in range(6):
+    for i in range(8):
         ego = track_from_speeds("ego", (20.0, -1.6), 0.0, np.full(STEPS, 10.0))
         lead = track_from_speeds("lead", (50.0 + 5.0 * i, -1.6), 0.0, np.full(STEPS, 9.0))
         out.append(write_scenario(cache, straight_net, [ego, lead], "ego", ["E0"], log_id=f"log{i}"))
@@ -30,23 +30,25 @@ def scenarios(straight_net, tmp_path_factory):
 
 
 def test_faults_become_failed_rows_and_the_batch_goes_on(scenarios, tmp_path):
-    faults = ["none", "raise", "nan", "shape", "slow", "kill"]
+    faults = ["none", "raise", "nan", "shape", "slow", "kill", "segv", "sumo"]
     mapping = ";".join(f"{s.scenario_id}={f}" for s, f in zip(scenarios, faults, strict=True))
     spec = BatchSpec("runner.fault_planners:FaultPlanner", {"fault": mapping, "sleep_s": 1.0},
                      RunConfig(max_ticks=12, planner_timeout=0.4), metrics=False)
     results = run_batch(scenarios, spec, tmp_path, workers=2, progress=False)
     by_fault = dict(zip(faults, results.sort_values("scenario_id").itertuples(), strict=True))
-    assert len(results) == 6
+    assert len(results) == 8
     assert by_fault["none"].status == "ok" and by_fault["none"].ticks == 12
     assert by_fault["none"].error == ""
     assert (tmp_path / "histories" / scenarios[0].scenario_id / "ego.parquet").exists()
     expected = {"raise": "planner raised at tick 3: RuntimeError: planner failure injected",
                 "nan": "non-finite", "shape": "has shape (78,), expected (81,)",
                 "slow": "PlannerTimeout: planner exceeded the 0.4 s time limit at tick 3",
-                "kill": "killed by SIGKILL mid-scenario"}
+                "kill": "killed by SIGKILL mid-scenario", "segv": "killed by SIGSEGV mid-scenario",
+                "sumo": "SumoError: SUMO failed at tick 4: FatalTraCIError"}
     for fault, text in expected.items():
         assert by_fault[fault].status == "failed"
-        assert by_fault[fault].ticks == (0 if fault == "kill" else 3)  # the tick it failed at
+        # the tick it failed at (the SUMO call after the planner's tick 3 is tick 4's)
+        assert by_fault[fault].ticks == {"kill": 0, "segv": 0, "sumo": 4}.get(fault, 3)
         assert text in by_fault[fault].error, (fault, by_fault[fault].error)
     stored = pd.read_parquet(tmp_path / "results.parquet")
     assert stored["status"].tolist() == results["status"].tolist()
