@@ -26,7 +26,7 @@ from xml.sax.saxutils import quoteattr
 
 from mbappe.errors import MbappeError
 
-SPEC_VERSION = 1  # bump when a builder changes what it writes for the same spec
+SPEC_VERSION = 2  # bump when a builder changes what it writes for the same spec
 FAMILIES = ("grid_tls", "junctions", "arterial", "curvy", "highway", "bus_stop")
 
 
@@ -418,7 +418,12 @@ def build_map(spec: MapSpec, cache_dir: Path, force: bool = False) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{spec.map_id}-", dir=final.parent))
     try:
         tool, args = BUILDERS[spec.family](spec.params, tmp)
-        args = args + ["-o", "net.net.xml", "--no-warnings", "--junctions.corner-detail", "5"]
+        args = args + ["-o", "net.net.xml", "--no-warnings", "--junctions.corner-detail", "5",
+                       # smooth junction lanes: coarse ones make headings turn in steps
+                       # (the expert then fails the yaw-rate/yaw-acceleration comfort bounds)
+                       "--junctions.internal-link-detail", "20",
+                       # turn speeds for 3 m/s^2 of lateral acceleration (SUMO: 5.5), under nuPlan's 4.89
+                       "--junctions.limit-turn-speed", "3.0"]
         _run_tool(tool, args, tmp)
         files = ["net.net.xml"]
         if spec.family == "bus_stop":
