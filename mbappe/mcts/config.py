@@ -19,6 +19,7 @@ TERMINAL_NAMES = ("collision", "offroad", "offroute")
 DRIVABLE_CHECKS = ("corners", "centre")
 BACKUPS = ("mean", "max")
 CENTRELINES = ("route", "all")
+SPEED_LIMITS = ("lane", "legal")
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,9 @@ class MctsConfig:
     terminal: str = "collision,offroad,offroute"  # failures that end a branch ('' = none)
     lateral_accel_limit: float = 10.0  # m/s^2, steering mask v^2 tan(delta) / L >= limit
     raster_resolution: float = 0.5  # m per pixel of the drivable / route raster
+    # progress normaliser: RoadMap.speed_limit (legal: on a junction lane the max of the lanes in
+    # and out) | lane: SUMO's own lane speed (the turn speed on junction lanes)
+    speed_limit: str = "legal"
     centreline: str = "route"  # nearest centreline among the route's lanes first | all (any car lane)
     route_junctions: bool = True  # the junction areas the route crosses count as route (nuPlan roadblocks)
     backup: str = "mean"  # paper (MuZero): Q = mean return | max: reward + best visited child
@@ -97,6 +101,7 @@ class MctsConfig:
         choice("drivable_check", self.drivable_check, DRIVABLE_CHECKS)
         choice("backup", self.backup, BACKUPS)
         choice("centreline", self.centreline, CENTRELINES)
+        choice("speed_limit", self.speed_limit, SPEED_LIMITS)
         for name in self.terminal_names:
             choice("terminal", name, TERMINAL_NAMES)
         if self.simulations < 1:

@@ -105,7 +105,7 @@ class TileRaster:
         return np.concatenate(rows, axis=0)
 
 
-def _segment_grid(road_map, cell: float, margin: float):
+def _segment_grid(road_map, cell: float, margin: float, lane_speed: str = "legal"):
     """Centreline segments of every car lane and a uniform grid: each cell lists the segments
     within ``margin`` of it. Returns (seg (S, 7), cell_start, cell_items, x0, y0, nx, ny)."""
     rows, owners = [], []
@@ -115,7 +115,9 @@ def _segment_grid(road_map, cell: float, margin: float):
         shape = np.asarray(lane.shape, dtype=float)
         if shape.shape[0] < 2:
             continue
-        speed = float(road_map.speed_limit(lane.id))
+        # 'legal': RoadMap.speed_limit (on a junction lane the max of the lanes in and out);
+        # 'lane': SUMO's own lane speed (the turn speed there), where progress then saturates
+        speed = float(lane.speed_limit) if lane_speed == "lane" else float(road_map.speed_limit(lane.id))
         d = np.diff(shape, axis=0)
         length2 = np.einsum("ij,ij->i", d, d)
         keep = length2 > 1e-8
@@ -167,7 +169,7 @@ def _segment_grid(road_map, cell: float, margin: float):
 class MapIndex:
     """Everything about one RoadMap that the tree needs, built once."""
 
-    def __init__(self, road_map, res: float):
+    def __init__(self, road_map, res: float, lane_speed: str = "legal"):
         self.road_map = road_map
         self.res = float(res)
         self.drivable = TileRaster(road_map.drivable_area, res)
@@ -180,7 +182,7 @@ class MapIndex:
             self.grid_y0,
             self.grid_nx,
             self.grid_ny,
-        ) = _segment_grid(road_map, GRID_CELL, CENTRE_MAX_DIST)
+        ) = _segment_grid(road_map, GRID_CELL, CENTRE_MAX_DIST, lane_speed)
         self.route_cache: dict[tuple, object] = {}
         # junction of every internal / outgoing lane of a connection (lanes behind a signal)
         self.lane_junction: dict[str, str] = {}
@@ -271,16 +273,16 @@ class MapIndex:
 _MAP_INDEX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def map_index(road_map, res: float) -> MapIndex:
+def map_index(road_map, res: float, lane_speed: str = "legal") -> MapIndex:
     """The cached MapIndex of a RoadMap (one per map object and resolution)."""
     per_map = _MAP_INDEX_CACHE.get(road_map)
     if per_map is None:
         per_map = {}
         _MAP_INDEX_CACHE[road_map] = per_map
-    index = per_map.get(res)
+    index = per_map.get((res, lane_speed))
     if index is None:
-        index = MapIndex(road_map, res)
-        per_map[res] = index
+        index = MapIndex(road_map, res, lane_speed)
+        per_map[(res, lane_speed)] = index
     return index
 
 
@@ -362,10 +364,11 @@ def build_world(
     collision_margins: bool,
     route_junctions: bool = True,
     centreline: str = "route",
+    lane_speed: str = "legal",
 ) -> WorldModel:
     """The world model of one tick (see the module docstring)."""
     road_map = observation.road_map
-    index = map_index(road_map, res)
+    index = map_index(road_map, res, lane_speed)
     ego = observation.ego
     vehicle = observation.vehicle
     speed_limit = index.nearest_lane_speed(ego.x, ego.y, ego.heading)

@@ -117,6 +117,7 @@ class MbappePlanner:
             self.config.collision_margins,
             self.config.route_junctions,
             self.config.centreline,
+            self.config.speed_limit,
         )
         t2 = time.perf_counter()
         early, late = self.prior_tables(observation, prediction, world)
