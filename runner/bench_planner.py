@@ -34,7 +34,13 @@ def register(subparsers) -> None:
     add("--simulations", type=int, default=256)
     add("--agents", type=int, default=30, help="agents per hand-built scene (default 30)")
     add("--net", default=str(BOLOGNA_NET), help="network of the hand-built scenes")
-    add("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="MBAPPE option (repeatable)")
+    add(
+        "--planner-opt",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="MBAPPE option (repeatable); predictor defaults to constant_velocity here",
+    )
     add("--cache-dir", default=None, metavar="DIR", help="scenario cache (with --split)")
     add("--cpu", type=int, default=0, help="pin the process to this core (-1: do not pin)")
     add("--seed", type=int, default=0)
@@ -222,6 +228,7 @@ def time_planner(observations, options: dict) -> dict:
         "nodes_median": int(np.median([r["nodes"] for r in rows])),
         "phases_ms": phases,
         "search_inner_ms": inner,
+        "predictor": planner.predictor_name,
         "warmup_s": warmup_s,
     }
 
@@ -255,7 +262,8 @@ def handle(args: argparse.Namespace) -> int:
     total = sum(phases.values())
     print(
         f"MBAPPE planner, {result['ticks']} ticks ({source}), {result['simulations']} simulations, "
-        f"agents in the world model median {result['agents']} (max {result['agents_max']})"
+        f"agents in the world model median {result['agents']} (max {result['agents_max']}), "
+        f"predictor {result['predictor']}"
     )
     print(
         f"  per tick: median {result['p50_ms']:.1f} ms, p95 {result['p95_ms']:.1f} ms, "
