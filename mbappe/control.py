@@ -18,7 +18,9 @@ The bicycle model works on the rear axle; ``EgoState`` holds the box centre, the
 (PDM-Closed) simulate many proposals through the same tracker and model as the closed loop.
 
 One deviation from the devkit, documented in docs/runner.md: the integrated speed is clipped at 0
-(the devkit lets it go slightly negative after a stop; our EgoState speed is >= 0).
+(the devkit lets it go slightly negative after a stop; our EgoState speed is >= 0). The devkit's
+own tracking errors are kept on purpose (no longitudinal position term: 0.1 |a0| speed lag under
+constant acceleration a0; steering increments scaled by the lag to 2/3): see docs/runner.md.
 """
 
 from __future__ import annotations

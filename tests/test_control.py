@@ -9,10 +9,12 @@ from mbappe.control import (
     LQRController,
     PerfectTracking,
     StateIndex,
+    ego_to_rear_axle_state,
     fit_speed_and_curvature,
     lqr_commands,
     make_controller,
     propagate_bicycle,
+    rear_axle_state_to_ego,
 )
 from mbappe.errors import MbappeError
 from mbappe.types import EgoState, Trajectory, VehicleParameters
@@ -152,3 +154,133 @@ def test_closed_form_fit_matches_the_devkit_construction():
     ref_speed, ref_curvature = _devkit_fit(poses)
     assert np.allclose(speed[0], ref_speed, atol=1e-6)
     assert np.allclose(curvature[0], ref_curvature, atol=1e-6)
+
+
+# --- closed-loop tracking of hand-worked references (LQRController + bicycle, one tick at a time) ---
+
+def _track(vehicle, rear_axle_path, initial_state, ticks, horizon=80):
+    """Track a reference given as rear_axle_path(t) -> (x, y, heading, speed) of the rear axle;
+    each tick the plan is that path from the current time, as box-centre poses. Returns the
+    rear-axle states (ticks, 7) and the reference rear-axle poses (ticks, 3) at the same times."""
+    controller = LQRController(vehicle)
+    ego = initial_state
+    states, references = [], []
+    plan_times = 0.1 * np.arange(horizon + 1)
+    for tick in range(ticks):
+        x, y, heading, speed = rear_axle_path(0.1 * tick + plan_times)
+        centre_x = x + vehicle.rear_axle_to_center * np.cos(heading)
+        centre_y = y + vehicle.rear_axle_to_center * np.sin(heading)
+        ego = controller.step(ego, Trajectory(plan_times, centre_x, centre_y, heading, speed))
+        states.append(ego_to_rear_axle_state(ego, vehicle))
+        references.append(np.array(rear_axle_path(np.array([0.1 * (tick + 1)]))[:3])[:, 0])
+    return np.array(states), np.array(references)
+
+
+def test_straight_constant_speed_plan_is_tracked_exactly():
+    # On the reference with its speed: fitted speed 10, curvature 0, every error 0 -> zero commands.
+    vehicle = VehicleParameters.from_box(5.0, 1.8)
+
+    def path(t):
+        return 10.0 * t, np.zeros_like(t), np.zeros_like(t), np.full_like(t, 10.0)
+
+    start = rear_axle_state_to_ego(np.array([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0]), 0.0, vehicle)
+    states, refs = _track(vehicle, path, start, 100)
+    assert np.abs(states[:, :2] - refs[:, :2]).max() < 1e-5
+    assert np.abs(states[:, StateIndex.SPEED] - 10.0).max() < 1e-5
+
+
+def test_circle_of_radius_15m_at_5mps_is_tracked_within_0_3m():
+    # Rear axle on a circle (R = 15 m, 5 m/s, ccw) starting on it with the steady steering
+    # atan(L / R). Forward Euler moves along the start-of-step heading, so the bicycle's own
+    # circle lags the exact arc by about half a step (v dt / 2 = 0.25 m) along the track; the
+    # lateral (radial) error must settle near 0. A sign error in the lateral dynamics, the
+    # curvature feed-forward or the reference indexing makes it spiral off by metres.
+    vehicle = VehicleParameters.from_box(5.0, 2.0)  # wheelbase 3.0 m, rear axle 1.4 m behind
+    radius, speed = 15.0, 5.0
+
+    def path(t):
+        angle = speed / radius * t
+        return radius * np.sin(angle), radius * (1 - np.cos(angle)), angle, np.full_like(t, speed)
+
+    steering = np.arctan(vehicle.wheelbase / radius)
+    start = rear_axle_state_to_ego(np.array([0.0, 0.0, 0.0, speed, 0.0, steering, speed / radius]), 0.0,
+                                   vehicle)
+    states, refs = _track(vehicle, path, start, 200)
+    error = np.hypot(*(states[:, :2] - refs[:, :2]).T)
+    radial = np.hypot(states[:, 0], states[:, 1] - radius) - radius
+    assert error.max() < 0.3
+    assert abs(radial[-20:]).max() < 0.02
+    assert np.abs(states[:, StateIndex.SPEED] - speed).max() < 0.01
+    assert abs(states[-1, StateIndex.STEERING] - steering) < 0.005
+
+
+def test_constant_braking_is_tracked_with_the_devkit_speed_lag():
+    # nuPlan's longitudinal LQR has no position term: accel = k (v_ref(t + N dt) - v) with
+    # k = Q N dt / (Q (N dt)^2 + R) = 10 / 11. Under constant braking a0 the steady state
+    # (accel = a0) leaves the ego faster than the reference's displacement speed over the
+    # coming tick by a0 (1/k - N dt) ... = 0.1 |a0|: +0.2 m/s at a0 = -2 m/s^2, so the ego
+    # overshoots by 0.2 m per second of braking. (This, not a bug, is why a SUMO expert that
+    # brakes at 3-4 m/s^2 to a stop ends 1-2 m past its stop when LQR-tracked.)
+    vehicle = VehicleParameters.from_box(5.0, 1.8)
+    v0, a0 = 15.0, -2.0
+
+    def path(t):
+        return v0 * t + 0.5 * a0 * t ** 2, np.zeros_like(t), np.zeros_like(t), v0 + a0 * t
+
+    start = rear_axle_state_to_ego(np.array([0.0, 0.0, 0.0, v0 + 0.5 * a0 * 0.1, a0, 0.0, 0.0]), 0.0,
+                                   vehicle)
+    states, refs = _track(vehicle, path, start, 40)
+    time = 0.1 * np.arange(1, 41)
+    displacement_speed = v0 + a0 * (time + 0.05)
+    lag = states[:, StateIndex.SPEED] - displacement_speed
+    assert lag[-1] == pytest.approx(0.2, abs=0.005)
+    assert states[-1, StateIndex.ACCELERATION] == pytest.approx(a0, abs=0.01)
+    overshoot = states[:, 0] - refs[:, 0]
+    assert 0.5 < overshoot[-1] < 0.8  # about 0.2 m/s over ~3.5 s once settled
+
+
+def _devkit_lqr(state, poses, wheelbase, dt=0.1, horizon=10):
+    """The devkit's LQRTracker arithmetic for one state, written out step by step."""
+    speed_fit, curvature_fit = _devkit_fit(poses)
+    times = dt * np.arange(len(poses) - 1)
+    reference_speed = np.interp(horizon * dt, times, speed_fit)
+    curvature = np.interp(dt * np.arange(horizon), times, curvature_fit)
+    ref = poses[0]
+    dx, dy = state[0] - ref[0], state[1] - ref[1]
+    lateral = -dx * np.sin(ref[2]) + dy * np.cos(ref[2])
+    heading_error = (state[2] - ref[2] + np.pi) % (2 * np.pi) - np.pi
+    if reference_speed <= 0.2 and state[3] <= 0.2:
+        return -0.5 * (state[3] - reference_speed), 0.0
+    gain_b = horizon * dt
+    accel = -gain_b * 10.0 * (state[3] - reference_speed) / (gain_b * 10.0 * gain_b + 1.0)
+    a_mat, b_vec, g_vec = np.eye(3), np.zeros(3), np.zeros(3)
+    for k in range(horizon):
+        velocity = state[3] + dt * accel * k
+        step = np.eye(3)
+        step[0, 1] = velocity * dt
+        step[1, 2] = velocity * dt / wheelbase
+        a_mat = step @ a_mat
+        b_vec = step @ b_vec + np.array([0.0, 0.0, dt])
+        g_vec = step @ g_vec + np.array([0.0, -velocity * curvature[k] * dt, 0.0])
+    error = a_mat @ np.array([lateral, heading_error, state[5]]) + g_vec
+    error[1:] = (error[1:] + np.pi) % (2 * np.pi) - np.pi
+    q = np.diag([1.0, 10.0, 0.0])
+    return accel, -(b_vec @ q @ error) / (b_vec @ q @ b_vec + 1.0)
+
+
+def test_batched_lqr_commands_match_the_devkit_arithmetic():
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        t = 0.1 * np.arange(81)
+        speed = np.maximum(rng.uniform(0.0, 15.0) + rng.uniform(-3.0, 2.0) * t, 0.0)
+        curvature = rng.uniform(-0.1, 0.1) + rng.uniform(-0.02, 0.02) * t
+        heading = rng.uniform(-3, 3) + np.concatenate([[0.0], np.cumsum(speed * curvature * 0.1)[:-1]])
+        x = np.concatenate([[0.0], np.cumsum(speed * np.cos(heading) * 0.1)[:-1]])
+        y = np.concatenate([[0.0], np.cumsum(speed * np.sin(heading) * 0.1)[:-1]])
+        poses = np.stack([x, y, (heading + np.pi) % (2 * np.pi) - np.pi], axis=1)
+        state = np.array([rng.normal(0, 0.5), rng.normal(0, 0.5), heading[0] + rng.normal(0, 0.1),
+                          max(speed[0] + rng.normal(0, 0.5), 0.0), 0.0, rng.normal(0, 0.1), 0.0])
+        accel, steering_rate = lqr_commands(state[None], poses[None], WHEELBASE)
+        ref_accel, ref_steering_rate = _devkit_lqr(state, poses, WHEELBASE)
+        assert accel[0] == pytest.approx(ref_accel, abs=1e-8)
+        assert steering_rate[0] == pytest.approx(ref_steering_rate, abs=1e-8)
