@@ -9,7 +9,7 @@ from mbappe.map.roadmap import RoadMap
 from mbappe.mcts import scenes
 from mbappe.mcts.scenes import AgentSpec
 from mbappe.mcts.search import CAUSE_NAMES
-from mbappe.planners.mbappe_planner import MbappePlanner
+from mbappe.planners.mbappe_planner import MbappePlanner, executed_action
 from mbappe.types import AgentKind
 
 EGO_LENGTH, EGO_WIDTH = 5.0, 1.8
@@ -161,3 +161,61 @@ def test_other_constraint_settings_plan_valid_trajectories(straight_net, constra
     trajectory = planner.plan(scenes.observation(road_map, (20.0, -1.6, 0.0, 10.0), ("E0",)))
     trajectory.validate()
     assert len(trajectory) == 81 and trajectory.time[-1] == pytest.approx(8.0)
+
+
+def _curve_loop(road_map, route, start, ticks, **options):
+    """Perfect-tracking closed loop that also records the executed steering angle of each tick."""
+    planner = planner_for(road_map, route, **options)
+    observations = [scenes.observation(road_map, start, route)]
+    steering = []
+    for _ in range(ticks):
+        _, plans = scenes.closed_loop(planner, observations[-1], ticks=1)
+        steering.append(executed_action(planner)[1])
+        plan = plans[0]
+        pose = (float(plan.x[1]), float(plan.y[1]), float(plan.heading[1]), float(plan.speed[1]))
+        observations.append(scenes.observation(road_map, pose, route, tick=observations[-1].tick + 1))
+    return planner, observations, np.array(steering)
+
+
+def test_curvature_steering_grid_follows_the_curve_at_speed(curve_net):
+    """steering_grid=curvature on the curve fixture (lane centre radius 51.6 m): the ego starts
+    10 deg into the arc, tangent to the lane, at 14 m/s and drives 3 s. The tick's grid
+    (kappa_max = 4 / 14^2, outer bins 3.5 deg with the scenes' L = 3 m) holds the curve with
+    small steering angles: every corner stays drivable, it keeps its speed (> 13.5 m/s), and
+    every executed angle is non-zero and finer than the uniform grid's first bin (7.5 deg).
+    For the record, uniform on the same scene also stays on the road here (at 14 m/s 7.5 deg is
+    just under the 10 m/s^2 mask) but only by alternating 0 and 7.5 deg (bang-bang), and from
+    15 m/s it must first brake below ~14.4 m/s before any steering bin is unmasked."""
+    road_map = RoadMap.load(curve_net)
+    route = ("approach", "arc", "exit")
+    angle, radius = np.radians(-80.0), 51.6
+    start = (radius * np.cos(angle), 50.0 + radius * np.sin(angle), angle + np.pi / 2, 14.0)
+    planner, observations, steering = _curve_loop(road_map, route, start, 30, steering_grid="curvature")
+    grid = planner.last_tree.steerings
+    assert grid[6] == 0.0 and np.all(np.diff(grid) > 0)
+    last = observations[-2]  # the observation the last tree was planned from
+    kappa_max = 4.0 / last.ego.speed**2
+    assert grid[-1] == pytest.approx(np.arctan(last.vehicle.wheelbase * kappa_max), rel=1e-9)
+    xs = np.array([o.ego.x for o in observations])
+    ys = np.array([o.ego.y for o in observations])
+    heads = np.array([o.ego.heading for o in observations])
+    assert np.all(road_map.is_drivable(box_corners(xs, ys, heads).reshape(-1, 2)))
+    assert min(o.ego.speed for o in observations) > 13.5
+    assert np.all(steering > 0) and np.all(steering < np.radians(7.5) - 1e-9)
+    assert heads[-1] - heads[0] > np.radians(35)
+
+    _, _, uniform = _curve_loop(road_map, route, start, 30)
+    assert set(np.round(np.degrees(uniform), 6)) <= {0.0, 7.5}  # the paper's grid: bang-bang
+
+
+def test_steering_angles_grids():
+    from mbappe.mcts.actions import STEERINGS, steering_angles
+
+    assert steering_angles("uniform", 15.0, 2.76) is STEERINGS
+    slow = steering_angles("curvature", 0.5, 2.76, 2.0, 3.0)  # below the floor: v = 3 m/s
+    assert slow[-1] == pytest.approx(np.arctan(2.76 * 2.0 / 9.0))
+    crawl = steering_angles("curvature", 0.0, 2.76, 100.0, 0.1)  # capped at tan(pi/4) / L
+    assert crawl[-1] == pytest.approx(np.pi / 4) and crawl[0] == pytest.approx(-np.pi / 4)
+    fast = steering_angles("curvature", 15.0, 2.76)
+    assert 15.0**2 * np.tan(fast[-1]) / 2.76 == pytest.approx(4.0)
+    assert np.allclose(fast, -fast[::-1]) and fast[6] == 0.0

@@ -18,6 +18,7 @@ def tree_to_dict(tree: Tree, visited_only: bool = False, meta: dict | None = Non
     ``time`` is the end of the node's 1 s segment (the root: 0); ``action`` the (a m/s^2,
     delta rad) held over that segment; ``P``/``N``/``Q`` of the edge into the node."""
     chosen = set(int(n) for n in tree.chosen)
+    steerings = getattr(tree, "steerings", STEERINGS)  # the tick's steering grid
     nodes = []
     for node in range(tree.num_nodes):
         if visited_only and node != 0 and tree.visits[node] == 0:
@@ -32,7 +33,7 @@ def tree_to_dict(tree: Tree, visited_only: bool = False, meta: dict | None = Non
             if is_root
             else {
                 "acceleration": float(ACCELERATIONS[tree.action[node] // NUM_STEER]),
-                "steering": round(float(STEERINGS[tree.action[node] % NUM_STEER]), 6),
+                "steering": round(float(steerings[tree.action[node] % NUM_STEER]), 6),
             },
             "P": round(float(tree.prior[node]), 6),
             "N": int(tree.visits[node]),

@@ -255,7 +255,7 @@ def plot_decision_tree(tree: Tree, path: str | Path | None = None, title: str = 
     for n in others:
         if tree.depth[n] <= label_depth and tree.visits[n] >= 2:
             a = ACCELERATIONS[tree.action[n] // NUM_STEER]
-            d = np.degrees(STEERINGS[tree.action[n] % NUM_STEER])
+            d = np.degrees(getattr(tree, "steerings", STEERINGS)[tree.action[n] % NUM_STEER])
             ax.annotate(
                 f"{a:+.1f}\n{d:+.0f}°\nN{tree.visits[n]}",
                 pos[n],

@@ -5,6 +5,11 @@ x 13 steering angles in [-pi/4, pi/4] (step pi/24). Action index = accel_index *
 The model integrates the rear axle every 0.1 s:
     v <- max(0, v + a dt);  yaw <- yaw + v tan(delta) / L dt;  p <- p + v [cos yaw, sin yaw] dt
 (the order of the spec: updated speed, then updated yaw, then position).
+
+``STEERINGS`` is the paper's grid (``steering_grid=uniform``). With ``steering_grid=curvature``
+the 13 angles are recomputed every tick from the ego's speed (``steering_angles``): uniform in
+path curvature up to what a lateral acceleration budget allows at that speed, so that gentle
+curves at speed have steerable bins. The tree and the constraints work on indices either way.
 """
 
 from __future__ import annotations
@@ -29,8 +34,33 @@ def accel_index(acceleration: float) -> int:
     return int(np.clip(np.rint((acceleration - ACCELERATIONS[0]) / ACCEL_STEP), 0, NUM_ACCEL - 1))
 
 
-def steer_index(steering: float) -> int:
-    return int(np.clip(np.rint((steering - STEERINGS[0]) / STEER_STEP), 0, NUM_STEER - 1))
+def steer_index(steering: float, steerings: np.ndarray | None = None) -> int:
+    """Nearest grid index of a steering angle (clipped); ``steerings`` is the tick's grid
+    (None: the paper's uniform ``STEERINGS``)."""
+    if steerings is None:
+        return int(np.clip(np.rint((steering - STEERINGS[0]) / STEER_STEP), 0, NUM_STEER - 1))
+    return int(np.argmin(np.abs(np.asarray(steerings) - steering)))
+
+
+STEERING_GRIDS = ("uniform", "curvature")
+_CURVATURE_FRACTIONS = (np.arange(NUM_STEER) - NUM_STEER // 2) / (NUM_STEER // 2)  # -1..1, 0 exact
+
+
+def steering_angles(
+    grid: str, speed: float, wheelbase: float, lat_accel: float = 4.0, speed_floor: float = 3.0
+) -> np.ndarray:
+    """The tick's 13 steering angles (rad, ascending, middle one 0).
+
+    uniform: the paper's ``STEERINGS`` (the same array object). curvature:
+    delta_j = atan(L kappa_j), kappa_j = f_j kappa_max, f_j = -1, -5/6, ..., 1 and
+    kappa_max = min(tan(pi/4) / L, lat_accel / max(v, speed_floor)^2)."""
+    if grid == "uniform":
+        return STEERINGS
+    if grid != "curvature":
+        raise ValueError(f"steering grid {grid!r}, expected one of {', '.join(STEERING_GRIDS)}")
+    v = max(float(speed), float(speed_floor))
+    kappa_max = min(np.tan(np.pi / 4) / wheelbase, lat_accel / (v * v))
+    return np.arctan(wheelbase * kappa_max * _CURVATURE_FRACTIONS)
 
 
 def rollout(

@@ -20,6 +20,7 @@ DRIVABLE_CHECKS = ("corners", "centre")
 BACKUPS = ("mean", "max")
 CENTRELINES = ("route", "all")
 SPEED_LIMITS = ("lane", "legal")
+STEERING_GRIDS = ("uniform", "curvature")
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,11 @@ class MctsConfig:
     # off the drivable area: the box centre (reference code; the paper is silent) | any box corner
     drivable_check: str = "centre"
     drivable_margin: float = 0.0  # m a corner may stick out with drivable_check=corners
+    # the 13 steering angles: uniform in [-pi/4, pi/4] (paper) | curvature: recomputed each tick,
+    # atan(L kappa_j), kappa_j uniform in +-min(1 / L, steering_lat_accel / max(v, floor)^2)
+    steering_grid: str = "uniform"
+    steering_lat_accel: float = 4.0  # m/s^2, curvature grid: lateral acceleration of the outer bins
+    steering_speed_floor: float = 3.0  # m/s, curvature grid: speed below which the grid stops widening
 
     @classmethod
     def from_options(cls, **options) -> MctsConfig:
@@ -102,6 +108,9 @@ class MctsConfig:
         choice("backup", self.backup, BACKUPS)
         choice("centreline", self.centreline, CENTRELINES)
         choice("speed_limit", self.speed_limit, SPEED_LIMITS)
+        choice("steering_grid", self.steering_grid, STEERING_GRIDS)
+        if self.steering_lat_accel <= 0 or self.steering_speed_floor <= 0:
+            raise MbappeError("mbappe planner: steering_lat_accel and steering_speed_floor must be > 0")
         for name in self.terminal_names:
             choice("terminal", name, TERMINAL_NAMES)
         if self.simulations < 1:

@@ -15,10 +15,17 @@ from mbappe.mcts.actions import ACCEL_STEP, ACCELERATIONS, NUM_ACCEL, NUM_STEER,
 _I, _J = np.meshgrid(np.arange(NUM_ACCEL, dtype=float), np.arange(NUM_STEER, dtype=float), indexing="ij")
 
 
-def continuous_index(acceleration: float, steering: float) -> tuple[float, float]:
-    """Grid coordinates (not rounded) of an action, clipped to the grid."""
+def continuous_index(
+    acceleration: float, steering: float, steerings: np.ndarray | None = None
+) -> tuple[float, float]:
+    """Grid coordinates (not rounded) of an action, clipped to the grid. ``steerings``: the
+    tick's steering grid (None: the paper's uniform one); a non-uniform grid is interpolated
+    linearly between its angles."""
     i = (acceleration - ACCELERATIONS[0]) / ACCEL_STEP
-    j = (steering - STEERINGS[0]) / STEER_STEP
+    if steerings is None:
+        j = (steering - STEERINGS[0]) / STEER_STEP
+    else:
+        j = np.interp(steering, np.asarray(steerings, dtype=float), np.arange(NUM_STEER, dtype=float))
     return float(np.clip(i, 0, NUM_ACCEL - 1)), float(np.clip(j, 0, NUM_STEER - 1))
 
 

@@ -7,7 +7,7 @@ the planner can keep its last tree for explanations).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,6 +44,7 @@ class Tree:
     root_center: np.ndarray  # (3,) box centre x, y, heading of the ego at the root
     simulations: int
     chosen: np.ndarray  # node ids of the extracted path (root excluded)
+    steerings: np.ndarray = field(default_factory=lambda: STEERINGS)  # (13,) rad, the tick's steering grid
 
     @property
     def num_nodes(self) -> int:
@@ -57,7 +58,7 @@ class Tree:
         return float(ACCELERATIONS[self.action[node] // NUM_STEER])
 
     def steering(self, node: int) -> float:
-        return float(STEERINGS[self.action[node] % NUM_STEER])
+        return float(self.steerings[self.action[node] % NUM_STEER])
 
     def extract(self, select: str) -> np.ndarray:
         """The chosen path: from the root, the visited child of max Q (select='q', the paper) or
@@ -107,9 +108,12 @@ def grow_tree(
     prior_early: np.ndarray,
     prior_late: np.ndarray,
     root_action: tuple[int, int] | None,
+    steerings: np.ndarray | None = None,
 ) -> Tree:
     """Run ``config.simulations`` simulations from the ego (box centre pose, speed).
-    ``root_action``: (accel bin, steer bin) executed at the previous tick, for the tree constraint."""
+    ``root_action``: (accel bin, steer bin) executed at the previous tick, for the tree constraint.
+    ``steerings``: the tick's 13 steering angles (None: the paper's uniform ``STEERINGS``)."""
+    steerings = STEERINGS if steerings is None else np.ascontiguousarray(steerings, dtype=np.float64)
     x, y, heading = ego_center
     rear_x = x - vehicle.rear_axle_to_center * np.cos(heading)
     rear_y = y - vehicle.rear_axle_to_center * np.sin(heading)
@@ -123,7 +127,7 @@ def grow_tree(
         ip,
         root_state,
         ACCELERATIONS,
-        STEERINGS,
+        steerings,
         np.ascontiguousarray(prior_early, dtype=np.float64),
         np.ascontiguousarray(prior_late, dtype=np.float64),
         world.agent_x,
@@ -159,6 +163,7 @@ def grow_tree(
         root_center=np.array([x, y, heading]),
         simulations=int(sims),
         chosen=np.zeros(0, dtype=np.int64),
+        steerings=steerings,
     )
     tree.chosen = tree.extract(config.select)
     return tree

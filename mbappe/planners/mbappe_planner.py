@@ -27,6 +27,7 @@ from mbappe.mcts.actions import (
     accel_index,
     rollout,
     steer_index,
+    steering_angles,
 )
 from mbappe.mcts.config import MctsConfig
 from mbappe.mcts.prior import continuous_index, crafted_centre, prior_tables
@@ -66,6 +67,7 @@ class MbappePlanner:
         self.context: PlannerContext | None = None
         self.route_edges: tuple[str, ...] = ()
         self.previous_action: tuple[int, int] | None = None  # executed (accel bin, steer bin)
+        self.previous_steerings: np.ndarray = STEERINGS  # the steering grid previous_action indexes
         self.last_tree: Tree | None = None
         self.last_world: WorldModel | None = None
         self.last_prediction = None
@@ -77,6 +79,7 @@ class MbappePlanner:
         self.context = context
         self.route_edges = tuple(context.route_edges)
         self.previous_action = None
+        self.previous_steerings = STEERINGS
         self.last_tree = None
         if self.predictor is None:
             self.predictor = self._make_predictor()
@@ -120,8 +123,9 @@ class MbappePlanner:
             self.config.speed_limit,
         )
         t2 = time.perf_counter()
-        early, late = self.prior_tables(observation, prediction, world)
         ego = observation.ego
+        steerings = self.steerings(ego.speed, observation.vehicle.wheelbase)
+        early, late = self.prior_tables(observation, prediction, world, steerings)
         tree = grow_tree(
             world,
             observation.vehicle,
@@ -131,6 +135,7 @@ class MbappePlanner:
             early,
             late,
             self.previous_action,
+            steerings,
         )
         t3 = time.perf_counter()
         trajectory = self.trajectory(tree, observation)
@@ -140,6 +145,7 @@ class MbappePlanner:
                 accel_index(float(tree.state[first, 4])),
                 int(tree.action[first]) % NUM_STEER,
             )
+            self.previous_steerings = tree.steerings
         t4 = time.perf_counter()
         timing.update(
             predict_ms=1e3 * (t1 - t0),
@@ -155,7 +161,14 @@ class MbappePlanner:
         return trajectory
 
     # --- steps ----------------------------------------------------------------------------------
-    def prior_tables(self, observation: Observation, prediction, world: WorldModel):
+    def steerings(self, speed: float, wheelbase: float) -> np.ndarray:
+        """The tick's 13 steering angles (``steering_grid``; uniform: the paper's constant)."""
+        config = self.config
+        return steering_angles(
+            config.steering_grid, speed, wheelbase, config.steering_lat_accel, config.steering_speed_floor
+        )
+
+    def prior_tables(self, observation: Observation, prediction, world: WorldModel, steerings=None):
         config = self.config
         ego = observation.ego
         learned = None
@@ -163,7 +176,8 @@ class MbappePlanner:
             accel, steer = ego_prior_action(
                 prediction.ego, ego.speed, observation.vehicle.wheelbase, DT, STEPS_PER_DECISION
             )
-            learned = continuous_index(accel, steer)
+            grid = None if steerings is None or steerings is STEERINGS else steerings
+            learned = continuous_index(accel, steer, grid)
         crafted = crafted_centre(config.crafted_centre, ego.speed, world.default_speed_limit)
         return prior_tables(config.prior, crafted, learned, config.prior_sigma2, config.prior_kernel)
 
@@ -181,7 +195,7 @@ class MbappePlanner:
                 accels[level * STEPS_PER_DECISION : (level + 1) * STEPS_PER_DECISION] = ACCELERATIONS[
                     tree.action[node] // NUM_STEER
                 ]
-                steers[level * STEPS_PER_DECISION : (level + 1) * STEPS_PER_DECISION] = STEERINGS[
+                steers[level * STEPS_PER_DECISION : (level + 1) * STEPS_PER_DECISION] = tree.steerings[
                     tree.action[node] % NUM_STEER
                 ]
         r2c = vehicle.rear_axle_to_center
@@ -214,7 +228,8 @@ def executed_action(planner: MbappePlanner) -> tuple[float, float] | None:
     """(acceleration, steering) of the last tick's first chosen decision, or None."""
     if planner.previous_action is None:
         return None
-    return float(ACCELERATIONS[planner.previous_action[0]]), float(STEERINGS[planner.previous_action[1]])
+    steering = planner.previous_steerings[planner.previous_action[1]]
+    return float(ACCELERATIONS[planner.previous_action[0]]), float(steering)
 
 
 __all__ = ["MbappePlanner", "default_predictor_name", "executed_action", "steer_index"]
