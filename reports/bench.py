@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -17,28 +16,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mbappe.errors import MbappeError
-
 TARGET_S = 0.5
-
-
-def _tests_dir() -> Path:
-    return Path(__file__).resolve().parent.parent / "tests"
 
 
 def build_case(num_agents: int, seed: int, net_dir: Path):
     """A junction net, the ego/expert along the west->north route and random agents on the roads."""
-    fixtures = _tests_dir() / "netfixtures.py"
-    if not fixtures.exists():
-        raise MbappeError(f"{fixtures}: missing (the benchmark needs a source checkout)")
-    sys.path.insert(0, str(_tests_dir()))
-    try:
-        import netfixtures
-    finally:
-        sys.path.pop(0)
     from mbappe.map import RoadMap
+    from sumo_scenarios.testnets import four_way_junction
 
-    road_map = RoadMap.load(netfixtures.four_way_junction(net_dir))
+    road_map = RoadMap.load(four_way_junction(net_dir))
     route = ("west_in", "north_out")
     line = road_map.route_centerline(route, np.array([-80.0, -1.6]))
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(line, axis=0).T))])
