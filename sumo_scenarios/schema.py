@@ -20,9 +20,10 @@ columns); splits are ``<cache>/splits/<split>.txt`` (one scenario id a line).
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from mbappe.paths import default_cache_dir  # noqa: F401 (the cache rule, re-exported here)
 
 DT = 0.1
 HISTORY_STEPS = 20
@@ -78,14 +79,6 @@ SCENARIO_TYPES = (
 )
 
 
-def default_cache_dir() -> Path:
-    """``$MBAPPE_CACHE_DIR``, else ``$XDG_CACHE_HOME/mbappe``, else ``~/.cache/mbappe``."""
-    env = os.environ.get("MBAPPE_CACHE_DIR")
-    if env:
-        return Path(env).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
-    return base / "mbappe"
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,6 @@ See docs/map.md for the SUMO -> nuPlan mapping.
 
 from __future__ import annotations
 
-import os
 import threading
 import xml.sax
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ import numpy as np
 import shapely
 
 from mbappe.errors import InputFileError
+from mbappe.paths import default_cache_dir
 
 EGO_VCLASS = "passenger"
 _MIN_SEGMENT = 1e-9
@@ -668,11 +668,5 @@ def _resample(polyline: np.ndarray, spacing: float) -> np.ndarray:
 
 
 def cache_dir() -> Path:
-    """The project cache folder (same rule as sumo_scenarios.schema.default_cache_dir, which
-    mbappe may not import): $MBAPPE_CACHE_DIR, else $XDG_CACHE_HOME/mbappe, else ~/.cache/mbappe."""
-    env = os.environ.get("MBAPPE_CACHE_DIR")
-    if env:
-        return Path(env).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
-    return base / "mbappe"
+    """The project cache folder (``mbappe.paths.default_cache_dir``)."""
+    return default_cache_dir()
