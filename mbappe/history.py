@@ -9,6 +9,11 @@ Stored as ``<run_dir>/histories/<scenario_id>/`` with one Parquet file per table
   simulated: logged in non-reactive mode, SUMO-driven in reactive mode)
 - ``lights``: tick, from_lane, via_lane, to_lane, state (one row per signalised link and tick)
 - ``planner``: tick, plan_time_s (wall time of each ``plan`` call)
+- optional (written when not empty, read when present; ``runner/plan_record.py`` fills them):
+  ``plans``: tick, t, x, y (the planned trajectory of each tick, every 0.5 s);
+  ``predictions``: tick, id, t, x, y (the planner's forecast of the agents, planners that expose
+  ``last_prediction``); ``tree``: tick, node, parent, visits, x, y (MBAPPE's visited branches,
+  only with ``MBAPPE_RECORD_TREE=1``)
 - ``meta.json``: scenario id/type, map id, net file, route edges, ego length/width, agents mode
 """
 
@@ -26,8 +31,12 @@ EGO_COLUMNS = ["tick", "x", "y", "heading", "speed", "acceleration", "steering",
 AGENT_COLUMNS = ["tick", "id", "kind", "x", "y", "heading", "speed", "length", "width"]
 LIGHT_COLUMNS = ["tick", "from_lane", "via_lane", "to_lane", "state"]
 PLANNER_COLUMNS = ["tick", "plan_time_s"]
+PLAN_COLUMNS = ["tick", "t", "x", "y"]
+PREDICTION_COLUMNS = ["tick", "id", "t", "x", "y"]
+TREE_COLUMNS = ["tick", "node", "parent", "visits", "x", "y"]
 
 TABLES = ("ego", "expert", "agents", "lights", "planner")
+OPTIONAL_TABLES = {"plans": PLAN_COLUMNS, "predictions": PREDICTION_COLUMNS, "tree": TREE_COLUMNS}
 
 
 @dataclass
@@ -44,6 +53,9 @@ class SimulationHistory:
     agents: pd.DataFrame
     lights: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=LIGHT_COLUMNS))
     planner: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=PLANNER_COLUMNS))
+    plans: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=PLAN_COLUMNS))
+    predictions: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=PREDICTION_COLUMNS))
+    tree: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=TREE_COLUMNS))
     agents_mode: str = "non-reactive"
     dt: float = 0.1
     extra: dict[str, Any] = field(default_factory=dict)
@@ -55,6 +67,9 @@ class SimulationHistory:
         tmp.mkdir(parents=True, exist_ok=True)
         for name in TABLES:
             getattr(self, name).to_parquet(tmp / f"{name}.parquet", index=False)
+        for name in OPTIONAL_TABLES:
+            if len(getattr(self, name)):
+                getattr(self, name).to_parquet(tmp / f"{name}.parquet", index=False)
         meta = {
             "scenario_id": self.scenario_id, "scenario_type": self.scenario_type,
             "map_id": self.map_id, "net_file": self.net_file, "route_edges": list(self.route_edges),
@@ -74,6 +89,9 @@ class SimulationHistory:
         directory = Path(directory)
         meta = json.loads((directory / "meta.json").read_text())
         tables = {name: pd.read_parquet(directory / f"{name}.parquet") for name in TABLES}
+        for name in OPTIONAL_TABLES:
+            if (directory / f"{name}.parquet").exists():
+                tables[name] = pd.read_parquet(directory / f"{name}.parquet")
         return cls(
             scenario_id=meta["scenario_id"], scenario_type=meta["scenario_type"],
             map_id=meta["map_id"], net_file=meta["net_file"],

@@ -28,6 +28,7 @@ from mbappe.planning import Planner, make_planner
 from mbappe.types import DT, EgoState, Observation, PlannerContext, Trajectory
 from runner.logdata import ScenarioLog, load_scenario_log
 from runner.observation import DEFAULT_RADIUS, ObservationBuilder
+from runner.plan_record import PlanRecorder
 from runner.sim import AGENT_MODES, AgentFrame, SumoError, SumoSession
 from sumo_scenarios.schema import Scenario
 
@@ -243,6 +244,7 @@ def run_scenario(scenario: Scenario, planner: Planner | str, config: RunConfig |
     loop = ClosedLoop(scenario, config, log_data=log_data, road_map=road_map)
     controller = make_controller(config.controller, loop.vehicle)
     plan_times: list[float] = []
+    recorder = PlanRecorder()  # plans (and predictions, trees) for the run viewer
     try:
         try:
             planner.initialize(loop.planner_context(config.planner_options))
@@ -266,10 +268,11 @@ def run_scenario(scenario: Scenario, planner: Planner | str, config: RunConfig |
                                      f"{loop.tick} ({elapsed:.3f} s)")
             plan_times.append(elapsed)
             trajectory = _checked_trajectory(result, loop.tick)
+            recorder.record(loop.tick, trajectory, planner, observation)
             loop.advance(controller.step(loop.ego, trajectory))
-        return loop.history(plan_times, {"controller": config.controller, "seed": config.seed,
-                                         "planner": getattr(planner, "name", type(planner).__name__),
-                                         "ticks": loop.tick})
+        return recorder.attach(loop.history(plan_times, {
+            "controller": config.controller, "seed": config.seed,
+            "planner": getattr(planner, "name", type(planner).__name__), "ticks": loop.tick}))
     except Exception as exc:
         exc.ticks_done = loop.tick  # how far the scenario got (the batch row's ``ticks``)
         raise
