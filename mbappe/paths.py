@@ -14,3 +14,37 @@ def default_cache_dir() -> Path:
     xdg = os.environ.get("XDG_CACHE_HOME")
     base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
     return base / "mbappe"
+
+
+def writable_dir(path, what: str = "output") -> Path:
+    """``path`` as a folder this process can write into, created if needed; else InputFileError
+    naming it. Called before any work so a bad ``--out`` fails at once, with nothing written."""
+    import tempfile
+
+    from mbappe.errors import InputFileError
+
+    folder = Path(path).expanduser()
+    if folder.exists() and not folder.is_dir():
+        raise InputFileError(folder, f"the {what} folder is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        raise InputFileError(folder, f"cannot write the {what} folder ({exc.strerror or exc})") from None
+    return folder
+
+
+def writable_file(path, what: str = "output", suffixes: tuple[str, ...] | None = None) -> Path:
+    """``path`` as a file this process can create (its folder is created if needed; the file is
+    not); else InputFileError naming it."""
+    from mbappe.errors import InputFileError
+
+    file = Path(path).expanduser()
+    if file.is_dir():
+        raise InputFileError(file, f"the {what} file is a folder")
+    if suffixes is not None and file.suffix.lower().lstrip(".") not in suffixes:
+        raise InputFileError(file, f"unsupported {what} file type '{file.suffix}' "
+                                   f"(use one of: {', '.join('.' + s for s in suffixes)})")
+    writable_dir(file.parent if str(file.parent) else Path("."), what)
+    return file

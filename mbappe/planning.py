@@ -78,8 +78,28 @@ def make_planner(name: str, options: dict[str, Any] | None = None) -> Planner:
     cls = resolve_planner_class(name)
     try:
         planner = cls(**(options or {}))
-    except TypeError as exc:
-        raise MbappeError(f"planner '{name}': bad options {options}: {exc}") from exc
+    except MbappeError:
+        raise
+    except (TypeError, ValueError) as exc:  # the constructor's own checks of its options
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise MbappeError(f"planner '{name}': bad options {options}: {first}") from exc
     if not hasattr(planner, "plan") or not hasattr(planner, "initialize"):
         raise MbappeError(f"planner '{name}' has no initialize()/plan() methods")
     return planner
+
+
+def preflight_planner(planner: Planner) -> None:
+    """Load now what the planner's options name (a predictor, a checkpoint), so a bad option
+    fails once, in the parent, before any worker starts. Planners opt in with a ``preflight()``
+    method that raises MbappeError; any other exception there is a bad option too."""
+    check = getattr(planner, "preflight", None)
+    if check is None:
+        return
+    try:
+        check()
+    except MbappeError:
+        raise
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise MbappeError(f"planner '{getattr(planner, 'name', type(planner).__name__)}': "
+                          f"{type(exc).__name__}: {first}") from exc

@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mbappe",
         description="MBAPPE on SUMO: scenarios, closed-loop runs, nuPlan metrics and reports.",
+        allow_abbrev=False,
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -46,7 +47,19 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub.required = True
     for module_name, attr in BENCHMARKS:
         getattr(importlib.import_module(module_name), attr)(bench_sub)
+    _no_abbreviations(parser)
     return parser
+
+
+def _no_abbreviations(parser: argparse.ArgumentParser) -> None:
+    """``allow_abbrev=False`` on every sub-command: otherwise ``--planner mbappe`` on a command
+    that has only ``--planner-opt`` is silently read as ``--planner-opt mbappe``. Set after the
+    fact so each module's ``add_parser`` call needs nothing (argparse reads it at parse time)."""
+    parser.allow_abbrev = False
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                _no_abbreviations(child)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,6 +71,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except MbappeError as exc:
         print(f"mbappe: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path the user gave (unwritable, missing folder, disk full): one line
+        if exc.filename is None:
+            raise
+        print(f"mbappe: error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mbappe: interrupted", file=sys.stderr)

@@ -199,18 +199,28 @@ def mine_log_dir(cache_dir: Path, log_id: str, force: bool = False) -> list[Scen
 
 def write_catalogue(cache_dir: Path) -> pd.DataFrame:
     """catalogue.parquet = the mined scenarios of every log in the cache (sorted by id)."""
-    frames = []
-    for mined in sorted((Path(cache_dir) / "logs").glob("*/scenarios.parquet")):
-        if mined.parent.name.startswith("."):
-            continue
-        frames.append(pd.read_parquet(mined))
-    df = (pd.concat(frames, ignore_index=True) if frames else
-          scenarios_table([]).to_pandas())
-    df = df.sort_values("scenario_id", kind="stable").reset_index(drop=True)
+    df = gather_catalogue(cache_dir)
     table = pa.Table.from_pandas(df[CATALOGUE_COLUMNS], schema=scenarios_table([]).schema,
                                  preserve_index=False)
     write_parquet_atomic(table, Path(cache_dir) / "catalogue.parquet")
     return df
+
+
+def gather_catalogue(cache_dir: Path) -> pd.DataFrame:
+    """The mined scenarios of every log in the cache (sorted by id), read, never written: what the
+    read-only commands use when catalogue.parquet lacks an id (a build ran meanwhile)."""
+    frames = []
+    for mined in sorted((Path(cache_dir) / "logs").glob("*/scenarios.parquet")):
+        if mined.parent.name.startswith("."):
+            continue
+        try:
+            frames.append(pd.read_parquet(mined))
+        except Exception as exc:  # noqa: BLE001 - a damaged file, to the user
+            raise MbappeError(f"{mined}: corrupt ({_first_line(exc)}); "
+                              f"`mbappe scenarios build` repairs it") from None
+    df = (pd.concat(frames, ignore_index=True) if frames else
+          scenarios_table([]).to_pandas())
+    return df.sort_values("scenario_id", kind="stable").reset_index(drop=True)
 
 
 def _stable_key(scenario_id: str) -> str:
@@ -263,7 +273,28 @@ def _read_catalogue(cache: Path) -> pd.DataFrame:
     path = cache / "catalogue.parquet"
     if not path.is_file():
         raise MbappeError(f"{path}: no catalogue (run: mbappe scenarios build --split smoke)")
-    return pd.read_parquet(path)
+    try:
+        df = pd.read_parquet(path)
+        missing = [c for c in CATALOGUE_COLUMNS if c not in df.columns]
+    except Exception as exc:  # noqa: BLE001 - any pyarrow failure means a damaged file to the user
+        raise MbappeError(f"{path}: the catalogue is corrupt ({_first_line(exc)}); "
+                          f"`mbappe scenarios build` repairs it") from None
+    if missing:
+        raise MbappeError(f"{path}: the catalogue lacks column '{missing[0]}'; "
+                          f"`mbappe scenarios build` repairs it")
+    return df
+
+
+def catalogue_version(cache_dir=None) -> str:
+    """The version the build stamped on the catalogue (``CATALOGUE_VERSION`` in the parquet
+    metadata, key ``catalogue_version``), or "unversioned"; recorded in every run row."""
+    path = resolve_cache(cache_dir) / "catalogue.parquet"
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except Exception:  # noqa: BLE001 - no or unreadable catalogue: _read_catalogue says why
+        return "unversioned"
+    value = meta.get(b"catalogue_version")
+    return value.decode() if value else "unversioned"
 
 
 def available_splits(cache_dir=None) -> list[str]:
@@ -283,8 +314,8 @@ def load_split(split: str, cache_dir=None) -> list[Scenario]:
     ids = [line.strip() for line in path.read_text().splitlines() if line.strip()]
     df = _read_catalogue(cache).set_index("scenario_id", drop=False)
     missing = [i for i in ids if i not in df.index]
-    if missing:  # another build may have rewritten the catalogue meanwhile: regather it once
-        df = write_catalogue(cache).set_index("scenario_id", drop=False)
+    if missing:  # another build may have mined them meanwhile: regather (read only) once
+        df = gather_catalogue(cache).set_index("scenario_id", drop=False)
         missing = [i for i in ids if i not in df.index]
     if missing:
         raise MbappeError(f"{path}: {len(missing)} ids are not in the catalogue (e.g. {missing[0]}); "
@@ -297,11 +328,46 @@ def get_scenario(scenario_id: str, cache_dir=None) -> Scenario:
     df = _read_catalogue(cache)
     row = df[df["scenario_id"] == scenario_id]
     if row.empty and (cache / "logs").is_dir():  # maybe mined by a build that ran meanwhile
-        df = write_catalogue(cache)
+        df = gather_catalogue(cache)
         row = df[df["scenario_id"] == scenario_id]
     if row.empty:
         raise MbappeError(f"unknown scenario id '{scenario_id}' in {cache / 'catalogue.parquet'}")
     return scenarios_from_frame(row, cache)[0]
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+# (path, size, mtime_ns) of every log file whose sha256 matched meta.json in this process: each
+# file is hashed once per process (a few ms for the largest val14 log, against seconds per scenario).
+_VERIFIED: set[tuple[str, int, int]] = set()
+
+
+def verify_log_file(path: Path) -> None:
+    """MbappeError naming ``path`` when its sha256 differs from the one its log's meta.json holds
+    (files without a recorded checksum, e.g. hand-written test logs, are not checked)."""
+    try:
+        stat = path.stat()
+    except OSError:
+        return  # the read that follows names the missing file
+    key = (str(path), stat.st_size, stat.st_mtime_ns)
+    if key in _VERIFIED:
+        return
+    try:
+        expected = json.loads((path.parent / "meta.json").read_text()).get("checksums", {}).get(path.name)
+    except (OSError, ValueError, AttributeError):
+        expected = None  # no or unreadable meta.json: nothing to check against
+    if expected:
+        digest = hashlib.sha256()
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                digest.update(chunk)
+        if digest.hexdigest() != expected:
+            raise MbappeError(f"{path}: checksum does not match {path.parent / 'meta.json'} (the cached "
+                              f"log is damaged); `mbappe scenarios build` repairs it")
+    _VERIFIED.add(key)
 
 
 def load_log_window(scenario: Scenario, history_steps: int = HISTORY_STEPS) -> tuple[pd.DataFrame,
@@ -311,6 +377,8 @@ def load_log_window(scenario: Scenario, history_steps: int = HISTORY_STEPS) -> t
     hi = scenario.start_step + scenario.duration_steps
     filters = [("step", ">=", lo), ("step", "<=", hi)]
     folder = scenario.log_dir
+    verify_log_file(folder / "objects.parquet")
+    verify_log_file(folder / "lights.parquet")
     try:
         objects = pq.read_table(folder / "objects.parquet", filters=filters).to_pandas()
         lights = pq.read_table(folder / "lights.parquet", filters=filters).to_pandas()
@@ -321,9 +389,10 @@ def load_log_window(scenario: Scenario, history_steps: int = HISTORY_STEPS) -> t
 
 def load_agents(scenario: Scenario) -> pd.DataFrame:
     path = scenario.log_dir / "agents.parquet"
+    verify_log_file(path)
     try:
         return pd.read_parquet(path)
-    except OSError as exc:
+    except (OSError, pa.ArrowInvalid) as exc:
         raise MbappeError(f"{path}: cannot read agents ({exc})") from None
 
 

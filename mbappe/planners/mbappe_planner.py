@@ -57,9 +57,9 @@ class MbappePlanner:
         self, predictor: str | None = None, seed: int = 0, predictor_checkpoint: str | None = None, **options
     ):
         self.config = MctsConfig.from_options(**options)
-        # An explicit predictor must work; the default one ('learned') falls back to constant
-        # velocity, with a warning, while no checkpoint has been trained.
-        self.predictor_explicit = bool(predictor)
+        # An explicit predictor (or checkpoint) must work; the default one ('learned') falls back
+        # to constant velocity, with a warning, only when no checkpoint was named.
+        self.predictor_explicit = bool(predictor) or bool(predictor_checkpoint)
         self.predictor_name = str(predictor) if predictor else default_predictor_name()
         self.predictor_checkpoint = predictor_checkpoint
         self.seed = int(seed)
@@ -84,6 +84,15 @@ class MbappePlanner:
         if self.predictor is None:
             self.predictor = self._make_predictor()
         self.predictor.initialize(context)
+
+    def preflight(self) -> None:
+        """Build the predictor (load its checkpoint) now: the runner calls this in the parent, so a
+        bad predictor option fails once, before any worker starts (mbappe.planning.preflight_planner)."""
+        if self.predictor_checkpoint and self.predictor_name != "learned":
+            raise MbappeError(f"predictor_checkpoint is only read by predictor=learned, "
+                              f"not predictor={self.predictor_name}")
+        if self.predictor is None:
+            self.predictor = self._make_predictor()
 
     def _make_predictor(self):
         kwargs = {}

@@ -37,8 +37,7 @@ def load_model(path: str | Path | None = None):
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for foreign/corrupt files
-        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise MbappeError(f"{path}: not a readable predictor checkpoint: {first_line}") from exc
+        raise MbappeError(f"{path}: not a readable predictor checkpoint: {_load_problem(exc)}") from exc
     version = payload.get("model_version") if isinstance(payload, dict) else None
     if version != MODEL_VERSION:
         raise MbappeError(f"{path}: checkpoint is for model version {version!r}, this code needs "
@@ -52,6 +51,22 @@ def load_model(path: str | Path | None = None):
     model.training_record = payload.get("training", {})
     _MODELS[key] = model
     return model
+
+
+def _load_problem(exc: Exception) -> str:
+    """What went wrong, without torch's advice to retry with ``weights_only=False`` (that would run
+    whatever code the file holds: never the right advice for a file of unknown origin)."""
+    import pickle
+
+    text = str(exc)
+    if isinstance(exc, pickle.UnpicklingError) or "weights_only" in text:
+        marker = "WeightsUnpickler error:"
+        detail = text.split(marker, 1)[1].strip() if marker in text else ""
+        detail = detail.splitlines()[0].split(". Please use")[0].strip() if detail else ""
+        return ("it holds data other than tensors, or is corrupt" + (f" ({detail})" if detail else "")
+                + "; only checkpoints written by `mbappe predictor train` load")
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
 
 
 class LearnedPredictor:
