@@ -198,19 +198,21 @@ def failed_rows(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def imperfect_rows(table: pd.DataFrame) -> pd.DataFrame:
-    """ok scenarios that did not score 1, with the metrics that cost them (for 'why not 1')."""
+    """ok scenarios that did not score 1, with the metrics that cost them (for 'why not 1').
+    Score and metric values x100, like every other table."""
     ok = table[(table["status"].astype(str) == "ok") & (table["score"] < 1.0)]
     if ok.empty:
         return pd.DataFrame(columns=["config", "scenario_id", "scenario_type", "score", "lost"])
 
     def lost(row: pd.Series) -> str:
-        parts = [f"{SHORT_NAMES[n]}={row[n]:.2f}" for n in METRIC_NAMES if row[n] < 1.0]
+        parts = [f"{SHORT_NAMES[n]}={100.0 * row[n]:.0f}" for n in METRIC_NAMES if row[n] < 1.0]
         for detail in ("collision_class", "comfort_failing_signals"):
             if detail in row and isinstance(row[detail], str) and row[detail]:
                 parts.append(f"{detail}={row[detail]}")
         return " ".join(parts)
 
     out = ok[["config", "scenario_id", "scenario_type", "score"]].copy()
+    out["score"] = 100.0 * out["score"]
     out["lost"] = ok.apply(lost, axis=1)
     return out.sort_values(["config", "score"]).reset_index(drop=True)
 

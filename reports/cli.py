@@ -55,6 +55,10 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type") -> dict[str, 
     if not table.empty:
         files["score_plot"] = plots.score_bars(table, out / f"score_by_{by}.png", by=column)
         files["metrics_plot"] = plots.metric_distributions(table, out / "metric_distributions.png")
+        files["failures_plot"] = plots.first_failures(table, out / "first_failures.png")
+    if not pivot.empty:  # how many scenarios each per-group mean comes from
+        pivot.insert(0, "n", table.groupby([column, "config"]).size().groupby(level=0).max())
+    singles = not grouped.empty and int(grouped["n"].max()) == 1
 
     paper_columns = ["config", "n", "ok", "failed", "CR", "DA", "EP", "Score"]
     detail_columns = ["config", "NC", "DAC", "DDC", "EMP", "TTC", "SLC", "C"]
@@ -67,14 +71,18 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type") -> dict[str, 
         "## Runs\n", _markdown(counts),
         "## Overall\n", _markdown(overall[paper_columns] if not overall.empty else overall),
         "## Every metric (mean x100)\n", _markdown(overall[detail_columns] if not overall.empty else overall),
-        f"## Score per {by} (mean x100)\n", _markdown(pivot, index=True),
+        f"## Score per {by} (mean x100)\n",
+        *([f"Every {by} has one scenario here: each per-{by} number is a single scenario.\n"]
+          if singles else []),
+        _markdown(pivot, index=True),
         f"## Per {by}\n", _markdown(grouped[[column, *paper_columns]] if not grouped.empty else grouped),
         f"## Failed scenarios ({len(failed)})\n", _markdown(failed),
         f"## Scenarios below 1 ({len(imperfect)})\n", _markdown(imperfect),
     ]
     if "score_plot" in files:
         sections += ["## Plots\n", f"![score per {by}]({files['score_plot'].name})\n",
-                     f"![metric distributions]({files['metrics_plot'].name})\n"]
+                     f"![metric distributions]({files['metrics_plot'].name})\n",
+                     f"![time of first failure]({files['failures_plot'].name})\n"]
     files["markdown"].write_text("\n".join(sections))
     html_parts = ["<html><head><meta charset='utf-8'><title>Closed-loop report</title></head><body>",
                   "<h1>Closed-loop report</h1>", "<h2>Runs</h2>", counts.to_html(index=False),
@@ -82,9 +90,10 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type") -> dict[str, 
                   f"<h2>Score per {by}</h2>", pivot.to_html(float_format="%.1f"),
                   f"<h2>Per {by}</h2>", grouped.to_html(index=False, float_format="%.1f"),
                   "<h2>Failed scenarios</h2>", failed.to_html(index=False),
-                  "<h2>Scenarios below 1</h2>", imperfect.to_html(index=False, float_format="%.3f")]
+                  "<h2>Scenarios below 1</h2>", imperfect.to_html(index=False, float_format="%.1f")]
     if "score_plot" in files:
-        html_parts += [f"<img src='{files['score_plot'].name}'>", f"<img src='{files['metrics_plot'].name}'>"]
+        html_parts += [f"<img src='{files[k].name}'>"
+                       for k in ("score_plot", "metrics_plot", "failures_plot")]
     files["html"].write_text("\n".join(html_parts + ["</body></html>"]))
     return files
 

@@ -1,5 +1,5 @@
-"""Report figures (matplotlib, Agg backend): score per scenario type per planner configuration,
-and the distribution of each metric."""
+"""Report figures (matplotlib, Agg backend): score per scenario type per planner configuration
+(with bootstrap intervals), the distribution of each metric, and when the failures happen."""
 
 from __future__ import annotations
 
@@ -22,25 +22,91 @@ def _pyplot():
 
 
 def score_bars(table: pd.DataFrame, path: Path, by: str = "scenario_type") -> Path:
-    """Grouped bars: mean score x100 per ``by`` value (rows), one bar per configuration."""
+    """Grouped bars: mean score x100 per ``by`` value (rows), one bar per configuration, with its
+    bootstrap 95 % interval (``reports.stats.bootstrap_ci``) and n per group in the tick label.
+    A mean of 0 is drawn as 0 (a labelled line on the axis), a missing one as 'n/a'."""
+    from .stats import bootstrap_ci
+
     plt = _pyplot()
-    pivot = 100.0 * table.pivot_table(index=by, columns="config", values="score", aggfunc="mean")
-    overall = 100.0 * table.groupby("config")["score"].mean()
-    pivot.loc["(all)"] = overall
-    groups, configs = list(pivot.index), list(pivot.columns)
-    width = 0.8 / max(1, len(configs))
+    configs = sorted(table["config"].unique())
+    groups = sorted(table[by].astype(str).unique()) + ["(all)"]
     fig, ax = plt.subplots(figsize=(min(16.0, max(8.0, 0.3 * len(groups) * max(1, len(configs)) + 2)), 6.0))
+    width = 0.8 / max(1, len(configs))
     positions = np.arange(len(groups))
+    counts = []
+    for group in groups:
+        rows = table if group == "(all)" else table[table[by].astype(str) == group]
+        counts.append(rows.groupby("config").size().max() if len(rows) else 0)
     for k, config in enumerate(configs):
-        ax.bar(positions + (k - (len(configs) - 1) / 2) * width, pivot[config].to_numpy(), width,
-               label=config)
+        mine = table[table["config"] == config]
+        stats = np.array([bootstrap_ci(100.0 * (mine if g == "(all)" else mine[mine[by].astype(str) == g])[
+            "score"].to_numpy(float)) for g in groups])
+        x = positions + (k - (len(configs) - 1) / 2) * width
+        mean = stats[:, 0]
+        bars = ax.bar(x, np.nan_to_num(mean), width, label=config)
+        colour = bars.patches[0].get_facecolor() if bars.patches else None
+        ok = np.isfinite(mean)
+        ax.errorbar(x[ok], mean[ok], yerr=[mean[ok] - stats[ok, 1], stats[ok, 2] - mean[ok]], fmt="none",
+                    ecolor="black", elinewidth=0.8, capsize=2)
+        for xi, m in zip(x, mean, strict=True):
+            if not np.isfinite(m):
+                ax.text(xi, 1.0, "n/a", ha="center", va="bottom", fontsize=6, rotation=90)
+            elif m == 0.0:  # a zero bar has no height: draw it as a thick line and say 0
+                ax.plot([xi - width / 2, xi + width / 2], [0.4, 0.4], color=colour, linewidth=3)
+                ax.text(xi, 1.0, "0", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(positions)
-    ax.set_xticklabels(groups, rotation=35, ha="right", fontsize=8)
-    ax.set_ylabel("score x100 (mean)")
+    ax.set_xticklabels([f"{g} (n={n})" for g, n in zip(groups, counts, strict=True)], rotation=35, ha="right",
+                       fontsize=8)
+    ax.set_ylabel("score x100 (mean, bootstrap 95 % interval)")
     ax.set_ylim(0, 125)  # headroom for the legend above the 100 line
-    ax.set_title(f"Closed-loop score per {by.replace('_', ' ')}")
+    ax.set_title(f"Closed-loop score per {by.replace('_', ' ')}"
+                 + (" (one scenario per group: no interval)" if max(counts[:-1], default=0) == 1 else ""))
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", ncol=min(3, max(1, len(configs))))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+FIRST_FAILURE_COLUMNS = {
+    "nc_first_failure_s": "at-fault collision (NC)", "dac_first_failure_s": "off road (DAC)",
+    "ddc_first_failure_s": "wrong way (DDC)", "ttc_first_failure_s": "TTC < 0.95 s",
+    "slc_first_failure_s": "over the limit (SLC)", "comfort_first_failure_s": "comfort (C)",
+}
+
+
+def first_failures(table: pd.DataFrame, path: Path) -> Path:
+    """When in the scenarios each metric first fails: one row per metric, one dot per scenario
+    (seconds since the scenario start), one colour per configuration; the count on the right."""
+    plt = _pyplot()
+    configs = sorted(table["config"].unique())
+    names = list(FIRST_FAILURE_COLUMNS)
+    fig, ax = plt.subplots(figsize=(10.0, 1.0 + 0.7 * len(names)))
+    band = 0.7 / max(1, len(configs))
+    rng = np.random.default_rng(0)
+    end = 15.0
+    for k, config in enumerate(configs):
+        mine = table[table["config"] == config]
+        for i, name in enumerate(names):
+            times = pd.to_numeric(mine.get(name, pd.Series(dtype=float)), errors="coerce").dropna().to_numpy()
+            end = max(end, float(times.max()) if times.size else 0.0)
+            y = i + (k - (len(configs) - 1) / 2) * band + rng.uniform(-band / 3, band / 3, times.size)
+            ax.scatter(times, y, s=10, color=f"C{k}", alpha=0.7, label=config if i == 0 else None)
+    for i, name in enumerate(names):
+        label = ", ".join(
+            str(int(pd.to_numeric(table.loc[table["config"] == c, name], errors="coerce").notna().sum()))
+            if name in table else "0" for c in configs)
+        ax.text(1.01, i, label, transform=ax.get_yaxis_transform(), va="center", fontsize=7)
+    ax.set_yticks(np.arange(len(names)))
+    ax.set_yticklabels([FIRST_FAILURE_COLUMNS[n] for n in names], fontsize=8)
+    ax.set_xlim(0, end)
+    ax.invert_yaxis()
+    ax.set_xlabel("time of the first failing frame (s since the scenario start)")
+    ax.set_title("Where in the scenarios the failures happen (right: scenarios failing, per configuration)",
+                 fontsize=9)
+    ax.grid(axis="x", alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
