@@ -44,7 +44,7 @@ TIMING_COLUMNS = ["wall_s", "plan_time_mean_ms", "plan_time_p50_ms", "plan_time_
 # scipy.signal: 1.4 s per worker otherwise). Missing modules are skipped by multiprocessing.
 PRELOAD = ["numpy", "pandas", "pyarrow", "pyarrow.parquet", "shapely", "libsumo", "runner.closed_loop",
            "sumo_scenarios.catalogue", "mbappe.planners.log_replay", "mbappe.planners.constant_velocity",
-           "mbappe.planners.idm", "reports.metrics"]
+           "mbappe.planners.idm", "reports.metrics", "runner.worker_warmup"]
 
 
 @dataclass(frozen=True)
