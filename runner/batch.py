@@ -24,7 +24,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
@@ -33,12 +33,22 @@ import numpy as np
 import pandas as pd
 
 from mbappe.errors import MbappeError
+from mbappe.paths import writable_dir
 from runner.closed_loop import RunConfig
+from runner.runfolder import (
+    PROVENANCE_COLUMNS,
+    RunLock,
+    code_version,
+    options_hash,
+    read_row,
+    read_run_json,
+    scan_rows,
+)
 from sumo_scenarios.schema import Scenario
 
 ROW_COLUMNS = ["scenario_id", "scenario_type", "map", "planner", "planner_options", "agents", "controller",
                "seed", "status", "error", "ticks", "wall_s", "plan_time_mean_ms", "plan_time_p50_ms",
-               "plan_time_p95_ms", "plan_time_max_ms"]
+               "plan_time_p95_ms", "plan_time_max_ms", *PROVENANCE_COLUMNS]
 TIMING_COLUMNS = ["wall_s", "plan_time_mean_ms", "plan_time_p50_ms", "plan_time_p95_ms", "plan_time_max_ms"]
 # Imported once by the forkserver, so each scenario's worker starts warm (reports.metrics pulls in
 # scipy.signal: 1.4 s per worker otherwise). Missing modules are skipped by multiprocessing.
@@ -53,6 +63,7 @@ class BatchSpec:
     planner_options: dict[str, Any] = field(default_factory=dict)
     run: RunConfig = field(default_factory=RunConfig)
     metrics: bool = True  # score each history with reports.metrics (when that module exists)
+    provenance: dict[str, str] = field(default_factory=dict)  # PROVENANCE_COLUMNS, set by run_batch
 
 
 def _json_safe(value):
@@ -83,7 +94,8 @@ def _base_row(scenario: Scenario, spec: BatchSpec) -> dict[str, Any]:
             "agents": spec.run.agents, "controller": spec.run.controller, "seed": spec.run.seed,
             "status": "failed", "error": "", "ticks": 0, "wall_s": float("nan"),
             "plan_time_mean_ms": float("nan"), "plan_time_p50_ms": float("nan"),
-            "plan_time_p95_ms": float("nan"), "plan_time_max_ms": float("nan")}
+            "plan_time_p95_ms": float("nan"), "plan_time_max_ms": float("nan"),
+            **{k: spec.provenance.get(k, "") for k in PROVENANCE_COLUMNS}}
 
 
 def _metrics(history) -> dict[str, Any]:
@@ -176,12 +188,15 @@ def finished_ids(out_dir: Path) -> set[str]:
 
 def gather(out_dir: Path) -> pd.DataFrame:
     """Every row of the run folder as a DataFrame (ROW_COLUMNS first, then the metrics)."""
-    rows = [json.loads(p.read_text()) for p in sorted((out_dir / "rows").glob("*.json"))]
+    rows = [read_row(p) for p in sorted((out_dir / "rows").glob("*.json"))]
     if not rows:
         return pd.DataFrame(columns=ROW_COLUMNS)
     frame = pd.DataFrame(rows)
     extra = [c for c in frame.columns if c not in ROW_COLUMNS]
-    frame = frame[ROW_COLUMNS + extra].sort_values("scenario_id").reset_index(drop=True)
+    # reindex: rows written before the provenance columns existed lack them
+    frame = frame.reindex(columns=ROW_COLUMNS + extra).sort_values("scenario_id").reset_index(drop=True)
+    for column in PROVENANCE_COLUMNS:
+        frame[column] = frame[column].fillna("").astype(str)
     for column in ("wall_s", "plan_time_mean_ms", "plan_time_p50_ms", "plan_time_p95_ms", "plan_time_max_ms"):
         frame[column] = frame[column].astype(float)
     frame["error"] = frame["error"].fillna("").astype(str)
@@ -213,37 +228,97 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
+BACKENDS = ("local", "ray")
+
+
 def run_batch(scenarios: list[Scenario], spec: BatchSpec, out_dir, workers: int = 1, resume: bool = False,
-              progress: bool = True, run_info: dict[str, Any] | None = None) -> pd.DataFrame:
-    """Run every scenario (``workers`` processes at a time) and return the gathered rows."""
+              progress: bool = True, run_info: dict[str, Any] | None = None, retry_failed: bool = False,
+              allow_code_change: bool = False, backend: str = "local",
+              address: str | None = None) -> pd.DataFrame:
+    """Run every scenario (``workers`` at a time: local processes, or Ray tasks with
+    ``backend="ray"``) and return the gathered rows. ``retry_failed`` implies ``resume`` and runs
+    the failed rows again (the old ones are kept under ``retried/``). The folder is locked for the
+    whole run."""
     out = Path(out_dir)
     if workers < 1:
         raise MbappeError(f"--workers must be at least 1, got {workers}")
+    if backend not in BACKENDS:
+        raise MbappeError(f"unknown back end '{backend}' (choose from {', '.join(BACKENDS)})")
+    if spec.run.max_ticks is not None and spec.run.max_ticks < 1:
+        raise MbappeError(f"--max-ticks must be at least 1, got {spec.run.max_ticks}")
     ids = [s.scenario_id for s in scenarios]
     if len(set(ids)) != len(ids):
         raise MbappeError("the scenario list holds duplicate scenario ids")
-    done = finished_ids(out)
-    if done and not resume:
-        raise MbappeError(f"{out} already holds {len(done)} result rows: pass --resume to finish that run, "
-                          f"or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    writable_dir(out, "run")
+    with RunLock(out):
+        return _run_locked(scenarios, spec, out, workers, resume or retry_failed, progress, run_info,
+                           retry_failed, allow_code_change, backend, address)
+
+
+def _catalogue_version(scenarios: list[Scenario]) -> str:
+    from sumo_scenarios.catalogue import catalogue_version
+
+    cache = scenarios[0].cache_dir if scenarios else None
+    return catalogue_version(cache) if cache else "unversioned"
+
+
+def _run_locked(scenarios, spec, out: Path, workers, resume, progress, run_info, retry_failed,
+                allow_code_change, backend, address) -> pd.DataFrame:
+    ids = [s.scenario_id for s in scenarios]
+    rows, corrupt = scan_rows(out)
     run_json = out / "run.json"
+    if not resume and (rows or corrupt or run_json.exists()):
+        held = f"{len(rows) + len(corrupt)} result rows" if rows or corrupt else "the run.json of another run"
+        raise MbappeError(f"{out} already holds {held}: pass --resume to finish that run, "
+                          f"or choose another --out")
     config = {**spec.run.as_dict(), "planner": spec.planner, "planner_options": spec.planner_options,
               "workers": workers, "scenario_ids": ids, **(run_info or {})}
+    provenance = {"code_version": code_version(), "catalogue_version": _catalogue_version(scenarios),
+                  "options_hash": options_hash(_json_safe(config))}
+    spec = replace(spec, provenance=provenance)
+    started = {"git": _git_commit(), "argv": sys.argv,
+               "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if resume and run_json.exists():
-        previous = json.loads(run_json.read_text())
-        keys = ("planner", "planner_options", "agents", "controller", "seed", "planner_timeout")
-        changed = [k for k in keys if previous.get("config", {}).get(k) != _json_safe(config.get(k))]
+        previous = read_run_json(run_json)
+        keys = ("planner", "planner_options", "agents", "controller", "seed", "planner_timeout", "max_ticks")
+        changed = [k for k in keys if previous["config"].get(k) != _json_safe(config.get(k))]
         if changed:
             raise MbappeError(f"{run_json}: --resume with a different configuration ({', '.join(changed)})")
-    write_json_atomic(run_json, {"config": config, "seed": spec.run.seed, "versions": package_versions(),
-                                 "git": _git_commit(), "argv": sys.argv,
-                                 "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        was = previous.get("provenance", {}).get("code_version", "unrecorded")
+        if was != provenance["code_version"] and not allow_code_change:
+            raise MbappeError(f"{run_json}: the run was started with code version {was}, this code is "
+                              f"{provenance['code_version']}; resuming would mix rows of two code versions "
+                              f"(pass --allow-code-change to accept that: each row records its code_version)")
+        # run.json keeps the start's record; each resume is appended (never rewritten)
+        previous.setdefault("resumes", []).append(
+            {**started, "code_version": provenance["code_version"], "retry_failed": retry_failed})
+        write_json_atomic(run_json, previous)
+    else:
+        write_json_atomic(run_json, {"config": config, "seed": spec.run.seed, "versions": package_versions(),
+                                     "provenance": provenance, **started})
+    for scenario_id, problem in corrupt.items():  # no valid result: run it again (the row is replaced)
+        print(f"mbappe: {problem.split(';')[0]}: running {scenario_id} again", file=sys.stderr)
+    done = set(rows)
+    if retry_failed:
+        for scenario_id in sorted(i for i, row in rows.items() if row.get("status") != "ok"):
+            (out / "retried").mkdir(exist_ok=True)
+            tries = len(list((out / "retried").glob(f"{scenario_id}.*.json")))
+            kept = out / "retried" / f"{scenario_id}.{tries}.json"
+            os.replace(out / "rows" / f"{scenario_id}.json", kept)
+            done.discard(scenario_id)
     todo = [s for s in scenarios if s.scenario_id not in done]
     from tqdm import tqdm
 
     bar = tqdm(total=len(scenarios), initial=len(scenarios) - len(todo), disable=not progress,
                unit="scenario", desc=f"{spec.planner}", file=sys.stderr)
+    if backend == "ray":
+        from runner.ray_backend import run_on_ray
+
+        try:
+            run_on_ray(todo, spec, out, workers=workers, bar=bar, address=address)
+        finally:
+            bar.close()
+        return _write_results(out)
     ctx = _context()
     running: dict[int, tuple[Any, Scenario]] = {}
     queue = list(todo)
@@ -280,6 +355,10 @@ def run_batch(scenarios: list[Scenario], spec: BatchSpec, out_dir, workers: int 
         raise
     finally:
         bar.close()
+    return _write_results(out)
+
+
+def _write_results(out: Path) -> pd.DataFrame:
     results = gather(out)
     tmp = out / f".results.parquet.tmp{os.getpid()}"
     results.to_parquet(tmp, index=False)

@@ -28,6 +28,14 @@ def register(subparsers) -> None:
     add("--out", default=None, metavar="DIR",
         help="run folder (default runs/<planner>-<split>-<agents>-<controller>-s<seed>)")
     add("--resume", action="store_true", help="finish the run in --out, skipping finished rows")
+    add("--retry-failed", action="store_true",
+        help="with --resume's checks, run the failed rows of --out again (old rows kept in DIR/retried)")
+    add("--allow-code-change", action="store_true",
+        help="let --resume add rows made by another code version than the run's (each row records it)")
+    add("--backend", choices=["local", "ray"], default="local",
+        help="local processes (default) or Ray tasks (pip install 'mbappe-sumo[cluster]')")
+    add("--address", default=None, metavar="ADDR",
+        help="Ray cluster address (default: start Ray on this machine)")
     add("--planner-opt", action="append", default=[], metavar="KEY=VALUE",
         help="planner constructor option (repeatable)")
     add("--planner-timeout", type=float, default=None, metavar="S",
@@ -55,13 +63,26 @@ def select_scenarios(scenarios, types=None, limit=None):
 
 
 def handle(args: argparse.Namespace) -> int:
-    from mbappe.planning import make_planner, parse_options
+    """Exit codes: 0 every scenario ok, 1 some failed (each printed with its error), 2 a user
+    error before anything ran (nothing written)."""
+    from mbappe.planning import make_planner, parse_options, preflight_planner
     from runner.batch import BatchSpec, run_batch
     from runner.closed_loop import RunConfig
     from sumo_scenarios.catalogue import load_split
 
+    if args.max_ticks is not None and args.max_ticks < 1:
+        raise MbappeError(f"--max-ticks must be at least 1, got {args.max_ticks}")
+    if args.workers < 1:
+        raise MbappeError(f"--workers must be at least 1, got {args.workers}")
+    if args.address and args.backend != "ray":
+        raise MbappeError("--address is for --backend ray")
+    if args.backend == "ray":
+        from runner.ray_backend import check_ray
+
+        check_ray()
     options = parse_options(args.planner_opt)
-    make_planner(args.planner, options)  # a bad name or option fails here, before any process starts
+    # A bad name or option (a predictor, a checkpoint) fails here, once, before any process starts.
+    preflight_planner(make_planner(args.planner, options))
     scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit)
     if not scenarios:
         raise MbappeError(f"no scenario of split '{args.split}' matches the selection")
@@ -73,9 +94,11 @@ def handle(args: argparse.Namespace) -> int:
     from sumo_scenarios.catalogue import resolve_cache
 
     info = {"split": args.split, "types": args.types, "limit": args.limit,
-            "cache_dir": str(resolve_cache(args.cache_dir))}
+            "cache_dir": str(resolve_cache(args.cache_dir)), "backend": args.backend}
     results = run_batch(scenarios, BatchSpec(args.planner, options, run), out, workers=args.workers,
-                        resume=args.resume, progress=not args.no_progress, run_info=info)
+                        resume=args.resume, progress=not args.no_progress, run_info=info,
+                        retry_failed=args.retry_failed, allow_code_change=args.allow_code_change,
+                        backend=args.backend, address=args.address)
     ok = int((results["status"] == "ok").sum())
     failed = results[results["status"] != "ok"]
     summary = {"out": str(out), "scenarios": len(results), "ok": ok, "failed": len(failed)}
@@ -85,4 +108,4 @@ def handle(args: argparse.Namespace) -> int:
     print(json.dumps(summary))
     for row in failed.itertuples():
         print(f"failed {row.scenario_id}: {row.error}")
-    return 0
+    return 1 if len(failed) else 0

@@ -1,0 +1,109 @@
+"""The run folder's guards: provenance (code, catalogue and options versions), the lock, and
+reading rows back (corrupt rows named, not tracebacks). Used by ``runner.batch.run_batch``.
+
+- ``code_version()``: a hash of the project's Python sources (mbappe, runner, sumo_scenarios,
+  reports), so an edit is seen even without a commit; the git commit stays in run.json beside it.
+- ``options_hash(...)``: what makes two rows comparable (planner, options, agents, controller,
+  seed, time limit, max ticks).
+- ``RunLock``: ``fcntl.flock`` on ``DIR/.lock``; the kernel drops it when the process dies
+  (kill -9 included), so a killed run can be resumed at once while a live one is refused.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from mbappe.errors import MbappeError
+
+PACKAGES = ("mbappe", "runner", "sumo_scenarios", "reports")
+PROVENANCE_COLUMNS = ["code_version", "catalogue_version", "options_hash"]
+OPTION_KEYS = ("planner", "planner_options", "agents", "controller", "seed", "planner_timeout", "max_ticks")
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """sha256 (16 hex) over the relative path and bytes of every .py file of the packages."""
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            digest.update(str(path.relative_to(root)).encode() + b"\0")
+            try:
+                digest.update(path.read_bytes())
+            except OSError:  # a file removed while hashing (another engineer's edit): skip it
+                continue
+    return digest.hexdigest()[:16]
+
+
+def options_hash(config: dict[str, Any]) -> str:
+    payload = json.dumps({k: config.get(k) for k in OPTION_KEYS}, sort_keys=True, default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+class RunLock:
+    """Exclusive lock on a run folder for as long as the run goes on (a context manager)."""
+
+    def __init__(self, folder: Path):
+        self.path = Path(folder) / ".lock"
+        self._fd: int | None = None
+
+    def __enter__(self) -> RunLock:
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise MbappeError(f"{self.path.parent}: another mbappe run (pid {holder}) is writing to this "
+                              f"folder; wait for it or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing drops the flock; the file stays (harmless, reused)
+            self._fd = None
+
+
+def read_row(path: Path) -> dict[str, Any]:
+    """One ``rows/<id>.json``; MbappeError naming the file when it is not a result row."""
+    try:
+        row = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MbappeError(f"{path}: corrupt result row ({exc}); delete it and run `mbappe run --resume` "
+                          f"to run that scenario again") from None
+    if not isinstance(row, dict) or "scenario_id" not in row or "status" not in row:
+        raise MbappeError(f"{path}: not a result row (no scenario_id/status); delete it and run "
+                          f"`mbappe run --resume` to run that scenario again")
+    return row
+
+
+def scan_rows(out_dir: Path) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """(rows by scenario id, {scenario id: problem} of the corrupt ones)."""
+    rows, corrupt = {}, {}
+    folder = Path(out_dir) / "rows"
+    for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+        try:
+            rows[path.stem] = read_row(path)
+        except MbappeError as exc:
+            corrupt[path.stem] = str(exc)
+    return rows, corrupt
+
+
+def read_run_json(path: Path) -> dict[str, Any]:
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MbappeError(f"{path}: corrupt run.json ({exc}); move the folder aside or choose another "
+                          f"--out") from None
+    if not isinstance(previous, dict) or not isinstance(previous.get("config"), dict):
+        raise MbappeError(f"{path}: not an mbappe run.json (no 'config')")
+    return previous
