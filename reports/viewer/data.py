@@ -1,0 +1,318 @@
+"""The data of one scenario page: map crop, expert, agents, lights, and per run the ego, its plans,
+forecasts, tree, comfort signals and metric rows, all from the stored histories.
+
+Compact encoding (the JavaScript side, ``assets/viewer.js``, decodes it):
+- coordinates are integer decimetres relative to ``origin`` (0.1 m: the issue's rounding);
+- a polyline or a track is delta-encoded (first value, then differences; ``null`` = absent tick);
+- headings are integer degrees; static objects are stored once;
+- tables equal between runs (the agents and lights of non-reactive runs) are stored once, in
+  ``shared``, and referenced by key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from mbappe.history import SimulationHistory
+
+MARGIN_M = 40.0  # map and agents kept around the ego's and the expert's paths
+SIMPLIFY_M = 0.2  # lane polylines simplified to this tolerance
+AGENT_RADIUS_M = 80.0  # agents kept when they come this close to any ego or the expert
+TREE_MIN_VISITS = 2  # tree nodes drawn (the root always)
+
+LANE_CAR, LANE_INTERNAL, LANE_WALK, LANE_CROSSING, LANE_OTHER = range(5)
+METRIC_KEYS = {
+    "no_ego_at_fault_collisions": "NC", "drivable_area_compliance": "DAC",
+    "driving_direction_compliance": "DDC", "ego_is_making_progress": "EMP",
+    "ego_progress_along_expert_route": "EP", "time_to_collision_within_bound": "TTC",
+    "speed_limit_compliance": "SLC", "ego_is_comfortable": "C",
+}
+FAILURE_KEYS = {"NC": "nc_first_failure_s", "DAC": "dac_first_failure_s", "DDC": "ddc_first_failure_s",
+                "TTC": "ttc_first_failure_s", "SLC": "slc_first_failure_s", "C": "comfort_first_failure_s"}
+DETAIL_KEYS = ("collision_class", "comfort_failing_signals", "min_ttc_s", "max_da_violation_m",
+               "ego_progress_m", "expert_progress_m", "n_at_fault_collisions")
+
+
+def _dm(values) -> np.ndarray:
+    return np.round(np.asarray(values, dtype=float) * 10.0).astype(np.int64)
+
+
+def _delta(ints: np.ndarray) -> list[int]:
+    ints = np.asarray(ints, dtype=np.int64)
+    if ints.size == 0:
+        return []
+    return np.concatenate([ints[:1], np.diff(ints)]).tolist()
+
+
+def _delta_masked(ints: np.ndarray, valid: np.ndarray) -> list:
+    """Delta-encode over the valid entries; invalid entries are None."""
+    out: list = [None] * len(ints)
+    last = 0
+    for i in np.flatnonzero(valid):
+        value = int(ints[i])
+        out[i] = value - last
+        last = value
+    return out
+
+
+class MapCrop:
+    """The lanes and junctions of one net, pre-simplified once per process."""
+
+    _cache: dict[str, MapCrop] = {}
+
+    def __init__(self, net_file: str):
+        import shapely
+
+        from mbappe.map.roadmap import RoadMap
+
+        road_map = RoadMap.load(net_file)
+        self.road_map = road_map
+        lanes, boxes = [], []
+        for lane in road_map.lanes.values():
+            function = road_map.edge_function.get(lane.edge_id, "")
+            if lane.is_crossing:
+                kind = LANE_CROSSING
+            elif lane.is_sidewalk or function == "walkingarea":
+                kind = LANE_WALK
+            elif lane.allows_car:
+                kind = LANE_INTERNAL if lane.is_internal else LANE_CAR
+            else:
+                kind = LANE_OTHER
+            shape = np.asarray(lane.shape, dtype=float)
+            if len(shape) < 2:
+                continue
+            line = shapely.LineString(shape).simplify(SIMPLIFY_M)
+            pts = np.asarray(line.coords)
+            lanes.append((kind, float(lane.width), pts))
+            boxes.append((*pts.min(axis=0), *pts.max(axis=0)))
+        self.lanes = lanes
+        self.lane_boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
+        junctions, jboxes = [], []
+        for polygon in road_map.junction_shapes.values():
+            for part in shapely.get_parts(polygon):
+                ring = np.asarray(part.simplify(SIMPLIFY_M).exterior.coords)
+                junctions.append(ring)
+                jboxes.append((*ring.min(axis=0), *ring.max(axis=0)))
+        self.junctions = junctions
+        self.junction_boxes = np.asarray(jboxes, dtype=float).reshape(-1, 4)
+
+    @classmethod
+    def get(cls, net_file: str) -> MapCrop:
+        if net_file not in cls._cache:
+            cls._cache[net_file] = cls(net_file)
+        return cls._cache[net_file]
+
+    def crop(self, box, origin) -> dict:
+        def inside(boxes):
+            return np.flatnonzero((boxes[:, 0] <= box[2]) & (boxes[:, 2] >= box[0])
+                                  & (boxes[:, 1] <= box[3]) & (boxes[:, 3] >= box[1]))
+
+        lanes = []
+        for i in inside(self.lane_boxes):
+            kind, width, pts = self.lanes[i]
+            lanes.append([kind, round(width, 1), _delta(_dm(pts[:, 0] - origin[0])),
+                          _delta(_dm(pts[:, 1] - origin[1]))])
+        junctions = [[_delta(_dm(r[:, 0] - origin[0])), _delta(_dm(r[:, 1] - origin[1]))]
+                     for r in (self.junctions[i] for i in inside(self.junction_boxes))]
+        return {"lanes": lanes, "junctions": junctions}
+
+    def light_position(self, from_lane: str, via_lane: str) -> tuple[float, float] | None:
+        """Where a link's light is drawn: 1 m into its junction lane, else the incoming lane's end."""
+        lanes = self.road_map.lanes
+        if via_lane in lanes and len(lanes[via_lane].shape) >= 2:
+            shape = np.asarray(lanes[via_lane].shape, dtype=float)
+            step = shape[1] - shape[0]
+            norm = float(np.hypot(*step)) or 1.0
+            point = shape[0] + step / norm * min(1.0, norm)
+            return float(point[0]), float(point[1])
+        if from_lane in lanes:
+            end = np.asarray(lanes[from_lane].shape, dtype=float)[-1]
+            return float(end[0]), float(end[1])
+        return None
+
+
+def _key(obj) -> str:
+    return hashlib.sha1(json.dumps(obj, separators=(",", ":")).encode()).hexdigest()[:12]
+
+
+def _agents(agents: pd.DataFrame, ticks: np.ndarray, origin, near) -> list:
+    if agents is None or agents.empty:
+        return []
+    frame = agents[agents["tick"].isin(ticks)]
+    index = {int(t): i for i, t in enumerate(ticks)}
+    out = []
+    for agent_id, group in frame.groupby("id", sort=True):
+        group = group.sort_values("tick")
+        xy = group[["x", "y"]].to_numpy(float)
+        if not near(xy):
+            continue
+        cols = np.array([index[int(t)] for t in group["tick"]])
+        t0, t1 = int(cols.min()), int(cols.max())
+        x = _dm(xy[:, 0] - origin[0])
+        y = _dm(xy[:, 1] - origin[1])
+        h = np.round(np.degrees(group["heading"].to_numpy(float))).astype(np.int64)
+        record = {"id": str(agent_id), "k": int(group["kind"].iloc[0]),
+                  "l": round(float(group["length"].iloc[0]), 1), "w": round(float(group["width"].iloc[0]), 1),
+                  "t0": t0}
+        if np.all(x == x[0]) and np.all(y == y[0]) and np.all(h == h[0]) and len(cols) == t1 - t0 + 1:
+            record.update(n=t1 - t0 + 1, x=int(x[0]), y=int(y[0]), h=int(h[0]))  # static: one pose
+        else:
+            valid = np.zeros(t1 - t0 + 1, dtype=bool)
+            valid[cols - t0] = True
+            full = {name: np.zeros(t1 - t0 + 1, dtype=np.int64) for name in ("x", "y", "h")}
+            for name, values in (("x", x), ("y", y), ("h", h)):
+                full[name][cols - t0] = values
+            record.update({name: _delta_masked(full[name], valid) for name in full})
+        out.append(record)
+    return out
+
+
+def _lights(lights: pd.DataFrame, ticks: np.ndarray, crop: MapCrop, origin, box) -> list:
+    if lights is None or lights.empty:
+        return []
+    frame = lights[lights["tick"].isin(ticks)]
+    index = {int(t): i for i, t in enumerate(ticks)}
+    out = []
+    for (from_lane, via_lane), group in frame.groupby(["from_lane", "via_lane"], sort=True):
+        position = crop.light_position(str(from_lane), str(via_lane))
+        if position is None or not (box[0] <= position[0] <= box[2] and box[1] <= position[1] <= box[3]):
+            continue
+        runs, last = [], None
+        for tick, state in zip(group["tick"], group["state"].astype(str), strict=True):
+            if state != last:
+                runs.append([index[int(tick)], state])
+                last = state
+        out.append({"x": int(_dm(position[0] - origin[0])), "y": int(_dm(position[1] - origin[1])),
+                    "s": runs})
+    return out
+
+
+def _finite(value):
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return None
+    return None if not math.isfinite(value) else value
+
+
+def _signals(history: SimulationHistory) -> dict:
+    from reports.metrics.comfort import comfort_signals
+    from reports.metrics.tracks import ego_track
+
+    track = ego_track(history.ego, history.ego_length, history.ego_width, history.dt)
+    sig = comfort_signals(track)
+
+    def r(values, digits=2):
+        return [round(float(v), digits) for v in values]
+
+    return {"speed": r(track.speed), "lon_accel": r(sig.lon_accel), "lat_accel": r(sig.lat_accel),
+            "lon_jerk": r(sig.lon_jerk), "yaw_rate": r(sig.yaw_rate, 3), "yaw_accel": r(sig.yaw_accel)}
+
+
+def _per_tick_polylines(table: pd.DataFrame, ticks, origin, group_id: str | None = None):
+    """{tick index: delta-encoded [x..., y...]} (or {tick index: {id: ...}} with group_id)."""
+    if table is None or table.empty:
+        return None
+    index = {int(t): i for i, t in enumerate(ticks)}
+    out: dict = {}
+
+    def encode(g):
+        return [_delta(_dm(g["x"] - origin[0])), _delta(_dm(g["y"] - origin[1]))]
+
+    table = table[table["tick"].isin(index.keys())]
+    for tick, group in table.groupby("tick", sort=True):
+        group = group.sort_values([c for c in (group_id, "t") if c])
+        if group_id is None:
+            out[index[int(tick)]] = encode(group)
+        else:
+            out[index[int(tick)]] = {str(k): encode(g) for k, g in group.groupby(group_id, sort=False)}
+    return out
+
+
+def _tree(table: pd.DataFrame, ticks, origin):
+    if table is None or table.empty:
+        return None
+    index = {int(t): i for i, t in enumerate(ticks)}
+    out = {}
+    for tick, group in table[table["tick"].isin(index.keys())].groupby("tick", sort=True):
+        keep = group[(group["visits"] >= TREE_MIN_VISITS) | (group["parent"] < 0)]
+        position = {int(n): i for i, n in enumerate(keep["node"])}
+        parents = [position.get(int(p), -1) for p in keep["parent"]]
+        out[index[int(tick)]] = [parents, _dm(keep["x"] - origin[0]).tolist(),
+                                 _dm(keep["y"] - origin[1]).tolist(), keep["visits"].astype(int).tolist()]
+    return out
+
+
+def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = True) -> dict:
+    """``runs``: [{"label", "run", "row" (dict), "history_dir" (Path or None)}] of one scenario."""
+    histories = []
+    for run in runs:
+        directory = run.get("history_dir")
+        history = None
+        if directory is not None and Path(directory, "meta.json").exists():
+            history = SimulationHistory.load(directory)
+        histories.append(history)
+    base = next((h for h in histories if h is not None), None)
+    row0 = runs[0]["row"] if runs else {}
+    page: dict = {"id": scenario_id, "type": str(row0.get("scenario_type", "?")),
+                  "map": str(row0.get("map", "?")), "dt": 0.1, "runs": [], "shared": {}}
+    if base is None:
+        page.update(frames=0, origin=[0, 0], geo={"lanes": [], "junctions": []}, expert=None, lights=None)
+    else:
+        expert = base.expert.sort_values("tick")
+        paths = [expert[["x", "y"]].to_numpy(float)]
+        paths += [h.ego[["x", "y"]].to_numpy(float) for h in histories if h is not None]
+        allxy = np.vstack(paths)
+        lo, hi = allxy.min(axis=0) - MARGIN_M, allxy.max(axis=0) + MARGIN_M
+        origin = np.round(lo).astype(float)
+        box = (lo[0], lo[1], hi[0], hi[1])
+        crop = MapCrop.get(base.net_file)
+        ticks = np.sort(expert["tick"].to_numpy(np.int64))
+        page.update(frames=int(len(ticks)), origin=[float(origin[0]), float(origin[1])],
+                    geo=crop.crop(box, origin), dt=float(base.dt),
+                    ego_size=[round(base.ego_length, 2), round(base.ego_width, 2)],
+                    expert=[_delta(_dm(expert["x"] - origin[0])), _delta(_dm(expert["y"] - origin[1]))],
+                    expert_speed=[round(float(v), 2) for v in expert["speed"]])
+        page["box"] = [round(v - o, 1) for v, o in zip(box, (*origin, *origin), strict=True)]
+        sample = np.vstack([p[::5] for p in paths])
+
+        def near(xy):
+            d = np.hypot(xy[::5, None, 0] - sample[None, :, 0], xy[::5, None, 1] - sample[None, :, 1])
+            return bool((d <= AGENT_RADIUS_M).any())
+
+    for run, history in zip(runs, histories, strict=True):
+        row = run["row"]
+        entry = {"label": run["label"], "run": run["run"], "status": str(row.get("status", "ok")),
+                 "error": str(row.get("error", "") or ""), "score": _finite(row.get("score")),
+                 "metrics": {short: _finite(row.get(name)) for name, short in METRIC_KEYS.items()},
+                 "failures": {short: _finite(row.get(key)) for short, key in FAILURE_KEYS.items()},
+                 "details": {k: (row.get(k) if isinstance(row.get(k), str) else _finite(row.get(k)))
+                             for k in DETAIL_KEYS if k in row}}
+        if history is not None:
+            ego = history.ego.sort_values("tick")
+            entry["ego"] = {"x": _delta(_dm(ego["x"] - origin[0])), "y": _delta(_dm(ego["y"] - origin[1])),
+                            "h": np.round(np.degrees(ego["heading"].to_numpy(float))).astype(int).tolist(),
+                            "v": [round(float(v), 2) for v in ego["speed"]]}
+            entry["size"] = [round(history.ego_length, 2), round(history.ego_width, 2)]
+            entry["signals"] = _signals(history) if len(ego) >= 2 else {}
+            for name, value in (("agents", _agents(history.agents, ticks, origin, near)),
+                                ("lights", _lights(history.lights, ticks, crop, origin, box))):
+                key = _key(value)
+                page["shared"].setdefault(key, value)
+                entry[name] = key
+            entry["plans"] = _per_tick_polylines(history.plans, ticks, origin)
+            entry["pred"] = _per_tick_polylines(history.predictions, ticks, origin, group_id="id")
+            entry["tree"] = _tree(history.tree, ticks, origin) if with_tree else None
+        page["runs"].append(entry)
+    return page
+
+
+def to_script_json(obj) -> str:
+    """JSON safe inside a <script> element."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")

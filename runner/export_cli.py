@@ -1,0 +1,31 @@
+"""``mbappe export sumo RUN_DIR SCENARIO_ID --out DIR``: a SUMO configuration that replays a
+closed-loop run in sumo-gui (``runner/export_sumo.py``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("export", help="export a closed-loop run to other tools (sumo)")
+    sub = parser.add_subparsers(dest="export", metavar="FORMAT")
+    sub.required = True
+    sumo = sub.add_parser(
+        "sumo", help="a .sumocfg that replays one scenario of a run in sumo-gui",
+        description="Write a SUMO configuration that replays the closed-loop run of one scenario: the ego "
+                    "and the agents as driven (fcd-replay), the traffic lights as seen (a static program "
+                    "of the observed states), the ego highlighted. Open with: sumo-gui -c DIR/replay.sumocfg")
+    sumo.add_argument("run_dir", metavar="RUN_DIR")
+    sumo.add_argument("scenario_id", metavar="SCENARIO_ID")
+    sumo.add_argument("--out", required=True, metavar="DIR")
+    sumo.set_defaults(func=handle_sumo)
+
+
+def handle_sumo(args: argparse.Namespace) -> int:
+    from runner.export_sumo import export_sumo
+
+    files = export_sumo(args.run_dir, args.scenario_id, args.out)
+    print(json.dumps({k: str(v) for k, v in files.items()}))
+    print(f"open it with: sumo-gui -c {files['config']}")
+    return 0

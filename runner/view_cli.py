@@ -1,0 +1,42 @@
+"""``mbappe view RUN_DIR... [--out DIR]``: the run viewer, a static HTML site (no server) with an
+index of every scenario and an animated replay per scenario (``reports/viewer``)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mbappe.errors import MbappeError
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "view", help="static HTML viewer of run folders: index + animated replays, side by side",
+        description="Write a self-contained static site (open index.html from disk, no server): an index of "
+                    "every scenario of the runs (type, map, score and metrics per planner; sortable, "
+                    "filterable) and one page per scenario with an animated bird's-eye replay of every "
+                    "planner side by side, first-failure markers and comfort timelines.")
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--out", help="output folder (default: RUN_DIR/viewer of the first run)")
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--scenario", action="append", default=[], metavar="ID",
+                        help="only this scenario (repeatable)")
+    parser.add_argument("--no-tree", action="store_true",
+                        help="leave out MBAPPE's tree even when the run stored it (MBAPPE_RECORD_TREE=1)")
+    parser.set_defaults(func=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    from reports.viewer import build_site
+
+    for run_dir in args.run_dirs:
+        if not Path(run_dir).is_dir():
+            raise MbappeError(f"{run_dir}: not a run folder")
+    out = Path(args.out) if args.out else Path(args.run_dirs[0]) / "viewer"
+    result = build_site(args.run_dirs, out, jobs=max(1, args.jobs), with_tree=not args.no_tree,
+                        scenarios=args.scenario or None)
+    if args.scenario and result["pages"] == 0:
+        raise MbappeError(f"none of the scenarios {', '.join(args.scenario)} is in these runs")
+    print(f"viewer: {result['index']} ({result['pages']} scenario pages, {result['bytes'] / 1e6:.1f} MB, "
+          f"largest page {result['largest_page_bytes'] / 1e3:.0f} kB, {result['seconds']:.1f} s)")
+    return 0
