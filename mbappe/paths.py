@@ -16,14 +16,20 @@ def default_cache_dir() -> Path:
     return base / "mbappe"
 
 
-def writable_dir(path, what: str = "output") -> Path:
-    """``path`` as a folder this process can write into, created if needed; else InputFileError
-    naming it. Called before any work so a bad ``--out`` fails at once, with nothing written."""
+def writable_dir(path, what: str = "output", create: bool = True) -> Path:
+    """``path`` as a folder this process can write into (created when ``create``), else
+    InputFileError naming it. Called before any work, so a bad output path fails at once.
+    With ``create=False`` nothing is made: the nearest existing folder must be writable."""
     import tempfile
 
     from mbappe.errors import InputFileError
 
     folder = Path(path).expanduser()
+    if not create:
+        problem = _creation_problem(folder)
+        if problem:
+            raise InputFileError(folder, f"cannot write the {what} folder ({problem})")
+        return folder
     if folder.exists() and not folder.is_dir():
         raise InputFileError(folder, f"the {what} folder is a file, not a folder")
     try:
@@ -36,8 +42,7 @@ def writable_dir(path, what: str = "output") -> Path:
 
 
 def writable_file(path, what: str = "output", suffixes: tuple[str, ...] | None = None) -> Path:
-    """``path`` as a file this process can create (its folder is created if needed; the file is
-    not); else InputFileError naming it."""
+    """``path`` as a file this process can create (nothing is made), else InputFileError naming it."""
     from mbappe.errors import InputFileError
 
     file = Path(path).expanduser()
@@ -46,5 +51,19 @@ def writable_file(path, what: str = "output", suffixes: tuple[str, ...] | None =
     if suffixes is not None and file.suffix.lower().lstrip(".") not in suffixes:
         raise InputFileError(file, f"unsupported {what} file type '{file.suffix}' "
                                    f"(use one of: {', '.join('.' + s for s in suffixes)})")
-    writable_dir(file.parent if str(file.parent) else Path("."), what)
+    problem = _creation_problem(file.parent)
+    if problem:
+        raise InputFileError(file, f"cannot write the {what} file ({problem})")
     return file
+
+
+def _creation_problem(folder: Path) -> str | None:
+    """Why ``folder`` could not be used or created, judged from its nearest existing ancestor."""
+    probe = folder
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"{probe} is not a folder"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"{probe}: permission denied"
+    return None

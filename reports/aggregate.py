@@ -84,10 +84,17 @@ def load_run(run_dir: str | Path) -> RunData:
     else:
         records = []
         for row_file in sorted((path / "rows").glob("*.json")):
+            # rows are written whole (temporary file + rename), so a row that does not parse is
+            # damaged, not half-written: name it rather than report without it
             try:
-                records.append(json.loads(row_file.read_text()))
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                continue  # a row being written right now: it will be there next time
+                record = json.loads(row_file.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise InputFileError(row_file, f"corrupt result row ({exc}); delete it and run "
+                                               f"`mbappe run --resume` to run that scenario again") from exc
+            if not isinstance(record, dict) or "scenario_id" not in record or "status" not in record:
+                raise InputFileError(row_file, "not a result row (no scenario_id/status); delete it and "
+                                               "run `mbappe run --resume` to run that scenario again")
+            records.append(record)
         if not records and not run_json.exists():
             raise InputFileError(path, "has no results.parquet, rows/*.json or run.json")
         rows = pd.DataFrame.from_records(records)

@@ -101,7 +101,10 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type") -> dict[str, 
 def _handle(args: argparse.Namespace) -> int:
     if not args.run_dirs:
         raise MbappeError("give at least one RUN_DIR")
+    from mbappe.paths import writable_dir
+
     out = Path(args.out) if args.out else Path(args.run_dirs[0]) / "report"
+    writable_dir(out, "report", create=False)  # before any work; write_report creates it
     files = write_report(args.run_dirs, out, by=args.by)
     print((out / "report.md").read_text().split("## Every metric")[0].rstrip())
     print(f"\nwritten: {', '.join(str(p) for p in files.values())}")

@@ -46,12 +46,14 @@ def register(subparsers) -> None:
 
 def handle(args: argparse.Namespace) -> int:
     from mbappe.explain import write_explanation
+    from mbappe.paths import writable_dir
     from mbappe.planners.mbappe_planner import MbappePlanner
     from mbappe.planning import parse_options
     from sumo_scenarios.catalogue import get_scenario
 
     if args.tick < 0:
         raise MbappeError(f"--tick must be >= 0, got {args.tick}")
+    writable_dir(args.out, "explain output", create=False)  # before the closed loop runs
     options = parse_options(args.planner_opt)
     options.setdefault("seed", args.seed)
     planner = MbappePlanner(**options)

@@ -8,6 +8,8 @@ It drives at constant velocity until ``at_tick``, then shows its fault:
 - ``segv``: SIGSEGV to its own process (as when SUMO segfaults inside libsumo);
 - ``sumo``: closes the libsumo session under the loop (SUMO gone: the next SUMO call fails);
 - ``none``: behaves.
+``when_file``: the fault fires only while that file exists (a transient fault: delete the file,
+then ``mbappe run --retry-failed`` reruns the failed scenarios with the same options).
 ``fault`` may also map scenario ids to faults, ``"id1=raise;id2=kill"`` (others: none), so one
 batch can show every fault beside healthy scenarios."""
 
@@ -28,9 +30,11 @@ FAULTS = ("none", "raise", "nan", "shape", "slow", "kill", "segv", "sumo")
 class FaultPlanner(ConstantVelocityPlanner):
     name = "fault"
 
-    def __init__(self, fault: str = "raise", at_tick: int = 3, sleep_s: float = 2.0):
+    def __init__(self, fault: str = "raise", at_tick: int = 3, sleep_s: float = 2.0,
+                 when_file: str | None = None):
         super().__init__()
         self.spec, self.at_tick, self.sleep_s = str(fault), int(at_tick), float(sleep_s)
+        self.when_file = when_file
         self.fault = "none"
         for value in self._mapping().values() if "=" in self.spec else [self.spec]:
             if value not in FAULTS:
@@ -42,6 +46,8 @@ class FaultPlanner(ConstantVelocityPlanner):
 
     def initialize(self, context: PlannerContext) -> None:
         self.fault = self._mapping().get(context.scenario_id, "none") if "=" in self.spec else self.spec
+        if self.when_file is not None and not os.path.exists(self.when_file):
+            self.fault = "none"
 
     def plan(self, observation: Observation) -> Trajectory:
         trajectory = super().plan(observation)

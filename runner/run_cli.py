@@ -86,6 +86,9 @@ def handle(args: argparse.Namespace) -> int:
     scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit)
     if not scenarios:
         raise MbappeError(f"no scenario of split '{args.split}' matches the selection")
+    from sumo_scenarios.catalogue import verify_logs
+
+    verify_logs(scenarios)  # a damaged cached log stops the run here (workers check again on read)
     run = RunConfig(agents=args.agents, controller=args.controller, seed=args.seed,
                     planner_timeout=args.planner_timeout, max_ticks=args.max_ticks)
     safe_planner = args.planner.replace(":", ".").replace("/", "_")

@@ -370,6 +370,14 @@ def verify_log_file(path: Path) -> None:
     _VERIFIED.add(key)
 
 
+def verify_logs(scenarios: Iterable[Scenario]) -> None:
+    """Check the log files of every scenario's log once (what ``mbappe run`` does in the parent, so
+    a damaged cache stops the run before any worker starts)."""
+    for folder in sorted({s.log_dir for s in scenarios}):
+        for name in ("objects.parquet", "lights.parquet", "agents.parquet"):
+            verify_log_file(folder / name)
+
+
 def load_log_window(scenario: Scenario, history_steps: int = HISTORY_STEPS) -> tuple[pd.DataFrame,
                                                                                       pd.DataFrame]:
     """(objects, lights) rows of the scenario's log over steps [start - 20, start + duration]."""

@@ -70,10 +70,13 @@ def _print_counts(scenarios, out=None) -> None:
 def cmd_build(args: argparse.Namespace) -> int:
     import time
 
+    from mbappe.paths import writable_dir
     from sumo_scenarios.build import build_split
+    from sumo_scenarios.catalogue import resolve_cache
 
     if args.split not in SPLITS:
         raise MbappeError(f"unknown split '{args.split}' (known: {', '.join(SPLITS)})")
+    writable_dir(resolve_cache(args.cache_dir), "cache")
     t0 = time.perf_counter()
     scenarios = build_split(args.split, args.cache_dir, jobs=args.jobs, progress=True)
     print(f"split {args.split}: {len(scenarios)} scenarios in {time.perf_counter() - t0:.1f} s")
@@ -132,8 +135,11 @@ def _print_rows(rows, scenarios, fmt: str) -> None:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
+    from mbappe.paths import writable_file
     from sumo_scenarios import catalogue
 
+    if args.plot:  # checked before any work: a bad path fails at once, with nothing drawn
+        writable_file(args.plot, "plot", suffixes=("png", "pdf", "svg", "jpg", "jpeg"))
     s = catalogue.get_scenario(args.scenario_id, args.cache_dir)
     print(f"scenario_id   {s.scenario_id}")
     print(f"scenario_type {s.scenario_type}")

@@ -47,7 +47,9 @@ def running_run(tmp_path):
     (path / "rows").mkdir(parents=True)
     (path / "rows" / "s1.json").write_text(json.dumps(row("s1", "changing_lane", "constant_velocity",
                                                           score=0.8, drivable_area_compliance=0.0)))
-    (path / "rows" / "s2.json").write_text('{"scenario_id": "s2", "trunc')  # being written
+    # being written: the runner writes a temporary name, then renames (a truncated s2.json would be
+    # a damaged row, which the report names as an error)
+    (path / "rows" / ".s2.json.tmp123").write_text('{"scenario_id": "s2", "trunc')
     # runner/batch.py keeps the configuration under "config".
     (path / "run.json").write_text(json.dumps({"config": {"planner": "constant_velocity",
                                                           "scenario_ids": ["s1", "s2", "s3"]}, "seed": 0}))

@@ -1,0 +1,267 @@
+"""Issue 12, items 1-6: bad input and faults give one clear line and the documented exit code
+(0 all ok, 1 some scenario failed, 2 user error, nothing written), with exact provenance."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from runner.cli import main
+from runner.synthetic import track_from_speeds, write_scenario
+from sumo_scenarios.catalogue import scenarios_table, write_split
+
+STEPS = 171
+MAX_TICKS = "6"  # short scenarios: the behaviour under test is the harness's, not the planner's
+
+
+@pytest.fixture
+def cache(straight_net, tmp_path):
+    """A cache of three scenarios on the straight road (split 'smoke'), logs with checksums."""
+    root = tmp_path / "cache"
+    scenarios = []
+    for i in range(3):
+        ego = track_from_speeds("ego", (20.0, -1.6), 0.0, np.full(STEPS, 10.0))
+        lead = track_from_speeds("lead", (50.0 + 5.0 * i, -1.6), 0.0, np.full(STEPS, 9.0))
+        scenario = write_scenario(root, straight_net, [ego, lead], "ego", ["E0"], log_id=f"log{i}")
+        meta_path = root / "logs" / f"log{i}" / "meta.json"
+        meta = json.loads(meta_path.read_text())
+        meta["checksums"] = {name: hashlib.sha256((meta_path.parent / name).read_bytes()).hexdigest()
+                             for name in ("objects.parquet", "agents.parquet", "lights.parquet")}
+        meta_path.write_text(json.dumps(meta))
+        scenarios.append(scenario)
+    pq.write_table(scenarios_table(scenarios), root / "catalogue.parquet")
+    write_split(root, "smoke", scenarios)
+    return root
+
+
+def run(cache, out, *extra) -> list[str]:
+    return ["run", "--split", "smoke", "--cache-dir", str(cache), "--out", str(out), "--max-ticks", MAX_TICKS,
+            "--no-progress", *extra]
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("mbappe: error: ")
+    return err[0]
+
+
+# -- 1. predictor options are checked in the parent -------------------------------------------
+
+
+@pytest.mark.parametrize("options, expected", [
+    (["predictor_checkpoint={bad}"], "{bad}: not a readable predictor checkpoint"),
+    (["predictor=learned", "predictor_checkpoint={bad}"], "{bad}: not a readable predictor checkpoint"),
+    (["predictor=nosuch"], "unknown predictor 'nosuch'"),
+    (["predictor=constant_velocity", "predictor_checkpoint={bad}"], "only read by predictor=learned"),
+])
+def test_bad_predictor_options_stop_the_run_before_any_worker(cache, tmp_path, capsys, options, expected):
+    bad = tmp_path / "random.pt"
+    bad.write_bytes(np.random.default_rng(0).bytes(4096))
+    out = tmp_path / "run"
+    opts = [a for o in options for a in ("--planner-opt", o.format(bad=bad))]
+    assert main(run(cache, out, "--planner", "mbappe", *opts)) == 2
+    line = one_error_line(capsys)
+    assert expected.format(bad=bad) in line
+    assert "weights_only" not in line  # torch's unsafe advice is not repeated (item 6)
+    assert not out.exists()
+
+
+def test_a_plugin_constructor_value_error_is_one_line(cache, tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = run(cache, out, "--planner", "runner.fault_planners:FaultPlanner", "--planner-opt", "fault=nope")
+    assert main(argv) == 2
+    assert "unknown fault 'nope'" in one_error_line(capsys)
+    assert not out.exists()
+
+
+# -- 2. exit codes -------------------------------------------------------------------------------
+
+
+def test_run_exits_1_and_names_the_failed_scenarios(cache, tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = run(cache, out, "--planner", "runner.fault_planners:FaultPlanner", "--planner-opt", "fault=raise",
+               "--limit", "2")
+    assert main(argv) == 1
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert json.loads(lines[0])["failed"] == 2
+    assert sorted(line.split(":")[0] for line in lines[1:]) == ["failed log0-ego-20", "failed log1-ego-20"]
+    assert all("planner failure injected" in line for line in lines[1:])
+
+
+# -- 3. provenance and resume ----------------------------------------------------------------------
+
+
+def test_resume_keeps_the_start_record_and_refuses_another_code_version(cache, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1")) == 0
+    first = json.loads((out / "run.json").read_text())
+    row = json.loads(next((out / "rows").glob("*.json")).read_text())
+    assert row["code_version"] == first["provenance"]["code_version"] != ""
+    assert row["catalogue_version"] == "unversioned" and len(row["options_hash"]) == 16
+    (out / "rows" / "log0-ego-20.json").unlink()  # as if killed before this row was written
+
+    import runner.batch
+
+    monkeypatch.setattr(runner.batch, "code_version", lambda: "edited0000000000")  # the code was edited
+    capsys.readouterr()
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1", "--resume")) == 2
+    line = one_error_line(capsys)
+    assert "code version" in line and "--allow-code-change" in line
+    assert json.loads((out / "run.json").read_text()) == first  # untouched by the refused resume
+
+    argv = run(cache, out, "--planner", "constant_velocity", "--limit", "1", "--resume",
+               "--allow-code-change")
+    assert main(argv) == 0
+    after = json.loads((out / "run.json").read_text())
+    assert {k: after[k] for k in first} == first  # start time, argv, commit of the start kept
+    assert [r["code_version"] for r in after["resumes"]] == ["edited0000000000"]
+    assert pd.read_parquet(out / "results.parquet")["code_version"].tolist() == ["edited0000000000"]
+
+
+# -- 4. cache integrity ----------------------------------------------------------------------------
+
+
+def test_a_damaged_log_is_named_and_the_run_does_not_start(cache, tmp_path, capsys):
+    objects = cache / "logs" / "log1" / "objects.parquet"
+    data = bytearray(objects.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    objects.write_bytes(bytes(data))
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity")) == 2
+    line = one_error_line(capsys)
+    assert f"{objects}: checksum does not match" in line and "mbappe scenarios build" in line
+    assert not out.exists()
+
+
+def test_the_log_checksum_is_computed_once_per_process(cache, monkeypatch):
+    from sumo_scenarios import catalogue
+
+    scenario = catalogue.load_split("smoke", cache)[0]
+    calls = []
+    real = hashlib.sha256
+    monkeypatch.setattr(catalogue.hashlib, "sha256", lambda *a: calls.append(1) or real(*a))
+    catalogue._VERIFIED.clear()
+    for _ in range(3):
+        catalogue.load_log_window(scenario)
+        catalogue.load_agents(scenario)
+    assert len(calls) == 3  # objects, lights, agents: each hashed once
+
+
+def test_a_corrupt_catalogue_is_one_line(cache, capsys):
+    (cache / "catalogue.parquet").write_bytes(b"PAR1 not really")
+    assert main(["scenarios", "list", "--split", "smoke", "--cache-dir", str(cache)]) == 2
+    line = one_error_line(capsys)
+    assert "catalogue.parquet: the catalogue is corrupt" in line and "mbappe scenarios build" in line
+
+
+# -- 5. paths and corrupt rows ---------------------------------------------------------------------
+
+
+def test_unwritable_output_paths_are_one_line(cache, tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    bad = blocker / "sub"
+    good_run = tmp_path / "good"
+    assert main(run(cache, good_run, "--planner", "constant_velocity", "--limit", "1")) == 0
+    commands = [
+        run(cache, bad, "--planner", "constant_velocity"),
+        ["report", str(good_run), "--out", str(bad)],
+        ["scenarios", "show", "log0-ego-20", "--cache-dir", str(cache), "--plot", str(bad / "x.png")],
+        ["scenarios", "show", "log0-ego-20", "--cache-dir", str(cache), "--plot", str(tmp_path / "x.txt")],
+        ["explain", "--scenario", "log0-ego-20", "--cache-dir", str(cache), "--tick", "0", "--out", str(bad)],
+        ["scenarios", "build", "--split", "smoke", "--cache-dir", str(bad)],
+    ]
+    capsys.readouterr()
+    for argv in commands:
+        assert main(argv) == 2, argv
+        captured = capsys.readouterr()
+        line = [x for x in captured.err.splitlines() if x.startswith("mbappe: error: ")]
+        assert len(line) == 1 and "Traceback" not in captured.err, (argv, captured.err)
+        assert str(bad) in line[0] or "x.txt" in line[0], line
+    assert not (tmp_path / "x.txt").exists()
+
+
+def test_a_truncated_row_is_named_by_report_and_rerun_by_resume(cache, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "2")) == 0
+    row = out / "rows" / "log0-ego-20.json"
+    good = json.loads(row.read_text())
+    row.write_text(row.read_text()[:60])
+    (out / "results.parquet").unlink()  # report then reads the rows
+    capsys.readouterr()
+    assert main(["report", str(out), "--out", str(tmp_path / "report")]) == 2
+    assert f"{row}: corrupt result row" in one_error_line(capsys)
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "2", "--resume")) == 0
+    assert "running log0-ego-20 again" in capsys.readouterr().err
+    again = json.loads(row.read_text())
+    keys = ("status", "ticks", "error")
+    assert {k: again[k] for k in keys} == {k: good[k] for k in keys}
+
+
+# -- 6. retry, lock, foreign folders, max ticks, read-only commands, abbreviations ---------------
+
+
+def test_retry_failed_reruns_only_the_failed_rows(cache, tmp_path, capsys):
+    trigger = tmp_path / "transient"
+    trigger.write_text("fail while this file exists")
+    out = tmp_path / "run"
+    opts = ["--planner", "runner.fault_planners:FaultPlanner", "--planner-opt", "fault=log1-ego-20=kill",
+            "--planner-opt", f"when_file={trigger}"]
+    assert main(run(cache, out, *opts)) == 1
+    assert "log1-ego-20: WorkerDied" in capsys.readouterr().out
+    kept = (out / "rows" / "log0-ego-20.json").stat().st_mtime_ns
+    trigger.unlink()  # the transient cause is gone
+    assert main(run(cache, out, *opts, "--retry-failed")) == 0
+    results = pd.read_parquet(out / "results.parquet")
+    assert results["status"].tolist() == ["ok", "ok", "ok"]
+    assert (out / "rows" / "log0-ego-20.json").stat().st_mtime_ns == kept  # ok rows not rerun
+    old = json.loads((out / "retried" / "log1-ego-20.0.json").read_text())
+    assert old["status"] == "failed" and "SIGKILL" in old["error"]
+    assert json.loads((out / "run.json").read_text())["resumes"][0]["retry_failed"] is True
+
+
+def test_a_locked_or_foreign_run_folder_is_refused(cache, tmp_path, capsys):
+    from runner.runfolder import RunLock
+
+    out = tmp_path / "run"
+    out.mkdir()
+    with RunLock(out):  # another run is writing there
+        assert main(run(cache, out, "--planner", "constant_velocity")) == 2
+        assert f"pid {os.getpid()}" in one_error_line(capsys)
+    (out / "run.json").write_text(json.dumps({"config": {"planner": "idm"}}))  # another run, no rows yet
+    assert main(run(cache, out, "--planner", "constant_velocity")) == 2
+    assert "run.json" in one_error_line(capsys)
+    assert not (out / "rows").exists()
+
+
+def test_max_ticks_must_be_positive(cache, tmp_path, capsys):
+    argv = run(cache, tmp_path / "run", "--planner", "constant_velocity")
+    argv[argv.index("--max-ticks") + 1] = "0"
+    assert main(argv) == 2
+    assert "--max-ticks must be at least 1" in one_error_line(capsys)
+    assert not (tmp_path / "run").exists()
+
+
+def test_show_with_an_unknown_id_writes_nothing(cache, capsys):
+    pq.write_table(scenarios_table([]), cache / "catalogue.parquet")  # stale: show must not rebuild it
+    before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in cache.rglob("*") if p.is_file()}
+    assert main(["scenarios", "show", "no-such-id", "--cache-dir", str(cache)]) == 2
+    assert "unknown scenario id 'no-such-id'" in one_error_line(capsys)
+    after = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in cache.rglob("*") if p.is_file()}
+    assert after == before
+
+
+def test_option_abbreviations_are_refused(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["bench", "planner", "--planner", "mbappe"])
+    assert exit_info.value.code == 2
+    assert "unrecognized arguments: --planner" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "--plan", "idm", "--split", "smoke"])
