@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Creates .venv (if missing) and installs the project with its dev tools.
+# Creates .venv (if missing) and installs the project with its dev tools and Ray (the cluster extra).
 # torch is installed first from the pinned CPU build, so the range in pyproject.toml
 # is already satisfied and pip never pulls a multi-GB CUDA build.
 set -euo pipefail
@@ -14,5 +14,5 @@ echo "setting up .venv (log: $log)"
 {
     python -m pip install --upgrade pip
     python -c "import torch" 2>/dev/null || python -m pip install "torch==2.13.0"
-    python -m pip install -e ".[dev]"
+    python -m pip install -e ".[dev,cluster]"  # cluster: Ray, for the --backend ray tests
 } >"$log" 2>&1 || { tail -30 "$log" >&2; echo "error: setup failed, see $log" >&2; exit 1; }
