@@ -141,34 +141,53 @@ def _key(obj) -> str:
     return hashlib.sha1(json.dumps(obj, separators=(",", ":")).encode()).hexdigest()[:12]
 
 
+def _groups(keys: np.ndarray):
+    """(start, end) index pairs of the runs of equal values in a sorted key array."""
+    if len(keys) == 0:
+        return []
+    cuts = np.flatnonzero(keys[1:] != keys[:-1]) + 1
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [len(keys)]])
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
+
+
 def _agents(agents: pd.DataFrame, ticks: np.ndarray, origin, near) -> list:
     if agents is None or agents.empty:
         return []
-    frame = agents[agents["tick"].isin(ticks)]
-    index = {int(t): i for i, t in enumerate(ticks)}
+    tick = agents["tick"].to_numpy(np.int64)
+    keep = np.isin(tick, ticks)
+    ids = agents["id"].astype(str).to_numpy()[keep]
+    tick = tick[keep]
+    order = np.lexsort((tick, ids))
+    ids, tick = ids[order], tick[order]
+    col = np.searchsorted(ticks, tick)
+    xs = agents["x"].to_numpy(float)[keep][order]
+    ys = agents["y"].to_numpy(float)[keep][order]
+    x, y = _dm(xs - origin[0]), _dm(ys - origin[1])
+    h = np.round(np.degrees(agents["heading"].to_numpy(float)[keep][order])).astype(np.int64)
+    kind = agents["kind"].to_numpy(int)[keep][order]
+    length = agents["length"].to_numpy(float)[keep][order]
+    width = agents["width"].to_numpy(float)[keep][order]
     out = []
-    for agent_id, group in frame.groupby("id", sort=True):
-        group = group.sort_values("tick")
-        xy = group[["x", "y"]].to_numpy(float)
-        if not near(xy):
+    for start, end in _groups(ids):
+        if not near(np.stack([xs[start:end], ys[start:end]], axis=1)):
             continue
-        cols = np.array([index[int(t)] for t in group["tick"]])
-        t0, t1 = int(cols.min()), int(cols.max())
-        x = _dm(xy[:, 0] - origin[0])
-        y = _dm(xy[:, 1] - origin[1])
-        h = np.round(np.degrees(group["heading"].to_numpy(float))).astype(np.int64)
-        record = {"id": str(agent_id), "k": int(group["kind"].iloc[0]),
-                  "l": round(float(group["length"].iloc[0]), 1), "w": round(float(group["width"].iloc[0]), 1),
-                  "t0": t0}
-        if np.all(x == x[0]) and np.all(y == y[0]) and np.all(h == h[0]) and len(cols) == t1 - t0 + 1:
-            record.update(n=t1 - t0 + 1, x=int(x[0]), y=int(y[0]), h=int(h[0]))  # static: one pose
+        cols = col[start:end]
+        t0, t1 = int(cols[0]), int(cols[-1])
+        ax, ay, ah = x[start:end], y[start:end], h[start:end]
+        record = {"id": str(ids[start]), "k": int(kind[start]), "l": round(float(length[start]), 1),
+                  "w": round(float(width[start]), 1), "t0": t0}
+        if (ax == ax[0]).all() and (ay == ay[0]).all() and (ah == ah[0]).all() and len(cols) == t1 - t0 + 1:
+            record.update(n=t1 - t0 + 1, x=int(ax[0]), y=int(ay[0]), h=int(ah[0]))  # static: one pose
+        elif len(cols) == t1 - t0 + 1:  # no gap: plain deltas
+            record.update(x=_delta(ax), y=_delta(ay), h=_delta(ah))
         else:
             valid = np.zeros(t1 - t0 + 1, dtype=bool)
             valid[cols - t0] = True
-            full = {name: np.zeros(t1 - t0 + 1, dtype=np.int64) for name in ("x", "y", "h")}
-            for name, values in (("x", x), ("y", y), ("h", h)):
-                full[name][cols - t0] = values
-            record.update({name: _delta_masked(full[name], valid) for name in full})
+            for name, values in (("x", ax), ("y", ay), ("h", ah)):
+                full = np.zeros(t1 - t0 + 1, dtype=np.int64)
+                full[cols - t0] = values
+                record[name] = _delta_masked(full, valid)
         out.append(record)
     return out
 
@@ -219,19 +238,27 @@ def _per_tick_polylines(table: pd.DataFrame, ticks, origin, group_id: str | None
     """{tick index: delta-encoded [x..., y...]} (or {tick index: {id: ...}} with group_id)."""
     if table is None or table.empty:
         return None
-    index = {int(t): i for i, t in enumerate(ticks)}
+    tick = table["tick"].to_numpy(np.int64)
+    keep = np.isin(tick, ticks)
+    tick = tick[keep]
+    t = table["t"].to_numpy(float)[keep]
+    ids = table[group_id].astype(str).to_numpy()[keep] if group_id else np.zeros(len(tick), dtype=object)
+    order = np.lexsort((t, ids, tick)) if group_id else np.lexsort((t, tick))
+    tick, ids = tick[order], ids[order]
+    x = _dm(table["x"].to_numpy(float)[keep][order] - origin[0])
+    y = _dm(table["y"].to_numpy(float)[keep][order] - origin[1])
+    column = np.searchsorted(ticks, tick)
     out: dict = {}
-
-    def encode(g):
-        return [_delta(_dm(g["x"] - origin[0])), _delta(_dm(g["y"] - origin[1]))]
-
-    table = table[table["tick"].isin(index.keys())]
-    for tick, group in table.groupby("tick", sort=True):
-        group = group.sort_values([c for c in (group_id, "t") if c])
+    for start, end in _groups(column):
+        key = int(column[start])
         if group_id is None:
-            out[index[int(tick)]] = encode(group)
-        else:
-            out[index[int(tick)]] = {str(k): encode(g) for k, g in group.groupby(group_id, sort=False)}
+            out[key] = [_delta(x[start:end]), _delta(y[start:end])]
+            continue
+        sub = ids[start:end]
+        entry = {}
+        for a, b in _groups(sub):
+            entry[str(sub[a])] = [_delta(x[start + a:start + b]), _delta(y[start + a:start + b])]
+        out[key] = entry
     return out
 
 
