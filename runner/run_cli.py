@@ -21,6 +21,8 @@ def register(subparsers) -> None:
     add("--split", required=True, help="smoke, val14, real, full (built by mbappe scenarios build)")
     add("--types", nargs="+", default=None, metavar="TYPE", help="only scenarios tagged with one of these")
     add("--limit", type=int, default=None, metavar="N", help="the first N scenarios (after --types)")
+    add("--per-type", type=int, default=None, metavar="N",
+        help="a stratified subset: N scenarios of each type, drawn with --seed (before --limit)")
     add("--workers", type=int, default=1, metavar="N", help="scenarios run at a time (processes)")
     add("--agents", choices=["non-reactive", "reactive"], default="non-reactive")
     add("--controller", choices=["lqr", "perfect"], default="lqr")
@@ -46,7 +48,24 @@ def register(subparsers) -> None:
     parser.set_defaults(func=handle)
 
 
-def select_scenarios(scenarios, types=None, limit=None):
+def stratified(scenarios, per_type: int, seed: int = 0):
+    """N scenarios of each type (fewer where a type has fewer), the same for the same seed: each
+    type's scenarios ordered by a hash of (seed, id), the first N kept, the split's order kept."""
+    import hashlib
+
+    if per_type < 1:
+        raise MbappeError(f"--per-type must be at least 1, got {per_type}")
+    by_type: dict[str, list] = {}
+    for s in scenarios:
+        by_type.setdefault(s.scenario_type, []).append(s)
+    keep = set()
+    for group in by_type.values():
+        group = sorted(group, key=lambda s: hashlib.sha256(f"{seed}:{s.scenario_id}".encode()).hexdigest())
+        keep.update(s.scenario_id for s in group[:per_type])
+    return [s for s in scenarios if s.scenario_id in keep]
+
+
+def select_scenarios(scenarios, types=None, limit=None, per_type=None, seed=0):
     if types:
         from sumo_scenarios.schema import SCENARIO_TYPES
 
@@ -55,6 +74,8 @@ def select_scenarios(scenarios, types=None, limit=None):
             raise MbappeError(f"unknown scenario type '{unknown[0]}' (known: {', '.join(SCENARIO_TYPES)})")
         wanted = set(types)
         scenarios = [s for s in scenarios if s.scenario_type in wanted or wanted & set(s.types)]
+    if per_type is not None:
+        scenarios = stratified(scenarios, per_type, seed)
     if limit is not None:
         if limit < 1:
             raise MbappeError(f"--limit must be at least 1, got {limit}")
@@ -83,7 +104,8 @@ def handle(args: argparse.Namespace) -> int:
     options = parse_options(args.planner_opt)
     # A bad name or option (a predictor, a checkpoint) fails here, once, before any process starts.
     preflight_planner(make_planner(args.planner, options))
-    scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit)
+    scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit,
+                                 args.per_type, args.seed)
     if not scenarios:
         raise MbappeError(f"no scenario of split '{args.split}' matches the selection")
     from sumo_scenarios.catalogue import verify_logs
@@ -96,7 +118,7 @@ def handle(args: argparse.Namespace) -> int:
         f"{safe_planner}-{args.split}-{args.agents}-{args.controller}-s{args.seed}")
     from sumo_scenarios.catalogue import resolve_cache
 
-    info = {"split": args.split, "types": args.types, "limit": args.limit,
+    info = {"split": args.split, "types": args.types, "limit": args.limit, "per_type": args.per_type,
             "cache_dir": str(resolve_cache(args.cache_dir)), "backend": args.backend}
     results = run_batch(scenarios, BatchSpec(args.planner, options, run), out, workers=args.workers,
                         resume=args.resume, progress=not args.no_progress, run_info=info,

@@ -19,7 +19,7 @@ def planned(straight_net):
     planner.initialize(scenes.context(road_map, ("E0",)))
     planner.plan(
         scenes.observation(
-            road_map, (20.0, -1.6, 0.0, 10.0), ("E0",), [AgentSpec("car", 50.0, -1.6, 0.0, 0.0)]
+            road_map, (20.0, -1.6, 0.0, 10.0), ("E0",), [AgentSpec("car", 35.0, -1.6, 0.0, 0.0)]
         )
     )
     return planner
@@ -36,8 +36,9 @@ def test_tree_json_matches_the_tree(straight_net):
     assert node["Q"] == round(float(tree.q[tree.chosen[0]]), 6)
     assert set(node["terms"]) == {"progress", "collision", "route", "drivable", "centreline"}
     assert node["action"]["acceleration"] == tree.acceleration(int(tree.chosen[0]))
-    # the stopped car 30 m ahead makes some explored branches end in a collision
-    causes = {n["terminal"] for n in data["nodes"] if n["N"] > 0}
+    # the stopped car 15 m ahead makes some branches end in a collision within 1 s
+    # (backup=best evaluates every child at expansion and never walks into a known failure)
+    causes = {n["terminal"] for n in data["nodes"]}
     assert "collision" in causes
     visited = tree_to_dict(tree, visited_only=True)
     assert len(visited["nodes"]) == int((tree.visits > 0).sum())

@@ -120,7 +120,7 @@ def test_tree_constraint_bounds_the_executed_action_between_ticks(straight_net):
     road_map = RoadMap.load(straight_net)
 
     def run(constraints):
-        planner = planner_for(road_map, ("E0",), constraints=constraints)
+        planner = planner_for(road_map, ("E0",), constraints=constraints, preset="paper")
         obs = scenes.observation(
             road_map, (20.0, -1.6, 0.0, 12.0), ("E0",), [AgentSpec("car", 55.0, -1.6, 0.0, 0.0)]
         )
@@ -190,7 +190,8 @@ def test_curvature_steering_grid_follows_the_curve_at_speed(curve_net):
     route = ("approach", "arc", "exit")
     angle, radius = np.radians(-80.0), 51.6
     start = (radius * np.cos(angle), 50.0 + radius * np.sin(angle), angle + np.pi / 2, 14.0)
-    planner, observations, steering = _curve_loop(road_map, route, start, 30, steering_grid="curvature")
+    planner, observations, steering = _curve_loop(road_map, route, start, 30, steering_grid="curvature",
+                                                  preset="paper")
     grid = planner.last_tree.steerings
     assert grid[6] == 0.0 and np.all(np.diff(grid) > 0)
     last = observations[-2]  # the observation the last tree was planned from
@@ -204,7 +205,7 @@ def test_curvature_steering_grid_follows_the_curve_at_speed(curve_net):
     assert np.all(steering > 0) and np.all(steering < np.radians(7.5) - 1e-9)
     assert heads[-1] - heads[0] > np.radians(35)
 
-    _, _, uniform = _curve_loop(road_map, route, start, 30)
+    _, _, uniform = _curve_loop(road_map, route, start, 30, preset="paper")
     assert set(np.round(np.degrees(uniform), 6)) <= {0.0, 7.5}  # the paper's grid: bang-bang
 
 
@@ -219,3 +220,91 @@ def test_steering_angles_grids():
     fast = steering_angles("curvature", 15.0, 2.76)
     assert 15.0**2 * np.tan(fast[-1]) / 2.76 == pytest.approx(4.0)
     assert np.allclose(fast, -fast[::-1]) and fast[6] == 0.0
+
+
+# --- the default configuration (lane-relative steering, ramps, best-value backup) -------------
+
+
+def test_takes_a_tight_right_turn_without_leaving_the_road(junction_net):
+    """Route west_in -> south_out: the right-turn connector of the fixture's junction has a
+    radius of about 5 m (netconvert's corner). The ego comes at 8 m/s from 30 m before the stop
+    line, the light green: it slows for the corner and takes it with every corner of its box on
+    the drivable area, ending on south_out heading south, near the lane centre."""
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "south_out")
+    planner = planner_for(road_map, route)
+    green = scenes.tls_lights(road_map, "C", "G")
+    obs = scenes.observation(road_map, (-37.0, -1.6, 0.0, 8.0), route, lights=green)
+    observations, _ = scenes.closed_loop(planner, obs, ticks=110)
+    xs, ys, heads = (np.array([getattr(o.ego, k) for o in observations]) for k in ("x", "y", "heading"))
+    assert np.all(road_map.is_drivable(box_corners(xs, ys, heads).reshape(-1, 2)))
+    last = observations[-1].ego
+    assert last.y < -15.0 and abs(np.angle(np.exp(1j * (last.heading + np.pi / 2)))) < 0.15
+    assert road_map.project(np.array([[last.x, last.y]])).distance[0] < 0.5
+    speeds = np.array([o.ego.speed for o in observations])
+    lateral = speeds[1:] * np.abs(np.diff(np.unwrap(heads))) / 0.1  # v x yaw rate
+    assert lateral.max() < 4.89  # nuPlan's comfort bound on lateral acceleration
+
+
+def test_follows_a_gentle_highway_curve_at_25_m_s(tmp_path):
+    """A 400 m radius left curve on a 100 km/h road. From 25 m/s on the approach the ego keeps
+    its speed through the curve (paper grid: every 7.5 deg bin is masked above 14.4 m/s, so it
+    drives straight off) and stays on the lane: every corner drivable, within 0.5 m of the lane
+    centre at the end, heading turned with the road."""
+    from sumo_scenarios.testnets import curve
+
+    net = curve(tmp_path, radius=400.0, lead_length=100.0, speed=27.78, name="highway_curve")
+    road_map = RoadMap.load(net)
+    route = ("approach", "arc", "exit")
+    planner = planner_for(road_map, route)
+    obs = scenes.observation(road_map, (-60.0, -1.6, 0.0, 25.0), route)
+    observations, _ = scenes.closed_loop(planner, obs, ticks=150)
+    xs, ys, heads = (np.array([getattr(o.ego, k) for o in observations]) for k in ("x", "y", "heading"))
+    assert np.all(road_map.is_drivable(box_corners(xs, ys, heads).reshape(-1, 2)))
+    assert min(o.ego.speed for o in observations) > 23.0
+    assert heads[-1] > np.radians(10)
+    last = observations[-1].ego
+    assert road_map.project(np.array([[last.x, last.y]])).distance[0] < 0.5
+
+
+def test_keeps_to_the_limit_without_the_top_accelerations(straight_net):
+    """A free straight road limited to 13.89 m/s, the ego starting at 4 m/s: it speeds up with at
+    most 2 m/s^2 (the comfort bound is 2.4; the grid's +2.5 and +3 are masked) and never goes
+    over the limit."""
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",))
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 4.0), ("E0",))
+    observations, plans = scenes.closed_loop(planner, obs, ticks=120)
+    speeds = np.array([o.ego.speed for o in observations])
+    assert speeds.max() <= 13.89 + 0.05
+    assert speeds[-1] > 12.5
+    executed = np.array([p.acceleration[1] for p in plans])
+    assert executed.max() <= 2.0 + 1e-9
+
+
+def test_off_the_route_the_plan_returns_to_it(junction_net):
+    """The ego starts 2.6 m left of its lane, in the oncoming lane of west_in (off the route),
+    heading east at 6 m/s: the first plan already ends back on the route's lane, and in closed
+    loop the ego is back within 0.5 m of the lane centre within 6 s, without leaving the road."""
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "east_out")
+    planner = planner_for(road_map, route)
+    obs = scenes.observation(road_map, (-60.0, 1.0, 0.0, 6.0), route)
+    first = planner.plan(obs)
+    assert abs(first.y[-1] + 1.6) < 0.5
+    planner = planner_for(road_map, route)
+    observations, _ = scenes.closed_loop(planner, obs, ticks=60)
+    ys = np.array([o.ego.y for o in observations])
+    assert abs(ys[-1] + 1.6) < 0.5
+    xs = np.array([o.ego.x for o in observations])
+    assert np.all(road_map.is_drivable(np.stack([xs, ys], axis=1)))
+
+
+def test_a_time_budget_stops_the_search_early(straight_net):
+    """time_budget_ms: the search stops between chunks of simulations once the budget is spent,
+    and the plan is still a valid 8 s trajectory."""
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",), simulations=200_000, time_budget_ms=5.0)
+    trajectory = planner.plan(scenes.observation(road_map, (20.0, -1.6, 0.0, 10.0), ("E0",)))
+    trajectory.validate()
+    assert 0 < planner.last_tree.simulations < 200_000

@@ -21,6 +21,8 @@ A0, S0 = 6, 6  # grid bins of a = 0 and delta = 0
 
 
 def plan(road_map, ego, agents=None, **options):
+    """The paper's mechanics (preset=paper), unless a test says otherwise."""
+    options.setdefault("preset", "paper")
     planner = MbappePlanner(predictor="constant_velocity", **options)
     planner.initialize(scenes.context(road_map, ("E0",)))
     trajectory = planner.plan(scenes.observation(road_map, ego, ("E0",), agents))

@@ -115,7 +115,7 @@ def test_centreline_prefers_the_route_connector(junction):
     terms = {}
     for mode in ("route", "all"):
         planner = MbappePlanner(
-            predictor="constant_velocity", constraints="none", simulations=1, centreline=mode
+            predictor="constant_velocity", constraints="none", simulations=1, centreline=mode, preset="paper"
         )
         planner.initialize(scenes.context(junction, route))
         planner.plan(scenes.observation(junction, (-9.0, -1.6, 0.0, 8.0), route))

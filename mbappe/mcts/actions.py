@@ -42,7 +42,10 @@ def steer_index(steering: float, steerings: np.ndarray | None = None) -> int:
     return int(np.argmin(np.abs(np.asarray(steerings) - steering)))
 
 
-STEERING_GRIDS = ("uniform", "curvature")
+STEERING_GRIDS = ("uniform", "curvature", "lane")
+# steering_grid=lane: the 13 "steering" bins are lateral-offset targets (m, left positive) from the
+# route centreline, finer near 0 (a nudge past a parked car) and up to a lane change either way
+LANE_OFFSETS = np.array([-4.0, -3.2, -2.4, -1.6, -1.0, -0.5, 0.0, 0.5, 1.0, 1.6, 2.4, 3.2, 4.0])
 _CURVATURE_FRACTIONS = (np.arange(NUM_STEER) - NUM_STEER // 2) / (NUM_STEER // 2)  # -1..1, 0 exact
 
 
@@ -56,6 +59,8 @@ def steering_angles(
     kappa_max = min(tan(pi/4) / L, lat_accel / max(v, speed_floor)^2)."""
     if grid == "uniform":
         return STEERINGS
+    if grid == "lane":
+        return LANE_OFFSETS
     if grid != "curvature":
         raise ValueError(f"steering grid {grid!r}, expected one of {', '.join(STEERING_GRIDS)}")
     v = max(float(speed), float(speed_floor))

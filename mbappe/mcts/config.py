@@ -17,10 +17,13 @@ CRAFTED_CENTRES = ("paper", "reference")
 CONSTRAINT_BINS = ("paper", "reference")
 TERMINAL_NAMES = ("collision", "offroad", "offroute")
 DRIVABLE_CHECKS = ("corners", "centre")
-BACKUPS = ("mean", "max")
+BACKUPS = ("mean", "max", "best")
 CENTRELINES = ("route", "all")
 SPEED_LIMITS = ("lane", "legal")
-STEERING_GRIDS = ("uniform", "curvature")
+STEERING_GRIDS = ("uniform", "curvature", "lane")
+SPEED_CAPS = ("none", "reference")
+ROOT_CENTRES = ("previous", "measured")
+PRESETS_NAMES = ("default", "paper", "reference")
 
 
 @dataclass(frozen=True)
@@ -55,9 +58,38 @@ class MctsConfig:
     steering_grid: str = "uniform"
     steering_lat_accel: float = 4.0  # m/s^2, curvature grid: lateral acceleration of the outer bins
     steering_speed_floor: float = 3.0  # m/s, curvature grid: speed below which the grid stops widening
+    # --- beyond the paper (docs/mbappe.md, "The default and why"); field defaults = the paper ---
+    # steering_grid=lane: the 13 steering bins are lateral offsets from the route centreline
+    # (LANE_OFFSETS), reached by a path-tracking law inside each decision
+    track_omega: float = 1.0  # rad/s, natural frequency of the tracking law's lateral response
+    track_zeta: float = 0.9  # its damping
+    track_lat_accel: float = 4.0  # m/s^2, its curvature cap at the current speed
+    track_speed_floor: float = 2.0  # m/s, speed used in its gains below it
+    steer_rate_limit: float = 0.0  # rad/s, |d delta / dt| in the tree (0: none)
+    ramp_steps: int = 0  # 0: actions held 10 steps (paper); k: ramped from the parent's in k steps
+    max_accel: float = 3.0  # m/s^2, accelerations above are masked (the grid's top is 3)
+    speed_penalty: float = 0.0  # reward per unit of relative excess over the speed limit
+    speed_cap: str = "none"  # progress normaliser cap: reference = min(limit, 13.4, agents + 1)
+    tail_weight: float = 1.0  # backup=best: weight of the progress carried to the horizon
+    recover_depth: int = 0  # 0: an off-route root never ends branches; d: back by decision d
+    root_centre: str = "previous"  # tree constraint centre: previous tick's action | measured ego state
+    # window half-widths in bins (-1: from constraint_bins)
+    node_accel_bins: int = -1
+    node_steer_bins: int = -1
+    root_accel_bins: int = -1
+    root_steer_bins: int = -1
+    time_budget_ms: float = 0.0  # stop searching once this much time is spent (0: run every simulation)
+    red_light_wall: str = "lane"  # walls behind a stop signal: its junction lanes | the whole junction
+    pedestrian_margin: float = 0.0  # m added to pedestrians' box length and width in the world model
+    preset: str = "paper"  # which preset the other fields started from (for the record)
 
     @classmethod
     def from_options(cls, **options) -> MctsConfig:
+        """The preset (``preset=``, default ``default``) with ``options`` over it."""
+        preset = str(options.pop("preset", None) or "default")
+        if preset not in PRESETS:
+            raise MbappeError(f"mbappe planner: preset={preset!r}, expected one of {', '.join(PRESETS)}")
+        options = {**PRESETS[preset], **options, "preset": preset}
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(options) - names)
         if unknown:
@@ -109,6 +141,16 @@ class MctsConfig:
         choice("centreline", self.centreline, CENTRELINES)
         choice("speed_limit", self.speed_limit, SPEED_LIMITS)
         choice("steering_grid", self.steering_grid, STEERING_GRIDS)
+        choice("speed_cap", self.speed_cap, SPEED_CAPS)
+        choice("root_centre", self.root_centre, ROOT_CENTRES)
+        choice("red_light_wall", self.red_light_wall, ("lane", "junction"))
+        choice("preset", self.preset, tuple(PRESETS))
+        if self.ramp_steps < 0 or self.ramp_steps > 10 or self.recover_depth < 0:
+            raise MbappeError("mbappe planner: ramp_steps must be in 0..10 and recover_depth >= 0")
+        if self.track_omega <= 0 or self.track_zeta <= 0 or self.track_lat_accel <= 0:
+            raise MbappeError("mbappe planner: track_omega, track_zeta and track_lat_accel must be > 0")
+        if self.max_accel < -3.0 or self.time_budget_ms < 0 or self.steer_rate_limit < 0:
+            raise MbappeError("mbappe planner: max_accel >= -3, time_budget_ms and steer_rate_limit >= 0")
         if self.steering_lat_accel <= 0 or self.steering_speed_floor <= 0:
             raise MbappeError("mbappe planner: steering_lat_accel and steering_speed_floor must be > 0")
         for name in self.terminal_names:
@@ -139,9 +181,55 @@ class MctsConfig:
     @property
     def node_bins(self) -> tuple[int, int]:
         """(accel, steer) half-widths of the node window in bins per 1 s decision: the paper's
-        +-0.15 m/s^2 and +-pi/240 per 0.1 s step x 10 steps = +-1.5 m/s^2 (3 bins), +-pi/24 (1 bin)."""
-        return (3, 1) if self.constraint_bins == "paper" else (2, 2)
+        +-0.15 m/s^2 and +-pi/240 per 0.1 s step x 10 steps = +-1.5 m/s^2 (3 bins), +-pi/24 (1 bin);
+        the reference code's ``< 3``: +-2 bins on both axes."""
+        accel, steer = (3, 1) if self.constraint_bins == "paper" else (2, 2)
+        return (accel if self.node_accel_bins < 0 else self.node_accel_bins,
+                steer if self.node_steer_bins < 0 else self.node_steer_bins)
 
     @property
     def root_bins(self) -> tuple[int, int]:
-        return (3, 1) if self.constraint_bins == "paper" else (5, 5)
+        """The tree constraint's half-widths: the node window (paper); the reference code's
+        ``< 5`` around the measured state: +-4 bins."""
+        accel, steer = (3, 1) if self.constraint_bins == "paper" else (4, 4)
+        return (accel if self.root_accel_bins < 0 else self.root_accel_bins,
+                steer if self.root_steer_bins < 0 else self.root_steer_bins)
+
+
+# Presets: option values over the field defaults (which are the paper's literal reading).
+PRESETS: dict[str, dict[str, object]] = {
+    # the paper as written (docs/mbappe.md, "Paper, reference code and this code")
+    "paper": {},
+    # the public reference code's choices (specs/mbappe-planner.md, "Reference code, read line by line")
+    "reference": {
+        "constraint_bins": "reference",
+        "root_centre": "measured",
+        "prior_kernel": "laplace",
+        "crafted_centre": "reference",
+        "greedy_first": True,
+        "collision_margins": True,
+        "select": "visits",
+        "speed_cap": "reference",
+        "max_accel": 2.0,  # bins +2.5 / +3.0: zero prior and a selection penalty there; masked here
+    },
+    # the project's default: the best configuration measured on val14 (docs/mbappe.md)
+    "default": {
+        "steering_grid": "lane",
+        "ramp_steps": 5,
+        "max_accel": 2.0,
+        "speed_penalty": 4.0,
+        "backup": "best",
+        "select": "q",
+        "recover_depth": 3,
+        "steer_rate_limit": 0.7,
+        "collision_margins": True,
+        "node_accel_bins": 2,
+        "node_steer_bins": 2,
+        "root_accel_bins": 3,
+        "root_steer_bins": 2,
+        "c_puct": 1.0,
+        "red_light_wall": "junction",
+        "route_junctions": False,
+        "pedestrian_margin": 2.0,
+    },
+}

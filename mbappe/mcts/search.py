@@ -58,8 +58,21 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_OFFROUTE_PENALTY,
     F_OFFROAD_PENALTY,
     F_DRIVABLE_MARGIN,
-) = range(22)
-NUM_F = 22
+    F_MAX_ACCEL,  # m/s^2, accelerations above are masked
+    F_TRACK_OMEGA,  # rad/s, natural frequency of the lateral tracking law (steering=lane)
+    F_TRACK_ZETA,  # damping of the lateral tracking law
+    F_TRACK_LAT_ACCEL,  # m/s^2, the tracking law's curvature is capped at this lateral acceleration
+    F_TRACK_SPEED_FLOOR,  # m/s, speed used in the tracking gains below it
+    F_STEER_RATE,  # rad/s, steering rate limit (0: none)
+    F_MAX_STEER,  # rad, |delta| cap of the tracking law
+    F_ROOT_ACCEL,  # m/s^2, the ego's acceleration now (start of the ramps)
+    F_ROOT_STEER,  # rad, the ego's steering now
+    F_ROOT_OFFSET,  # m, the ego's lateral offset from the reference path now
+    F_SPEED_PENALTY,  # reward per unit of relative excess over the speed limit
+    F_TAIL_WEIGHT,  # backup=best: weight of the progress extrapolated over the rest of the horizon
+    F_SPEED_CAP,  # m/s, cap on the progress normaliser (inf: the lane's limit alone)
+) = range(35)
+NUM_F = 35
 # Indices into the int parameter vector.
 (
     I_SIMULATIONS,
@@ -78,9 +91,24 @@ NUM_F = 22
     I_GRID_NY,
     I_STEPS,
     I_DRIVABLE_CORNERS,
-    I_BACKUP_MAX,
-) = range(17)
-NUM_I = 17
+    I_BACKUP,  # BACKUP_MEAN (paper), BACKUP_MAX, BACKUP_BEST
+    I_STEER_MODE,  # STEER_ANGLE: the grid is steering angles; STEER_LANE: lateral offsets (m)
+    I_RAMP_STEPS,  # 0: actions held (paper); k: ramp from the parent's value to the child's in k steps
+    I_RECOVER_DEPTH,  # 0: old rule; d: an off-route / off-road root must be back by decision d
+) = range(20)
+NUM_I = 20
+
+BACKUP_MEAN, BACKUP_MAX, BACKUP_BEST = 0, 1, 2
+STEER_ANGLE, STEER_LANE = 0, 1
+
+# Columns of the node ``state``: rear axle x, y, heading, speed at the segment's end, the mean
+# acceleration achieved over it, then what the next segment continues from: the last applied
+# acceleration and steering, the lateral-offset target, and the reference-path index hint.
+(ST_X, ST_Y, ST_YAW, ST_V, ST_ACHIEVED, ST_ACCEL, ST_STEER, ST_OFFSET, ST_REF) = range(9)
+NUM_STATE = 9
+# Columns of the per-step ``controls``: speed, applied acceleration, steering angle, and (lane
+# mode) the lateral-offset target of the step (where the next tick's ramp continues from).
+NUM_CONTROLS = 4
 
 NUM_ACCEL = 13
 NUM_STEER = 13
@@ -205,6 +233,221 @@ def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl,
 
 
 @njit(cache=True)
+def _nearest_ref(ref, x, y, hint):
+    """Index of the reference-path point nearest (x, y), searched around ``hint`` (the path is
+    sampled every ~0.5 m and the car moves at most a few metres per step); -1 when no path."""
+    n = ref.shape[0]
+    if n == 0:
+        return -1
+    lo = max(0, hint - 6)
+    hi = min(n - 1, hint + 24)
+    best = lo
+    best_d2 = 1e300
+    for j in range(lo, hi + 1):
+        dx = x - ref[j, 0]
+        dy = y - ref[j, 1]
+        d2 = dx * dx + dy * dy
+        if d2 < best_d2:
+            best_d2 = d2
+            best = j
+    return best
+
+
+@njit(cache=True)
+def nearest_ref_global(ref, x, y):
+    """Index of the reference-path point nearest (x, y) over the whole path (once per tick)."""
+    best = -1
+    best_d2 = 1e300
+    for j in range(ref.shape[0]):
+        dx = x - ref[j, 0]
+        dy = y - ref[j, 1]
+        d2 = dx * dx + dy * dy
+        if d2 < best_d2:
+            best_d2 = d2
+            best = j
+    return best
+
+
+@njit(cache=True)
+def lateral_offset(ref, j, x, y):
+    """Signed distance (left positive) of (x, y) from the reference path at its point ``j``."""
+    return -(x - ref[j, 0]) * math.sin(ref[j, 2]) + (y - ref[j, 1]) * math.cos(ref[j, 2])
+
+
+@njit(cache=True)
+def _integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_controls, end):
+    """Integrate one decision: ``steps`` steps of the kinematic bicycle from the node ``start``
+    (a state row, see ST_*). The acceleration is ``a_target`` (ramped from the start's last
+    acceleration over I_RAMP_STEPS steps when > 0). Steering: STEER_ANGLE, ``steer_value`` is the
+    angle (ramped the same way); STEER_LANE, it is a lateral-offset target in metres from the
+    reference path ``ref`` (x, y, heading, curvature per row), ramped over the whole decision from
+    the start's target, and the angle comes from a path-tracking law: curvature feed-forward plus
+    heading and offset feedback, tuned as a second-order lateral response (natural frequency
+    F_TRACK_OMEGA, damping F_TRACK_ZETA), capped at F_TRACK_LAT_ACCEL of lateral acceleration and
+    at F_STEER_RATE. Writes box-centre poses (steps, 3), controls (steps, 3) and ``end``."""
+    dt = fp[F_DT]
+    wheelbase = fp[F_WHEELBASE]
+    r2c = fp[F_REAR_TO_CENTER]
+    ramp = ip[I_RAMP_STEPS]
+    lane = ip[I_STEER_MODE] == STEER_LANE and ref.shape[0] > 0
+    x = start[ST_X]
+    y = start[ST_Y]
+    yaw = start[ST_YAW]
+    v = start[ST_V]
+    v0 = v
+    a_start = start[ST_ACCEL]
+    d_start = start[ST_STEER]
+    l_start = start[ST_OFFSET]
+    hint = int(start[ST_REF])
+    delta = d_start
+    a_applied = a_target
+    steer_rate = fp[F_STEER_RATE]
+    ref_ds = 0.5
+    if ref.shape[0] > 1:
+        ref_ds = max(1e-3, math.hypot(ref[1, 0] - ref[0, 0], ref[1, 1] - ref[0, 1]))
+    for step in range(steps):
+        if ramp > 0:
+            w = min(1.0, (step + 1.0) / ramp)
+            a = a_start + (a_target - a_start) * w
+        else:
+            w = 1.0
+            a = a_target
+        if lane:
+            j = _nearest_ref(ref, x, y, hint)
+            hint = j
+            e = lateral_offset(ref, j, x, y)
+            # path heading and curvature averaged over the next metres travelled in ~1 s (4 m at
+            # least): a road drawn as a coarse polyline (chords of 20 m on a highway arc) has its
+            # curvature at the vertices only; the heading column is unwrapped, so the mean
+            # curvature over a window is its heading change over the window's length
+            half = max(1, int(max(4.0, v) / (2.0 * ref_ds)))
+            lo = max(0, j - half)
+            hi = min(ref.shape[0] - 1, j + half)
+            if hi > lo:
+                kappa_ff = (ref[hi, 2] - ref[lo, 2]) / ((hi - lo) * ref_ds)
+                path_heading = 0.5 * (ref[hi, 2] + ref[lo, 2])
+            else:
+                kappa_ff = ref[j, 3]
+                path_heading = ref[j, 2]
+            dpsi = _wrap(yaw - path_heading)
+            target = l_start + (steer_value - l_start) * min(1.0, (step + 1.0) / steps)
+            out_controls[step, 3] = target
+            veff = max(v, fp[F_TRACK_SPEED_FLOOR])
+            omega = fp[F_TRACK_OMEGA]
+            k_offset = omega * omega / (veff * veff)
+            k_heading = 2.0 * fp[F_TRACK_ZETA] * omega / veff
+            kappa = kappa_ff - k_heading * math.sin(dpsi) - k_offset * (e - target)
+            kappa_max = math.tan(fp[F_MAX_STEER]) / wheelbase
+            if v > 0.1:
+                kappa_max = min(kappa_max, fp[F_TRACK_LAT_ACCEL] / (v * v))
+            kappa = min(max(kappa, -kappa_max), kappa_max)
+            new_delta = math.atan(wheelbase * kappa)
+            if steer_rate > 0.0:
+                new_delta = min(max(new_delta, delta - steer_rate * dt), delta + steer_rate * dt)
+            delta = new_delta
+        else:
+            out_controls[step, 3] = 0.0
+            delta = d_start + (steer_value - d_start) * w if ramp > 0 else steer_value
+        v_new = max(0.0, v + a * dt)
+        a_applied = (v_new - v) / dt
+        v = v_new
+        yaw = yaw + v * math.tan(delta) / wheelbase * dt
+        x = x + v * math.cos(yaw) * dt
+        y = y + v * math.sin(yaw) * dt
+        out_poses[step, 0] = x + r2c * math.cos(yaw)
+        out_poses[step, 1] = y + r2c * math.sin(yaw)
+        out_poses[step, 2] = yaw
+        out_controls[step, 0] = v
+        out_controls[step, 1] = a_applied
+        out_controls[step, 2] = delta
+    end[ST_X] = x
+    end[ST_Y] = y
+    end[ST_YAW] = yaw
+    end[ST_V] = v
+    end[ST_ACHIEVED] = (v - v0) / (steps * dt)
+    end[ST_ACCEL] = a_applied
+    end[ST_STEER] = delta
+    end[ST_OFFSET] = steer_value if lane else 0.0
+    end[ST_REF] = hint
+
+
+@njit(cache=True)
+def extend_path(fp, ip, start, a_target, steer_value, steps, ref):
+    """Continue a state with one action for ``steps`` steps (the tail of the output trajectory
+    past the chosen path). Returns (poses (steps, 3), controls (steps, 3))."""
+    poses = np.empty((steps, 3))
+    controls = np.empty((steps, NUM_CONTROLS))
+    end = np.empty(NUM_STATE)
+    _integrate(fp, ip, start, a_target, steer_value, steps, ref, poses, controls, end)
+    return poses, controls
+
+
+@njit(cache=True)
+def _tail_value(fp, ip, end, child_depth, speed_limit, ref, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad,
+                ag_static, raster, check_road):
+    """backup=best: the value of the rest of the horizon after a child, before it is expanded.
+    A coarse look-ahead (every 0.5 s) keeps the child's speed along the reference path (its
+    lateral offset kept; straight ahead without a path) and finds the first agent or wall in the
+    way. Free: the progress rate carried to the horizon. Blocked: the progress that fits before
+    the obstacle (a 2 m gap), or, when the obstacle is closer than a 3 m/s^2 stop, the penalty
+    of hitting it (the branch is doomed whatever comes next)."""
+    dt = fp[F_DT]
+    seg_time = ip[I_STEPS] * dt
+    remaining = (ip[I_MAX_DEPTH] - child_depth) * seg_time
+    if remaining <= 0.0:
+        return 0.0
+    v = end[ST_V]
+    norm = min(speed_limit, fp[F_SPEED_CAP]) * seg_time
+    hl = fp[F_HALF_LENGTH]
+    hw = fp[F_HALF_WIDTH]
+    r2c = fp[F_REAR_TO_CENTER]
+    ego_radius = math.sqrt(hl * hl + hw * hw)
+    lane = ip[I_STEER_MODE] == STEER_LANE and ref.shape[0] > 0
+    hint = int(end[ST_REF])
+    offset = end[ST_OFFSET]
+    ref_ds = 0.5
+    if lane and ref.shape[0] > 1:
+        ref_ds = math.hypot(ref[1, 0] - ref[0, 0], ref[1, 1] - ref[0, 1])
+    blocked = -1.0
+    hit_penalty = 0.0
+    n = int(remaining / 0.5 + 1e-9)
+    base_ti = child_depth * ip[I_STEPS]
+    if v > 0.05:
+        for k in range(1, n + 1):
+            travel = v * 0.5 * k
+            if lane:
+                idx = min(ref.shape[0] - 1, hint + int(travel / ref_ds))
+                heading = ref[idx, 2]
+                rx = ref[idx, 0] - offset * math.sin(heading)
+                ry = ref[idx, 1] + offset * math.cos(heading)
+            else:
+                heading = end[ST_YAW]
+                rx = end[ST_X] + travel * math.cos(heading)
+                ry = end[ST_Y] + travel * math.sin(heading)
+            cx = rx + r2c * math.cos(heading)
+            cy = ry + r2c * math.sin(heading)
+            ti = base_ti + 5 * k
+            if ti < ag_x.shape[1]:
+                hit = _collides(cx, cy, heading, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw,
+                                ag_rad, ag_static)
+                if hit != 0:
+                    blocked = travel
+                    hit_penalty = fp[F_COLLISION_PENALTY] if hit == 1 else fp[F_STATIC_PENALTY]
+                    break
+            bits = _raster_bits(raster, cx, cy, fp[F_RASTER_X0], fp[F_RASTER_Y0], fp[F_RASTER_RES])
+            if check_road and (bits & 1) == 0:
+                blocked = travel
+                hit_penalty = fp[F_OFFROAD_PENALTY]
+                break
+    if blocked < 0.0:
+        return fp[F_TAIL_WEIGHT] * (remaining / seg_time) * min(1.0, v * seg_time / norm)
+    room = blocked - 0.5 * v - 2.0  # the obstacle was found up to 0.5 s before this; keep a gap
+    if v * v / (2.0 * 3.0) > room:
+        return hit_penalty
+    return fp[F_TAIL_WEIGHT] * min(room / norm, (remaining / seg_time) * min(1.0, v * seg_time / norm))
+
+
+@njit(cache=True)
 def _expand(
     node,
     fp,
@@ -225,6 +468,8 @@ def _expand(
     cause,
     state,
     poses,
+    controls,
+    q,
     root_flags,
     ag_x,
     ag_y,
@@ -239,13 +484,15 @@ def _expand(
     seg_route,
     cell_start,
     cell_items,
+    ref,
 ):
     """Create and evaluate every allowed child of ``node``. Returns the new node count."""
     dt = fp[F_DT]
     steps = ip[I_STEPS]
     seg_time = steps * dt
     wheelbase = fp[F_WHEELBASE]
-    v0 = state[node, 3]
+    v0 = state[node, ST_V]
+    lane_mode = ip[I_STEER_MODE] == STEER_LANE
     # --- allowed actions: continuity window, then physical masks --------------------------------
     use_window = False
     ca = 0
@@ -261,8 +508,10 @@ def _expand(
             ws = ip[I_ROOT_STEER_BINS]
     elif ip[I_NODE_CONSTRAINT] != 0:
         use_window = True
-        # centre on the acceleration the parent segment achieved (a stop clamps a braking action)
-        ca = int(round((state[node, 4] - accels[0]) / (accels[1] - accels[0])))
+        # centre on the acceleration the parent segment achieved (a stop clamps a braking action);
+        # with ramps, on the acceleration it ended with
+        achieved = state[node, ST_ACCEL] if ip[I_RAMP_STEPS] > 0 else state[node, ST_ACHIEVED]
+        ca = int(round((achieved - accels[0]) / (accels[1] - accels[0])))
         ca = min(max(ca, 0), NUM_ACCEL - 1)
         cs = action[node] % NUM_STEER
         wa = ip[I_NODE_ACCEL_BINS]
@@ -274,6 +523,8 @@ def _expand(
             if use_window and abs(ia - ca) > wa:
                 continue
             a = accels[ia]
+            if relax == 0 and a > fp[F_MAX_ACCEL] + 1e-9:
+                continue  # above the comfortable acceleration
             if relax == 0 and a < 0.0 and v0 + a * seg_time < -fp[F_BRAKE_SLACK]:
                 continue  # no braking below 0 m/s
             v_end = max(0.0, v0 + a * seg_time)
@@ -283,9 +534,10 @@ def _expand(
                     continue
                 if (
                     relax == 0
+                    and not lane_mode
                     and v_max * v_max * abs(math.tan(steers[js])) / wheelbase >= fp[F_LAT_ACCEL_LIMIT]
                 ):
-                    continue  # lateral acceleration mask
+                    continue  # lateral acceleration mask (the tracking law caps it in lane mode)
                 allowed[ia * NUM_STEER + js] = True
                 count += 1
         if count > 0:
@@ -310,11 +562,12 @@ def _expand(
     rres = fp[F_RASTER_RES]
     terminal_mask = ip[I_TERMINAL_MASK]
     corners_mode = ip[I_DRIVABLE_CORNERS] != 0
+    recover_depth = ip[I_RECOVER_DEPTH]
     dhl = max(0.0, hl - fp[F_DRIVABLE_MARGIN])
     dhw = max(0.0, hw - fp[F_DRIVABLE_MARGIN])
-    start_heading = state[node, 2]
-    start_cx = state[node, 0] + r2c * math.cos(start_heading)
-    start_cy = state[node, 1] + r2c * math.sin(start_heading)
+    start_heading = state[node, ST_YAW]
+    start_cx = state[node, ST_X] + r2c * math.cos(start_heading)
+    start_cy = state[node, ST_Y] + r2c * math.sin(start_heading)
     first = n_nodes
     first_child[node] = first
     for k in range(NUM_ACCEL * NUM_STEER):
@@ -323,35 +576,25 @@ def _expand(
         c = n_nodes
         n_nodes += 1
         a = accels[k // NUM_STEER]
-        tan_steer = math.tan(steers[k % NUM_STEER])
         parent[c] = node
         depth[c] = child_depth
         action[c] = k
         prior[c] = 1.0 / count if uniform else base_prior[k] / total
-        x = state[node, 0]
-        y = state[node, 1]
-        yaw = state[node, 2]
-        v = v0
+        _integrate(fp, ip, state[node], a, steers[k % NUM_STEER], steps, ref, poses[c], controls[c], state[c])
         hit = 0
         off_road = False
         off_route = False
         sum_sin = 0.0
         sum_dist = 0.0
         speed_limit = -1.0
+        v_top = 0.0
         cx = start_cx
         cy = start_cy
         for step in range(steps):
-            v = max(0.0, v + a * dt)
-            yaw = yaw + v * tan_steer / wheelbase * dt
-            x = x + v * math.cos(yaw) * dt
-            y = y + v * math.sin(yaw) * dt
-            cosh = math.cos(yaw)
-            sinh = math.sin(yaw)
-            cx = x + r2c * cosh
-            cy = y + r2c * sinh
-            poses[c, step, 0] = cx
-            poses[c, step, 1] = cy
-            poses[c, step, 2] = yaw
+            cx = poses[c, step, 0]
+            cy = poses[c, step, 1]
+            yaw = poses[c, step, 2]
+            v_top = max(v_top, controls[c, step, 0])
             ti = (child_depth - 1) * steps + step + 1  # agents' future time index (0 = now)
             if hit == 0 and ti < ag_x.shape[1]:
                 hit = _collides(
@@ -394,10 +637,18 @@ def _expand(
             sum_dist += d
             if lane_speed > 0.0:
                 speed_limit = lane_speed
+        if recover_depth > 0:
+            # Recovery rule: when the root is already off the route (or the road), a segment is
+            # judged by where it ends, so the way back is rewarded as soon as it gets there.
+            yaw_end = poses[c, steps - 1, 2]
+            if root_flags[0]:
+                off_road = _off_drivable(raster, cx, cy, yaw_end, dhl, dhw, corners_mode, rx0, ry0, rres)
+            if root_flags[1]:
+                off_route = (_raster_bits(raster, cx, cy, rx0, ry0, rres) & 2) == 0
         if speed_limit <= 0.0:
             speed_limit = fp[F_DEFAULT_SPEED_LIMIT]
         moved = math.sqrt((cx - start_cx) ** 2 + (cy - start_cy) ** 2)
-        progress = min(1.0, max(0.0, moved / (speed_limit * seg_time)))
+        progress = min(1.0, max(0.0, moved / (min(speed_limit, fp[F_SPEED_CAP]) * seg_time)))
         collision_term = 0.0
         if hit == 1:
             collision_term = fp[F_COLLISION_PENALTY]
@@ -406,33 +657,48 @@ def _expand(
         route_term = fp[F_OFFROUTE_PENALTY] if off_route else 0.0
         drivable_term = fp[F_OFFROAD_PENALTY] if off_road else 0.0
         centre_term = -0.5 * sum_sin / steps - 0.5 * sum_dist / steps
+        if fp[F_SPEED_PENALTY] > 0.0 and v_top > speed_limit:
+            centre_term -= fp[F_SPEED_PENALTY] * (v_top - speed_limit) / speed_limit
         terms[c, 0] = progress
         terms[c, 1] = collision_term
         terms[c, 2] = route_term
         terms[c, 3] = drivable_term
         terms[c, 4] = centre_term
         reward[c] = progress + collision_term + route_term + drivable_term + centre_term
-        state[c, 0] = x
-        state[c, 1] = y
-        state[c, 2] = yaw
-        state[c, 3] = v
-        state[c, 4] = (v - v0) / seg_time
         # A failure ends the branch unless the root was already in that condition (e.g. an ego
-        # that starts off its route must still be able to plan).
+        # that starts off its route must still be able to plan); with the recovery rule, only
+        # until decision ``recover_depth``.
         kind = 0
+        late = recover_depth > 0 and child_depth >= recover_depth
         if hit != 0 and (terminal_mask & 1) != 0:
             kind = hit
-        elif off_road and (terminal_mask & 2) != 0 and not root_flags[0]:
+        elif off_road and (terminal_mask & 2) != 0 and (not root_flags[0] or late):
             kind = 3
-        elif off_route and (terminal_mask & 4) != 0 and not root_flags[1]:
+        elif off_route and (terminal_mask & 4) != 0 and (not root_flags[1] or late):
             kind = 4
         elif child_depth >= ip[I_MAX_DEPTH]:
             kind = 5
         cause[c] = kind
         first_child[c] = -1
         num_children[c] = 0
+        if ip[I_BACKUP] == BACKUP_BEST:
+            # the child's value before any visit: its own segment plus its progress rate carried
+            # to the horizon (a failure or the horizon ends it), so shallow and deep branches compare
+            q[c] = reward[c]
+            if kind == 0:
+                q[c] += _tail_value(fp, ip, state[c], child_depth, speed_limit, ref, ag_x, ag_y, ag_c, ag_s,
+                                    ag_hl, ag_hw, ag_rad, ag_static, raster, not root_flags[0])
     num_children[node] = n_nodes - first
     return n_nodes
+
+
+@njit(cache=True)
+def _best_child_value(q, first_child, num_children, nd):
+    best = -1e300
+    for ch in range(first_child[nd], first_child[nd] + num_children[nd]):
+        if q[ch] > best:
+            best = q[ch]
+    return best
 
 
 @njit(cache=True)
@@ -457,6 +723,7 @@ def run_search(
     seg_route,
     cell_start,
     cell_items,
+    ref,
     parent,
     depth,
     action,
@@ -470,26 +737,19 @@ def run_search(
     cause,
     state,
     poses,
+    controls,
+    done,
+    run_state,
+    max_simulations,
 ):
-    """Run the simulations. Fills the node arrays; returns (number of nodes, simulations run)."""
+    """Run simulations until ``max_simulations`` in all (the search can be resumed: a time
+    budget runs it in chunks). ``run_state`` (int64, 4): nodes, simulations run, greedy descent
+    still active, search finished (every branch explored or the greedy descent reached 8 s);
+    all 0 on the first call. Fills the node arrays."""
     hl = fp[F_HALF_LENGTH]
     hw = fp[F_HALF_WIDTH]
     r2c = fp[F_REAR_TO_CENTER]
-    # root node
-    for j in range(5):
-        state[0, j] = root_state[j]
-    parent[0] = -1
-    depth[0] = 0
-    action[0] = -1
-    first_child[0] = -1
-    num_children[0] = 0
-    visits[0] = 0
-    q[0] = 0.0
-    prior[0] = 1.0
-    reward[0] = 0.0
-    cause[0] = 0
-    for j in range(NUM_TERMS):
-        terms[0, j] = 0.0
+    backup = ip[I_BACKUP]
     # Is the root already off-road / off-route? Then those conditions do not end branches.
     root_flags = np.zeros(2, dtype=np.bool_)
     yaw = root_state[2]
@@ -509,19 +769,44 @@ def run_search(
     )
     if (_raster_bits(raster, cx, cy, fp[F_RASTER_X0], fp[F_RASTER_Y0], fp[F_RASTER_RES]) & 2) == 0:
         root_flags[1] = True
-
-    n_nodes = 1
+    n_nodes = run_state[0]
+    if n_nodes == 0:
+        # root node
+        for j in range(NUM_STATE):
+            state[0, j] = 0.0
+        for j in range(4):
+            state[0, j] = root_state[j]
+        state[0, ST_ACCEL] = fp[F_ROOT_ACCEL]
+        state[0, ST_STEER] = fp[F_ROOT_STEER]
+        state[0, ST_OFFSET] = fp[F_ROOT_OFFSET]
+        state[0, ST_REF] = max(0, nearest_ref_global(ref, root_state[0], root_state[1]))
+        parent[0] = -1
+        depth[0] = 0
+        action[0] = -1
+        first_child[0] = -1
+        num_children[0] = 0
+        visits[0] = 0
+        q[0] = 0.0
+        prior[0] = 1.0
+        reward[0] = 0.0
+        cause[0] = 0
+        done[0] = 0
+        for j in range(NUM_TERMS):
+            terms[0, j] = 0.0
+        n_nodes = 1
+        run_state[2] = ip[I_GREEDY_FIRST]
     c_puct = fp[F_CPUCT]
     max_depth = ip[I_MAX_DEPTH]
-    greedy = ip[I_GREEDY_FIRST] != 0
+    greedy = run_state[2] != 0
     path = np.empty(max_depth + 1, dtype=np.int64)
-    sims = 0
-    for _sim in range(ip[I_SIMULATIONS]):
+    sims = run_state[1]
+    while sims < max_simulations and run_state[3] == 0:
         sims += 1
         node = 0
         length = 0
         while True:
             if first_child[node] < 0:
+                before = n_nodes
                 n_nodes = _expand(
                     node,
                     fp,
@@ -542,6 +827,8 @@ def run_search(
                     cause,
                     state,
                     poses,
+                    controls,
+                    q,
                     root_flags,
                     ag_x,
                     ag_y,
@@ -556,10 +843,16 @@ def run_search(
                     seg_route,
                     cell_start,
                     cell_items,
+                    ref,
                 )
+                for ch in range(before, n_nodes):
+                    visits[ch] = 0
+                    done[ch] = 1 if cause[ch] != 0 else 0
+                    if backup != BACKUP_BEST:
+                        q[ch] = 0.0
             start = first_child[node]
             stop = start + num_children[node]
-            best = start
+            best = -1
             if greedy:
                 best_score = -1.0
                 for ch in range(start, stop):
@@ -574,16 +867,20 @@ def run_search(
                 root_term = c_puct * math.sqrt(max(total_visits, 1))
                 best_score = -1e300
                 for ch in range(start, stop):
+                    if backup == BACKUP_BEST and done[ch] != 0:
+                        continue  # fully known (a failure, the horizon, or explored to the end)
                     score = q[ch] + root_term * prior[ch] / (1.0 + visits[ch])
                     if score > best_score:
                         best_score = score
                         best = ch
+            if best < 0:
+                break  # (backup=best) every child is fully known: the node is done
             path[length] = best
             length += 1
             if visits[best] == 0 or cause[best] != 0:
                 break
             node = best
-        if ip[I_BACKUP_MAX] == 0:
+        if backup == BACKUP_MEAN:
             # backup (paper, as MuZero): G^k = sum of the rewards from edge k to the leaf (gamma = 1),
             # Q <- (N Q + G) / (N + 1), N <- N + 1
             ret = 0.0
@@ -592,7 +889,7 @@ def run_search(
                 ret += reward[nd]
                 q[nd] = (visits[nd] * q[nd] + ret) / (visits[nd] + 1)
                 visits[nd] += 1
-        else:
+        elif backup == BACKUP_MAX:
             # option backup=max: the world model is deterministic, so an edge is worth its reward
             # plus the best of its visited children (not the mean of everything explored below)
             for k in range(length - 1, -1, -1):
@@ -606,13 +903,44 @@ def run_search(
                             best_child = q[ch]
                             found = True
                 q[nd] = reward[nd] + best_child
+        else:
+            # backup=best: an edge is worth its reward plus the best value among all its children
+            # (visited or only evaluated); a node whose children are all done is done
+            if length == 0:
+                done[0] = 1
+            for k in range(length - 1, -1, -1):
+                nd = path[k]
+                visits[nd] += 1
+                if first_child[nd] >= 0:
+                    if num_children[nd] > 0:
+                        q[nd] = reward[nd] + _best_child_value(q, first_child, num_children, nd)
+                    all_done = True
+                    for ch in range(first_child[nd], first_child[nd] + num_children[nd]):
+                        if done[ch] == 0:
+                            all_done = False
+                            break
+                    if all_done:
+                        done[nd] = 1
+            if first_child[0] >= 0:
+                all_done = True
+                for ch in range(first_child[0], first_child[0] + num_children[0]):
+                    if done[ch] == 0:
+                        all_done = False
+                        break
+                if all_done:
+                    done[0] = 1
+            if done[0] != 0:
+                run_state[3] = 1
         visits[0] += 1
-        if greedy:
+        if greedy and length > 0:
             leaf = path[length - 1]
             if cause[leaf] == 5:
-                break  # the greedy descent reached the horizon without failure: stop early
-            if cause[leaf] != 0:
+                run_state[3] = 1  # the greedy descent reached the horizon without failure: stop early
+            elif cause[leaf] != 0:
                 greedy = False
+    run_state[0] = n_nodes
+    run_state[1] = sims
+    run_state[2] = 1 if greedy else 0
     return n_nodes, sims
 
 

@@ -7,6 +7,8 @@ the planner can keep its last tree for explanations).
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,12 +41,18 @@ class Tree:
     reward: np.ndarray  # (M,) float64, r of the edge's 1 s segment
     terms: np.ndarray  # (M, 5) progress, collision, route, drivable, centreline
     cause: np.ndarray  # (M,) int8, see search.CAUSE_NAMES
-    state: np.ndarray  # (M, 5) rear x, rear y, heading, speed, achieved acceleration at the node's end
+    state: np.ndarray  # (M, 9) search.ST_*: rear x, rear y, heading, speed, achieved acceleration ...
     poses: np.ndarray  # (M, 10, 3) box centre x, y, heading at the segment's 10 steps
+    controls: np.ndarray  # (M, 10, 4) speed, applied acceleration, steering angle, offset target
+    done: np.ndarray  # (M,) int8, backup=best: the node's value is final (nothing left to explore)
     root_center: np.ndarray  # (3,) box centre x, y, heading of the ego at the root
     simulations: int
     chosen: np.ndarray  # node ids of the extracted path (root excluded)
     steerings: np.ndarray = field(default_factory=lambda: STEERINGS)  # (13,) rad, the tick's steering grid
+    lane_offsets: bool = False  # steering_grid=lane: ``steerings`` holds lateral offsets (m), not angles
+    reference: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (P, 4) x, y, heading, curvature
+    search_ms: float = 0.0  # time spent in the compiled search
+    params: tuple = ()  # (fp, ip) the search ran with (the output trajectory's tail reuses them)
 
     @property
     def num_nodes(self) -> int:
@@ -60,16 +68,19 @@ class Tree:
     def steering(self, node: int) -> float:
         return float(self.steerings[self.action[node] % NUM_STEER])
 
-    def extract(self, select: str) -> np.ndarray:
+    def extract(self, select: str, backup: str = "mean") -> np.ndarray:
         """The chosen path: from the root, the visited child of max Q (select='q', the paper) or
-        of most visits (select='visits', ties by Q), down to a node without visited children."""
+        of most visits (select='visits', ties by Q), down to a node without visited children.
+        With backup=best every evaluated child carries a value (its segment and an estimate of
+        the rest), so select='q' follows the best value down to the frontier, visited or not."""
         path = []
         node = 0
         while True:
             kids = self.children(node)
             if kids.size == 0:
                 break
-            kids = kids[self.visits[kids] > 0]
+            if not (backup == "best" and select == "q"):
+                kids = kids[self.visits[kids] > 0]
             if kids.size == 0:
                 break
             if select == "q":
@@ -94,8 +105,10 @@ def _allocate(max_nodes: int):
         reward=np.empty(max_nodes, np.float64),
         terms=np.empty((max_nodes, S.NUM_TERMS), np.float64),
         cause=np.empty(max_nodes, np.int8),
-        state=np.empty((max_nodes, 5), np.float64),
+        state=np.empty((max_nodes, S.NUM_STATE), np.float64),
         poses=np.empty((max_nodes, STEPS_PER_DECISION, 3), np.float64),
+        controls=np.empty((max_nodes, STEPS_PER_DECISION, S.NUM_CONTROLS), np.float64),
+        done=np.zeros(max_nodes, np.int8),
     )
 
 
@@ -109,20 +122,39 @@ def grow_tree(
     prior_late: np.ndarray,
     root_action: tuple[int, int] | None,
     steerings: np.ndarray | None = None,
+    reference: np.ndarray | None = None,
+    root_controls: tuple[float, float] = (0.0, 0.0),
+    speed_cap: float = math.inf,
+    root_offset: float | None = None,
 ) -> Tree:
-    """Run ``config.simulations`` simulations from the ego (box centre pose, speed).
-    ``root_action``: (accel bin, steer bin) executed at the previous tick, for the tree constraint.
-    ``steerings``: the tick's 13 steering angles (None: the paper's uniform ``STEERINGS``)."""
+    """Run ``config.simulations`` simulations from the ego (box centre pose, speed), or fewer
+    when ``config.time_budget_ms`` runs out (the search runs in chunks and stops between them).
+    ``root_action``: (accel bin, steer bin) the tree constraint centres on (the previous tick's
+    executed action, or the measured state). ``steerings``: the tick's 13 steering values (None:
+    the paper's uniform ``STEERINGS``; with steering_grid=lane, lateral offsets in metres).
+    ``reference``: (P, 4) x, y, heading, curvature of the route centreline (steering_grid=lane).
+    ``root_controls``: the ego's acceleration and steering now (where the ramps start).
+    ``speed_cap``: cap on the progress normaliser (speed_cap=reference).
+    ``root_offset``: the lateral-offset target the ramps start from (the previous tick's plan at
+    0.1 s; None: the ego's measured offset). Starting from the measured offset would forgive any
+    drift at every tick, and the executed first step would never correct it."""
     steerings = STEERINGS if steerings is None else np.ascontiguousarray(steerings, dtype=np.float64)
+    reference = np.zeros((0, 4)) if reference is None else np.ascontiguousarray(reference, dtype=np.float64)
     x, y, heading = ego_center
     rear_x = x - vehicle.rear_axle_to_center * np.cos(heading)
     rear_y = y - vehicle.rear_axle_to_center * np.sin(heading)
     index = world.map_index
     fp, ip = pack_parameters(world, vehicle, config, root_action)
+    fp[S.F_ROOT_ACCEL], fp[S.F_ROOT_STEER] = root_controls
+    fp[S.F_SPEED_CAP] = speed_cap
+    lane = config.steering_grid == "lane" and reference.shape[0] > 0
+    if lane:
+        fp[S.F_ROOT_OFFSET] = root_offset if root_offset is not None else S.lateral_offset(
+            reference, S.nearest_ref_global(reference, rear_x, rear_y), rear_x, rear_y)
     max_nodes = 1 + config.simulations * NUM_ACTIONS
     arrays = _allocate(max_nodes)
     root_state = np.array([rear_x, rear_y, heading, max(0.0, float(speed)), 0.0])
-    n_nodes, sims = S.run_search(
+    args = (
         fp,
         ip,
         root_state,
@@ -143,30 +175,40 @@ def grow_tree(
         world.seg_route,
         index.cell_start,
         index.cell_items,
-        arrays["parent"],
-        arrays["depth"],
-        arrays["action"],
-        arrays["first_child"],
-        arrays["num_children"],
-        arrays["visits"],
-        arrays["q"],
-        arrays["prior"],
-        arrays["reward"],
-        arrays["terms"],
-        arrays["cause"],
-        arrays["state"],
-        arrays["poses"],
+        reference,
+        *(arrays[name] for name in ARRAY_ORDER),
     )
+    run_state = np.zeros(4, dtype=np.int64)
+    started = time.perf_counter()
+    if config.time_budget_ms > 0:
+        # anytime: chunks of simulations until the budget is spent (one chunk is ~1-2 ms)
+        while run_state[1] < config.simulations and run_state[3] == 0:
+            S.run_search(*args, run_state, min(config.simulations, int(run_state[1]) + BUDGET_CHUNK))
+            if 1e3 * (time.perf_counter() - started) >= config.time_budget_ms:
+                break
+    else:
+        S.run_search(*args, run_state, config.simulations)
+    search_ms = 1e3 * (time.perf_counter() - started)
+    n_nodes, sims = int(run_state[0]), int(run_state[1])
     kept = {name: value[:n_nodes].copy() for name, value in arrays.items()}
     tree = Tree(
         **kept,
         root_center=np.array([x, y, heading]),
-        simulations=int(sims),
+        simulations=sims,
         chosen=np.zeros(0, dtype=np.int64),
         steerings=steerings,
+        lane_offsets=lane,
+        reference=reference,
+        search_ms=search_ms,
+        params=(fp, ip),
     )
-    tree.chosen = tree.extract(config.select)
+    tree.chosen = tree.extract(config.select, config.backup)
     return tree
+
+
+BUDGET_CHUNK = 16  # simulations between two looks at the clock (time_budget_ms)
+ARRAY_ORDER = ("parent", "depth", "action", "first_child", "num_children", "visits", "q", "prior", "reward",
+               "terms", "cause", "state", "poses", "controls", "done")
 
 
 def pack_parameters(
@@ -213,5 +255,18 @@ def pack_parameters(
     ip[S.I_GRID_NX], ip[S.I_GRID_NY] = index.grid_nx, index.grid_ny
     ip[S.I_STEPS] = STEPS_PER_DECISION
     ip[S.I_DRIVABLE_CORNERS] = int(config.drivable_check == "corners")
-    ip[S.I_BACKUP_MAX] = int(config.backup == "max")
+    ip[S.I_BACKUP] = {"mean": S.BACKUP_MEAN, "max": S.BACKUP_MAX, "best": S.BACKUP_BEST}[config.backup]
+    ip[S.I_STEER_MODE] = S.STEER_LANE if config.steering_grid == "lane" else S.STEER_ANGLE
+    ip[S.I_RAMP_STEPS] = config.ramp_steps
+    ip[S.I_RECOVER_DEPTH] = config.recover_depth
+    fp[S.F_MAX_ACCEL] = config.max_accel
+    fp[S.F_TRACK_OMEGA] = config.track_omega
+    fp[S.F_TRACK_ZETA] = config.track_zeta
+    fp[S.F_TRACK_LAT_ACCEL] = config.track_lat_accel
+    fp[S.F_TRACK_SPEED_FLOOR] = config.track_speed_floor
+    fp[S.F_STEER_RATE] = config.steer_rate_limit
+    fp[S.F_MAX_STEER] = math.pi / 4
+    fp[S.F_SPEED_PENALTY] = config.speed_penalty
+    fp[S.F_TAIL_WEIGHT] = config.tail_weight
+    fp[S.F_SPEED_CAP] = math.inf
     return fp, ip

@@ -325,6 +325,29 @@ def reach_radius(speed: float, speed_limit: float, horizon: float) -> float:
     return float(np.clip(max(speed, speed_limit) * horizon * 1.15 + 20.0, 40.0, 260.0))
 
 
+def held_junctions(observation: Observation, route_lanes: frozenset, ego_polygon, index) -> list:
+    """Shapes of the junctions whose link on the route (from a route lane to a route lane) shows a
+    stop signal while no such link is green, and that the ego does not overlap yet."""
+    lights = observation.lights
+    road_map = observation.road_map
+    stopped: set[str] = set()
+    going: set[str] = set()
+    for from_lane, via, to_lane, state in zip(lights.from_lane, lights.via_lane, lights.to_lane, lights.state,
+                                              strict=True):
+        if from_lane not in route_lanes or to_lane not in route_lanes:
+            continue
+        junction = index.lane_junction.get(via if via else to_lane, "")
+        if not junction:
+            continue
+        (going if state in ("g", "G", "s", "o", "O") else stopped).add(junction)
+    shapes = []
+    for junction in sorted(stopped - going):
+        shape = road_map.junction_shapes.get(junction)
+        if shape is not None and not shape.intersects(ego_polygon):
+            shapes.append(shape)
+    return shapes
+
+
 def stop_lanes(observation: Observation, route_lanes: frozenset, ego_polygon) -> tuple[str, ...]:
     """Lanes just behind a stop signal (red, red-yellow, yellow) on the ego's route: the junction
     lane of each such link (its outgoing lane when the net has no internal lanes), unless the ego
@@ -365,8 +388,15 @@ def build_world(
     route_junctions: bool = True,
     centreline: str = "route",
     lane_speed: str = "legal",
+    red_light_wall: str = "lane",
+    pedestrian_margin: float = 0.0,
 ) -> WorldModel:
-    """The world model of one tick (see the module docstring)."""
+    """The world model of one tick (see the module docstring). ``red_light_wall``: behind a stop
+    signal, the junction lanes of the stopped links are walls (``lane``, the paper's reading), or
+    the whole junction when the route's own link through it is stopped (``junction``: a wall as
+    wide as the stop line, which an ego with lateral freedom cannot drive around).
+    ``pedestrian_margin``: metres added to a pedestrian's box length and width (a car yields to
+    a pedestrian in its lane rather than squeezing past at a few decimetres)."""
     road_map = observation.road_map
     index = map_index(road_map, res, lane_speed)
     ego = observation.ego
@@ -405,6 +435,8 @@ def build_world(
     if blocked:
         # rasterise the walls on their own bounding box only (a few cells, not the whole window)
         polygons = [road_map.lane_polygon(lane) for lane in blocked]
+        if red_light_wall == "junction":
+            polygons += held_junctions(observation, route_lanes, ego_poly, index)
         bx0, by0, bx1, by1 = shapely.total_bounds(np.array(polygons, dtype=object))
         c0 = max(0, int(math.floor((bx0 - x0) / res)) - 1)
         r0 = max(0, int(math.floor((by0 - y0) / res)) - 1)
@@ -439,6 +471,10 @@ def build_world(
         width += np.where(
             vehicle_like, MARGIN_VEHICLE[1], np.where(pedestrian, MARGIN_PEDESTRIAN[1], MARGIN_STATIC[1])
         )
+    if pedestrian_margin > 0:
+        pedestrian = kind == AgentKind.PEDESTRIAN
+        length += np.where(pedestrian, pedestrian_margin, 0.0)
+        width += np.where(pedestrian, pedestrian_margin, 0.0)
     half_diag = 0.5 * np.hypot(length, width)
     ego_reach = radius + 0.5 * math.hypot(vehicle.length, vehicle.width)
     # Keep the agents whose predicted path ever comes within the ego's reach.

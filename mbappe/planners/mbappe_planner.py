@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import math
 import time
 
 import numpy as np
@@ -25,14 +26,15 @@ from mbappe.mcts.actions import (
     STEERINGS,
     STEPS_PER_DECISION,
     accel_index,
-    rollout,
     steer_index,
     steering_angles,
 )
 from mbappe.mcts.config import MctsConfig
 from mbappe.mcts.prior import continuous_index, crafted_centre, prior_tables
+from mbappe.mcts.reference import ReferencePath
+from mbappe.mcts.search import ST_ACHIEVED, extend_path, lateral_offset, nearest_ref_global
 from mbappe.mcts.tree import Tree, grow_tree
-from mbappe.mcts.world import WorldModel, build_world
+from mbappe.mcts.world import WorldModel, build_world, reach_radius
 from mbappe.predictors.base import make_predictor
 from mbappe.predictors.ego_prior import ego_prior_action
 from mbappe.types import DT, PLAN_STEPS, Observation, PlannerContext, Trajectory
@@ -68,6 +70,8 @@ class MbappePlanner:
         self.route_edges: tuple[str, ...] = ()
         self.previous_action: tuple[int, int] | None = None  # executed (accel bin, steer bin)
         self.previous_steerings: np.ndarray = STEERINGS  # the steering grid previous_action indexes
+        self.reference: ReferencePath | None = None  # steering_grid=lane: the route centreline
+        self.previous_offset: float | None = None  # lateral-offset target of the last plan at 0.1 s
         self.last_tree: Tree | None = None
         self.last_world: WorldModel | None = None
         self.last_prediction = None
@@ -80,7 +84,10 @@ class MbappePlanner:
         self.route_edges = tuple(context.route_edges)
         self.previous_action = None
         self.previous_steerings = STEERINGS
+        self.previous_offset = None
         self.last_tree = None
+        self.reference = (ReferencePath(context.road_map, self.route_edges)
+                          if self.config.steering_grid == "lane" else None)
         if self.predictor is None:
             self.predictor = self._make_predictor()
         self.predictor.initialize(context)
@@ -130,31 +137,52 @@ class MbappePlanner:
             self.config.route_junctions,
             self.config.centreline,
             self.config.speed_limit,
+            self.config.red_light_wall,
+            self.config.pedestrian_margin,
         )
         t2 = time.perf_counter()
         ego = observation.ego
-        steerings = self.steerings(ego.speed, observation.vehicle.wheelbase)
-        early, late = self.prior_tables(observation, prediction, world, steerings)
+        vehicle = observation.vehicle
+        steerings = self.steerings(ego.speed, vehicle.wheelbase)
+        reference = None
+        if self.config.steering_grid == "lane":
+            if self.reference is None or self.reference.route_edges != route:
+                self.reference = ReferencePath(observation.road_map, route)
+            r2c = vehicle.rear_axle_to_center
+            ahead = reach_radius(ego.speed, world.default_speed_limit, self.config.horizon) + 20.0
+            table = self.reference.table
+            reference = self.reference.window(ego.x - r2c * np.cos(ego.heading),
+                                              ego.y - r2c * np.sin(ego.heading), ego.heading, ahead=ahead)
+            if self.reference.table is not table:
+                self.previous_offset = None  # a new path: offsets are measured from it now
+        early, late = self.prior_tables(observation, prediction, world, steerings, reference)
         tree = grow_tree(
             world,
-            observation.vehicle,
+            vehicle,
             (ego.x, ego.y, ego.heading),
             ego.speed,
             self.config,
             early,
             late,
-            self.previous_action,
+            self.root_window_centre(observation, steerings, reference),
             steerings,
+            reference,
+            (float(ego.acceleration), float(ego.steering)),
+            self.speed_cap(observation, world),
+            self.previous_offset,
         )
         t3 = time.perf_counter()
         trajectory = self.trajectory(tree, observation)
         if tree.chosen.size:
             first = int(tree.chosen[0])
-            self.previous_action = (
-                accel_index(float(tree.state[first, 4])),
-                int(tree.action[first]) % NUM_STEER,
-            )
+            # the tree constraint's centre at the next tick: the action executed now (with ramps,
+            # the bin aimed at; held actions: what the segment achieved, a stop clamping a brake)
+            achieved = ACCELERATIONS[tree.action[first] // NUM_STEER] if self.config.ramp_steps else \
+                float(tree.state[first, ST_ACHIEVED])
+            self.previous_action = (accel_index(float(achieved)), int(tree.action[first]) % NUM_STEER)
             self.previous_steerings = tree.steerings
+            if tree.lane_offsets:
+                self.previous_offset = float(tree.controls[first, 0, 3])
         t4 = time.perf_counter()
         timing.update(
             predict_ms=1e3 * (t1 - t0),
@@ -163,6 +191,8 @@ class MbappePlanner:
             extract_ms=1e3 * (t4 - t3),
             total_ms=1e3 * (t4 - t0),
             nodes=tree.num_nodes,
+            simulations=tree.simulations,
+            **tree_depths(tree),
             agents=int(world.agent_x.shape[0]),
         )
         self.last_tree, self.last_world, self.last_prediction = tree, world, prediction
@@ -177,7 +207,8 @@ class MbappePlanner:
             config.steering_grid, speed, wheelbase, config.steering_lat_accel, config.steering_speed_floor
         )
 
-    def prior_tables(self, observation: Observation, prediction, world: WorldModel, steerings=None):
+    def prior_tables(self, observation: Observation, prediction, world: WorldModel, steerings=None,
+                     reference=None):
         config = self.config
         ego = observation.ego
         learned = None
@@ -186,51 +217,80 @@ class MbappePlanner:
                 prediction.ego, ego.speed, observation.vehicle.wheelbase, DT, STEPS_PER_DECISION
             )
             grid = None if steerings is None or steerings is STEERINGS else steerings
+            if reference is not None and len(reference):
+                # lane-relative bins: P_l centred on the predicted ego's lateral offset at 1 s
+                px, py = (float(v) for v in prediction.ego[STEPS_PER_DECISION - 1, :2])
+                steer = float(lateral_offset(reference, nearest_ref_global(reference, px, py), px, py))
             learned = continuous_index(accel, steer, grid)
         crafted = crafted_centre(config.crafted_centre, ego.speed, world.default_speed_limit)
+        if steerings is not None and steerings is not STEERINGS:
+            crafted = (crafted[0], continuous_index(0.0, 0.0, steerings)[1])
         return prior_tables(config.prior, crafted, learned, config.prior_sigma2, config.prior_kernel)
 
-    def trajectory(self, tree: Tree, observation: Observation) -> Trajectory:
-        """The chosen actions, each held 10 steps, integrated for 8 s; a path shorter than 8 s
-        holds its last action (straight coasting, a = 0, when nothing was chosen)."""
+    def root_window_centre(self, observation: Observation, steerings, reference) -> tuple[int, int] | None:
+        """The tree constraint's centre: the previous tick's executed action (paper), or the
+        ego's measured acceleration and steering (reference code; lane bins: its offset)."""
+        if self.config.root_centre == "previous":
+            return self.previous_action
         ego = observation.ego
-        vehicle = observation.vehicle
-        chosen = [int(n) for n in tree.chosen]
-        accels = np.zeros(PLAN_STEPS)
-        steers = np.zeros(PLAN_STEPS)
-        for level in range(PLAN_STEPS // STEPS_PER_DECISION):
+        if reference is not None and len(reference):
+            r2c = observation.vehicle.rear_axle_to_center
+            rx, ry = ego.x - r2c * np.cos(ego.heading), ego.y - r2c * np.sin(ego.heading)
+            value = float(lateral_offset(reference, nearest_ref_global(reference, rx, ry), rx, ry))
+        else:
+            value = float(ego.steering)
+        return accel_index(float(ego.acceleration)), int(np.argmin(np.abs(np.asarray(steerings) - value)))
+
+    def speed_cap(self, observation: Observation, world: WorldModel) -> float:
+        """speed_cap=reference: progress saturates at min(13.4, agents' top speed (clipped to 6..10) + 1)
+        m/s (the lane limit applies anyway); none: no cap."""
+        if self.config.speed_cap == "none":
+            return math.inf
+        agents = observation.agents
+        moving = agents.speed[:, -1][agents.valid[:, -1]] if agents.num_agents else np.zeros(0)
+        top = float(np.clip(moving.max() if moving.size else 0.0, 6.0, 10.0))
+        return min(13.4, top + 1.0)
+
+    def trajectory(self, tree: Tree, observation: Observation) -> Trajectory:
+        """The chosen path's own integrated steps (as the tree simulated them), continued with its
+        last action to 8 s (from the root with a = 0 and no steering, or the route centreline, when
+        nothing was chosen)."""
+        ego = observation.ego
+        chosen = [int(n) for n in tree.chosen][: PLAN_STEPS // STEPS_PER_DECISION]
+        poses = [tree.poses[n] for n in chosen]
+        controls = [tree.controls[n] for n in chosen]
+        remaining = PLAN_STEPS - STEPS_PER_DECISION * len(chosen)
+        if remaining > 0:
+            last = chosen[-1] if chosen else 0
             if chosen:
-                node = chosen[min(level, len(chosen) - 1)]
-                accels[level * STEPS_PER_DECISION : (level + 1) * STEPS_PER_DECISION] = ACCELERATIONS[
-                    tree.action[node] // NUM_STEER
-                ]
-                steers[level * STEPS_PER_DECISION : (level + 1) * STEPS_PER_DECISION] = tree.steerings[
-                    tree.action[node] % NUM_STEER
-                ]
-        r2c = vehicle.rear_axle_to_center
-        rear = rollout(
-            ego.x - r2c * np.cos(ego.heading),
-            ego.y - r2c * np.sin(ego.heading),
-            ego.heading,
-            max(0.0, ego.speed),
-            accels,
-            steers,
-            vehicle.wheelbase,
-            DT,
-        )
-        heading = rear[:, 2]
-        applied = np.concatenate([[accels[0]], accels])
-        # The speed clamp at 0 m/s: report the acceleration actually achieved.
-        achieved = np.concatenate([[(rear[1, 3] - rear[0, 3]) / DT], np.diff(rear[:, 3]) / DT])
+                accel = float(ACCELERATIONS[tree.action[last] // NUM_STEER])
+                steer = float(tree.steerings[tree.action[last] % NUM_STEER])
+            else:
+                accel, steer = 0.0, 0.0
+            fp, ip = tree.params
+            tail_poses, tail_controls = extend_path(fp, ip, tree.state[last], accel, steer, remaining,
+                                                    tree.reference if tree.lane_offsets else np.zeros((0, 4)))
+            poses.append(tail_poses)
+            controls.append(tail_controls)
+        poses = np.concatenate(poses, axis=0)
+        controls = np.concatenate(controls, axis=0)
+        heading = np.concatenate([[ego.heading], poses[:, 2]])
         return Trajectory(
             time=DT * np.arange(PLAN_STEPS + 1),
-            x=rear[:, 0] + r2c * np.cos(heading),
-            y=rear[:, 1] + r2c * np.sin(heading),
+            x=np.concatenate([[ego.x], poses[:, 0]]),
+            y=np.concatenate([[ego.y], poses[:, 1]]),
             heading=np.pi - np.mod(np.pi - heading, 2 * np.pi),
-            speed=rear[:, 3],
-            acceleration=np.where(applied < 0, achieved, applied),
-            steering=np.concatenate([[steers[0]], steers]),
+            speed=np.concatenate([[max(0.0, ego.speed)], controls[:, 0]]),
+            acceleration=np.concatenate([controls[:1, 1], controls[:, 1]]),
+            steering=np.concatenate([controls[:1, 2], controls[:, 2]]),
         )
+
+
+def tree_depths(tree: Tree) -> dict[str, float]:
+    """Search depth of one tick, in decisions (1 s each): of the chosen path, of the deepest
+    node, and whether the chosen path reaches the 8 s horizon (or ends in a known failure)."""
+    chosen_depth = int(tree.depth[tree.chosen[-1]]) if tree.chosen.size else 0
+    return {"chosen_depth": chosen_depth, "max_depth": int(tree.depth.max()) if tree.num_nodes else 0}
 
 
 def executed_action(planner: MbappePlanner) -> tuple[float, float] | None:
