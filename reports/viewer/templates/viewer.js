@@ -356,6 +356,8 @@
     if (e.key === "ArrowRight") seek(tick + 1);
     if (e.key === "ArrowLeft") seek(tick - 1);
   });
+  var zoom = /[#&]z=([\d.]+)/.exec(location.hash);  // #t=K&z=ZOOM: open at tick K, ZOOM px per m
+  if (zoom) $("zoom").value = zoom[1];
   buildPanels();
   var start = /[#&]t=(\d+)/.exec(location.hash);
   seek(start ? +start[1] : 0);
