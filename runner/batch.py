@@ -39,6 +39,8 @@ from runner.runfolder import (
     PROVENANCE_COLUMNS,
     RunLock,
     code_version,
+    die_with_parent,
+    hold_worker_lock,
     options_hash,
     read_row,
     read_run_json,
@@ -142,6 +144,8 @@ def run_one(scenario: Scenario, spec: BatchSpec, out_dir: str) -> dict[str, Any]
 
 def _worker(scenario: Scenario, spec: BatchSpec, out_dir: str) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops workers
+    die_with_parent()
+    hold_worker_lock(out_dir)
     run_one(scenario, spec, out_dir)
 
 
@@ -196,7 +200,7 @@ def gather(out_dir: Path) -> pd.DataFrame:
     # reindex: rows written before the provenance columns existed lack them
     frame = frame.reindex(columns=ROW_COLUMNS + extra).sort_values("scenario_id").reset_index(drop=True)
     for column in PROVENANCE_COLUMNS:
-        frame[column] = frame[column].fillna("").astype(str)
+        frame[column] = frame[column].astype(object).where(frame[column].notna(), "").astype(str)
     for column in ("wall_s", "plan_time_mean_ms", "plan_time_p50_ms", "plan_time_p95_ms", "plan_time_max_ms"):
         frame[column] = frame[column].astype(float)
     frame["error"] = frame["error"].fillna("").astype(str)

@@ -20,6 +20,7 @@ COMMANDS = [
     ("runner.run_cli", "register"),  # mbappe run
     ("reports.cli", "register"),  # mbappe report
     ("runner.explain_cli", "register"),  # mbappe explain
+    ("runner.compare_cli", "register"),  # mbappe compare
     ("runner.view_cli", "register"),  # mbappe view
     ("runner.export_cli", "register"),  # mbappe export sumo
     ("runner.predictor_cli", "register"),  # mbappe predictor train|eval

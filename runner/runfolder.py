@@ -65,12 +65,43 @@ class RunLock:
         os.ftruncate(fd, 0)
         os.write(fd, str(os.getpid()).encode())
         self._fd = fd
+        _wait_for_workers(self.path.parent)
         return self
 
     def __exit__(self, *exc) -> None:
         if self._fd is not None:
             os.close(self._fd)  # closing drops the flock; the file stays (harmless, reused)
             self._fd = None
+
+
+WORKERS_LOCK = ".workers.lock"
+
+
+def hold_worker_lock(out_dir) -> None:
+    """A worker takes a shared lock on the run folder for its lifetime (released when it exits):
+    a driver that starts on the folder waits for workers of a killed driver still finishing a
+    scenario, so ``--resume`` never runs a scenario that such a worker is about to write."""
+    try:
+        fd = os.open(Path(out_dir) / WORKERS_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        fcntl.flock(fd, fcntl.LOCK_SH)
+    except OSError:
+        return  # the row is still written; only the wait on resume is lost
+
+
+def _wait_for_workers(folder: Path) -> None:
+    import sys
+
+    fd = os.open(folder / WORKERS_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"mbappe: {folder}: waiting for the workers of an interrupted run to finish their scenario",
+                  file=sys.stderr)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
 
 
 def read_row(path: Path) -> dict[str, Any]:
@@ -107,3 +138,22 @@ def read_run_json(path: Path) -> dict[str, Any]:
     if not isinstance(previous, dict) or not isinstance(previous.get("config"), dict):
         raise MbappeError(f"{path}: not an mbappe run.json (no 'config')")
     return previous
+
+
+def die_with_parent() -> None:
+    """Linux: SIGKILL this worker when its parent (the forkserver, which exits with the driver)
+    dies, so a killed driver leaves no orphan still writing rows that ``--resume`` would also run.
+    A no-op elsewhere."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    parent = os.getppid()
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
