@@ -87,6 +87,7 @@
       var run = runs[ri];
       var div = document.createElement("div"); div.className = "panel";
       var width = shown.length > 1 ? 620 : 900;
+      div.style.width = (width + 2) + "px";  // long failure notes wrap instead of widening the panel
       div.innerHTML = "<h3 style='color:" + run.colour + "'>" + esc(run.label) + "</h3>";
       var canvas = document.createElement("canvas"); canvas.width = width; canvas.height = 480;
       div.appendChild(canvas);
@@ -96,6 +97,11 @@
         var t = run.failures[m];
         if (t !== null) text += "<button data-t='" + Math.round(t / S.dt) + "'>" + m + " at " + t.toFixed(1) + " s</button>";
       });
+      var d = run.details || {};
+      if (run.metrics && run.metrics.EMP === 0) {
+        text += " <b>EMP 0</b>: no progress along the expert route (" + (d.ego_progress_m === null || d.ego_progress_m === undefined ? "?" : d.ego_progress_m.toFixed(1)) +
+          " m of the expert's " + (d.expert_progress_m === null || d.expert_progress_m === undefined ? "?" : d.expert_progress_m.toFixed(1)) + " m)";
+      }
       if (!text) text = "no metric failed";
       if (run.details && run.details.collision_class) text += " <span class='note'>collision: " + esc(run.details.collision_class) + "</span>";
       if (run.details && run.details.comfort_failing_signals) text += " <span class='note'>comfort: " + esc(run.details.comfort_failing_signals) + "</span>";
