@@ -31,11 +31,26 @@ run_planner() {
     rm -rf "$folder"
     local step_started=$SECONDS rc=0
     echo "== closed loop: $planner on smoke (perfect tracking, non-reactive agents, 2 workers)..."
+    mkdir -p "$out"
     mbappe run --planner "$planner" --split smoke --controller perfect --workers 2 --out "$folder" \
-        --no-progress || rc=$?
+        --no-progress >"$folder.log" 2>&1 || rc=$?
     # exit 1: the batch finished but some scenario failed (a result, listed in the report)
-    if [ "$rc" -gt 1 ]; then echo "error: mbappe run --planner $planner failed (exit $rc)" >&2; exit "$rc"; fi
-    echo "   done in $((SECONDS - step_started)) s"
+    if [ "$rc" -gt 1 ]; then
+        cat "$folder.log" >&2
+        echo "error: mbappe run --planner $planner failed (exit $rc)" >&2
+        exit "$rc"
+    fi
+    grep '^failed ' "$folder.log" || true
+    # the run's JSON summary has the mean score on a 0-1 scale: say it x100, like the report
+    python - "$folder.log" <<'PY' || true
+import json, sys
+line = [l for l in open(sys.argv[1]) if l.startswith("{")][-1]
+s = json.loads(line)
+score = s.get("mean_score")
+print(f"   {s.get('ok')} ok, {s.get('failed')} failed, mean score "
+      + (f"{100 * score:.1f} (x100, failed scenarios count 0)" if score is not None else "n/a"))
+PY
+    echo "   done in $((SECONDS - step_started)) s (log: $folder.log)"
 }
 run_planner mbappe
 run_planner idm
