@@ -13,6 +13,7 @@ import os
 import re
 import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 CANDIDATES = ("chromium", "chromium-browser", "google-chrome", "chrome")
@@ -25,9 +26,10 @@ def chromium_binary() -> str | None:
     return next((shutil.which(name) for name in CANDIDATES if shutil.which(name)), None)
 
 
-def _base_args(binary: str) -> list[str]:
+def _base_args(binary: str, profile: str) -> list[str]:
+    # a fresh profile per call: two chromiums sharing one would hand the page to the first
     args = [binary, "--headless", "--disable-gpu", "--no-first-run", "--hide-scrollbars",
-            "--allow-file-access-from-files", "--user-data-dir=/tmp/mbappe-chromium-profile"]
+            "--allow-file-access-from-files", f"--user-data-dir={profile}"]
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         args.append("--no-sandbox")  # Chromium refuses to run as root with its sandbox
     return args
@@ -39,8 +41,9 @@ def selftest(page: str | Path, binary: str | None = None, timeout: float = 90.0,
     if binary is None:
         raise FileNotFoundError("no chromium binary on PATH")
     url = Path(page).resolve().as_uri() + "#" + hash_
-    proc = subprocess.run([*_base_args(binary), "--virtual-time-budget=20000", "--dump-dom", url],
-                          capture_output=True, text=True, timeout=timeout)
+    with tempfile.TemporaryDirectory(prefix="mbappe-chromium-") as profile:
+        command = [*_base_args(binary, profile), "--virtual-time-budget=20000", "--dump-dom", url]
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     match = re.search(r'<pre id="selftest">(.*?)</pre>', proc.stdout, re.S)
     if not match:
         return {"ok": False, "errors": [f"no selftest element in the DOM (chromium rc {proc.returncode}): "
@@ -58,6 +61,8 @@ def screenshot(page: str | Path, png: str | Path, size: tuple[int, int] = (1400,
         raise FileNotFoundError("no chromium binary on PATH")
     url = Path(page).resolve().as_uri() + (f"#{hash_}" if hash_ else "")
     png = Path(png).resolve()
-    subprocess.run([*_base_args(binary), "--virtual-time-budget=5000", f"--window-size={size[0]},{size[1]}",
-                    f"--screenshot={png}", url], capture_output=True, text=True, timeout=timeout, check=True)
+    with tempfile.TemporaryDirectory(prefix="mbappe-chromium-") as profile:
+        subprocess.run([*_base_args(binary, profile), "--virtual-time-budget=5000",
+                        f"--window-size={size[0]},{size[1]}", f"--screenshot={png}", url],
+                       capture_output=True, text=True, timeout=timeout, check=True)
     return png
