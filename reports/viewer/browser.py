@@ -28,8 +28,8 @@ def chromium_binary() -> str | None:
 
 def _base_args(binary: str, profile: str) -> list[str]:
     # a fresh profile per call: two chromiums sharing one would hand the page to the first
-    args = [binary, "--headless", "--disable-gpu", "--no-first-run", "--hide-scrollbars",
-            "--allow-file-access-from-files", f"--user-data-dir={profile}"]
+    args = [binary, "--headless", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
+            "--hide-scrollbars", "--allow-file-access-from-files", f"--user-data-dir={profile}"]
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         args.append("--no-sandbox")  # Chromium refuses to run as root with its sandbox
     return args
