@@ -98,25 +98,50 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
+def _check_reachable(address: str) -> None:
+    """A TCP connect to ``host:port`` first: ray.init retries an unreachable address for minutes."""
+    target = address.split("://", 1)[-1]
+    if address in ("auto", "local") or ":" not in target:
+        return
+    host, _, port = target.rpartition(":")
+    try:
+        with socket.create_connection((host, int(port)), timeout=5.0):
+            pass
+    except (OSError, ValueError) as exc:
+        raise MbappeError(f"cannot reach Ray at {address} ({exc}); start the cluster with `ray start "
+                          f"--head` or leave --address out to run Ray on this machine") from None
+
+
+def connect(address: str | None, workers: int) -> bool:
+    """Start Ray on this machine (``workers`` CPUs) or join ``address``; True when this call
+    started or joined it (then ``run_on_ray`` shuts it down at the end). MbappeError when Ray is
+    missing or the cluster cannot be reached."""
+    check_ray()
+    import ray
+
+    if ray.is_initialized():
+        return False
+    if address:
+        _check_reachable(address)
+    try:
+        if address:
+            ray.init(address=address, logging_level="warning", log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, logging_level="warning", log_to_driver=False)
+    except Exception as exc:  # noqa: BLE001 - no cluster there, bad address: the user's input
+        raise MbappeError(f"cannot start or reach Ray{f' at {address}' if address else ''}: "
+                          f"{_first_line(exc)}") from None
+    return True
+
+
 def run_on_ray(todo, spec, out: Path, workers: int, bar, address: str | None = None) -> None:
     """Run ``todo`` as Ray tasks, ``workers`` in flight at a time, writing each result as it comes.
     Without ``address``, Ray is started on this machine with ``workers`` CPUs."""
-    check_ray()
     import ray
 
     from runner import batch
 
-    started_here = not ray.is_initialized()
-    if started_here:
-        try:
-            if address:
-                ray.init(address=address, logging_level="warning", log_to_driver=False)
-            else:
-                ray.init(num_cpus=workers, include_dashboard=False, logging_level="warning",
-                         log_to_driver=False)
-        except Exception as exc:  # noqa: BLE001 - no cluster there, bad address: the user's input
-            raise MbappeError(f"cannot start or reach Ray{f' at {address}' if address else ''}: "
-                              f"{_first_line(exc)}") from None
+    started_here = connect(address, workers)
     # max_retries=0: a lost task (its node died) becomes a failed row, which --retry-failed reruns;
     # Ray retrying on its own could run a scenario twice.
     task = ray.remote(num_cpus=1, max_retries=0)(scenario_task)

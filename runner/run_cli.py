@@ -100,7 +100,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.backend == "ray":
         from runner.ray_backend import check_ray
 
-        check_ray()
+        check_ray()  # installed? (the cluster is joined below, before anything is written)
     options = parse_options(args.planner_opt)
     # A bad name or option (a predictor, a checkpoint) fails here, once, before any process starts.
     preflight_planner(make_planner(args.planner, options))
@@ -120,6 +120,10 @@ def handle(args: argparse.Namespace) -> int:
 
     info = {"split": args.split, "types": args.types, "limit": args.limit, "per_type": args.per_type,
             "cache_dir": str(resolve_cache(args.cache_dir)), "backend": args.backend}
+    if args.backend == "ray":
+        from runner.ray_backend import connect
+
+        connect(args.address, args.workers)
     results = run_batch(scenarios, BatchSpec(args.planner, options, run), out, workers=args.workers,
                         resume=args.resume, progress=not args.no_progress, run_info=info,
                         retry_failed=args.retry_failed, allow_code_change=args.allow_code_change,

@@ -94,3 +94,11 @@ def test_smoke_on_ray_equals_smoke_local(ray_session, tmp_path, limit):
     run_batch(scenarios, spec, tmp_path / "ray", workers=2, progress=False, backend="ray")
     assert_same_runs(tmp_path / "local", tmp_path / "ray", [s.scenario_id for s in scenarios])
     assert (local["status"] == "ok").all() and local["score"].notna().all()
+
+
+def test_an_unreachable_address_is_one_line_before_anything_is_written():
+    from mbappe.errors import MbappeError
+    from runner.ray_backend import _check_reachable
+
+    with pytest.raises(MbappeError, match="cannot reach Ray at 127.0.0.1:1"):
+        _check_reachable("127.0.0.1:1")
