@@ -32,9 +32,10 @@ class PlanRecorder:
         if record_tree is None:
             record_tree = os.environ.get(TREE_ENV, "") not in ("", "0")
         self.record_tree = record_tree
-        self._plans: list[pd.DataFrame] = []
-        self._predictions: list[pd.DataFrame] = []
-        self._tree: list[pd.DataFrame] = []
+        # per table, a list of column tuples (numpy arrays); DataFrames are built once, in attach
+        self._plans: list[tuple] = []
+        self._predictions: list[tuple] = []
+        self._tree: list[tuple] = []
 
     def record(self, tick: int, trajectory, planner, observation) -> None:
         try:
@@ -49,10 +50,9 @@ class PlanRecorder:
         time = np.asarray(trajectory.time, dtype=float)
         wanted = np.arange(0.0, float(time[-1]) + 1e-6, PLAN_EVERY_S)
         index = np.unique(np.clip(np.searchsorted(time, wanted - 1e-6), 0, len(time) - 1))
-        self._plans.append(pd.DataFrame({
-            "tick": np.full(len(index), tick, dtype=np.int32), "t": time[index].astype(np.float32),
-            "x": np.asarray(trajectory.x)[index].astype(np.float32),
-            "y": np.asarray(trajectory.y)[index].astype(np.float32)}))
+        self._plans.append((np.full(len(index), tick, dtype=np.int32), time[index].astype(np.float32),
+                            np.asarray(trajectory.x)[index].astype(np.float32),
+                            np.asarray(trajectory.y)[index].astype(np.float32)))
 
     def _prediction(self, tick: int, planner, observation) -> None:
         prediction = getattr(planner, "last_prediction", None)
@@ -66,10 +66,10 @@ class PlanRecorder:
         if not len(rows) or not steps:
             return
         r, s = np.repeat(rows, len(steps)), np.tile(steps, len(rows))
-        self._predictions.append(pd.DataFrame({
-            "tick": np.full(len(r), tick, dtype=np.int32), "id": agents.ids[r].astype(str),
-            "t": ((s + 1) * 0.1).astype(np.float32), "x": prediction.x[r, s].astype(np.float32),
-            "y": prediction.y[r, s].astype(np.float32)}))
+        self._predictions.append((np.full(len(r), tick, dtype=np.int32), agents.ids[r].astype(str),
+                                  ((np.asarray(s) + 1) * 0.1).astype(np.float32),
+                                  prediction.x[r, s].astype(np.float32),
+                                  prediction.y[r, s].astype(np.float32)))
 
     def _tree_rows(self, tick: int, planner) -> None:
         tree = getattr(planner, "last_tree", None)
@@ -79,19 +79,19 @@ class PlanRecorder:
         nodes = nodes[nodes > 0]
         end = tree.poses[nodes, -1, :2]
         root = tree.root_center
-        self._tree.append(pd.DataFrame({
-            "tick": np.full(len(nodes) + 1, tick, dtype=np.int32),
-            "node": np.concatenate([[0], nodes]).astype(np.int32),
-            "parent": np.concatenate([[-1], tree.parent[nodes]]).astype(np.int32),
-            "visits": np.concatenate([[tree.visits[0]], tree.visits[nodes]]).astype(np.int32),
-            "x": np.concatenate([[root[0]], end[:, 0]]).astype(np.float32),
-            "y": np.concatenate([[root[1]], end[:, 1]]).astype(np.float32)}))
+        self._tree.append((np.full(len(nodes) + 1, tick, dtype=np.int32),
+                           np.concatenate([[0], nodes]).astype(np.int32),
+                           np.concatenate([[-1], tree.parent[nodes]]).astype(np.int32),
+                           np.concatenate([[tree.visits[0]], tree.visits[nodes]]).astype(np.int32),
+                           np.concatenate([[root[0]], end[:, 0]]).astype(np.float32),
+                           np.concatenate([[root[1]], end[:, 1]]).astype(np.float32)))
 
     def attach(self, history):
         """Put the recorded tables on ``history`` (returned for chaining)."""
-        for name, frames, columns in (("plans", self._plans, PLAN_COLUMNS),
-                                      ("predictions", self._predictions, PREDICTION_COLUMNS),
-                                      ("tree", self._tree, TREE_COLUMNS)):
-            if frames:
-                setattr(history, name, pd.concat(frames, ignore_index=True)[columns])
+        for name, parts, columns in (("plans", self._plans, PLAN_COLUMNS),
+                                     ("predictions", self._predictions, PREDICTION_COLUMNS),
+                                     ("tree", self._tree, TREE_COLUMNS)):
+            if parts:
+                setattr(history, name, pd.DataFrame({column: np.concatenate([p[k] for p in parts])
+                                                     for k, column in enumerate(columns)}))
         return history
