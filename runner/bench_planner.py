@@ -39,7 +39,7 @@ def register(subparsers) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="MBAPPE option (repeatable); predictor defaults to constant_velocity here",
+        help="MBAPPE option (repeatable); otherwise the planner's defaults (preset=default, learned)",
     )
     add("--cache-dir", default=None, metavar="DIR", help="scenario cache (with --split)")
     add("--cpu", type=int, default=0, help="pin the process to this core (-1: do not pin)")
@@ -165,7 +165,7 @@ def _replay(tree, world, obs, config, which: int) -> float:
         world.agent_y,
         world.agent_cos,
         world.agent_sin,
-        world.agent_half_length,
+        world.agent_half_length_t,
         world.agent_half_width,
         world.agent_radius,
         world.agent_static,
@@ -186,8 +186,7 @@ def time_planner(observations, options: dict) -> dict:
     from mbappe.mcts import scenes
     from mbappe.planners.mbappe_planner import MbappePlanner
 
-    options = dict(options)
-    options.setdefault("predictor", "constant_velocity")
+    options = dict(options)  # the planner's own defaults (the learned predictor) unless given
     planner = MbappePlanner(**options)
     started = time.perf_counter()
     planner.initialize(scenes.context(observations[0].road_map, observations[0].route_edges))
@@ -226,6 +225,13 @@ def time_planner(observations, options: dict) -> dict:
         "agents_max": int(max(r["agents"] for r in rows)),
         "ticks": len(totals),
         "nodes_median": int(np.median([r["nodes"] for r in rows])),
+        # search depth in 1 s decisions: of the chosen path and of the deepest node, and the share
+        # of ticks whose chosen path reaches the 8 s horizon
+        "chosen_depth_median": float(np.median([r["chosen_depth"] for r in rows])),
+        "max_depth_median": float(np.median([r["max_depth"] for r in rows])),
+        "chosen_reaches_horizon": float(np.mean([r["chosen_depth"] >= planner.config.max_depth
+                                                 for r in rows])),
+        "simulations_run_mean": float(np.mean([r["simulations"] for r in rows])),
         "phases_ms": phases,
         "search_inner_ms": inner,
         "predictor": planner.predictor_name,
@@ -270,6 +276,10 @@ def handle(args: argparse.Namespace) -> int:
         f"max {result['max_ms']:.1f} ms "
         f"(nodes median {result['nodes_median']})"
     )
+    print(f"  search depth (1 s decisions): chosen path median {result['chosen_depth_median']:g}, "
+          f"deepest node median {result['max_depth_median']:g}, chosen path reaches 8 s in "
+          f"{100 * result['chosen_reaches_horizon']:.0f} % of ticks; simulations run "
+          f"{result['simulations_run_mean']:.0f} mean")
     print(f"  numba warm-up (first call, left out): {result['warmup_s']:.2f} s")
     print("  where the time goes (mean per tick; medians of parts do not add up):")
     for name, value in phases.items():

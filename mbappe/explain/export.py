@@ -31,10 +31,7 @@ def tree_to_dict(tree: Tree, visited_only: bool = False, meta: dict | None = Non
             "time": round(float(tree.depth[node] * DECISION_TIME), 3),
             "action": None
             if is_root
-            else {
-                "acceleration": float(ACCELERATIONS[tree.action[node] // NUM_STEER]),
-                "steering": round(float(steerings[tree.action[node] % NUM_STEER]), 6),
-            },
+            else _action(tree, node, steerings),
             "P": round(float(tree.prior[node]), 6),
             "N": int(tree.visits[node]),
             "Q": round(float(tree.q[node]), 6),
@@ -46,14 +43,30 @@ def tree_to_dict(tree: Tree, visited_only: bool = False, meta: dict | None = Non
             "end_pose": None if is_root else [round(float(v), 3) for v in tree.poses[node, -1]],
         }
         nodes.append(record)
+    chosen_depth = int(tree.depth[tree.chosen[-1]]) if tree.chosen.size else 0
     return {
         "meta": dict(meta or {}),
         "simulations": int(tree.simulations),
+        # search depth in 1 s decisions: the chosen path's and the deepest node's
+        "chosen_depth": chosen_depth,
+        "max_depth": int(tree.depth.max()) if tree.num_nodes else 0,
         "num_nodes": int(tree.num_nodes),
         "root_pose": [round(float(v), 3) for v in tree.root_center],
         "chosen": [int(n) for n in tree.chosen],
         "nodes": nodes,
     }
+
+
+def _action(tree: Tree, node: int, steerings) -> dict:
+    """The node's action: (a, delta) held over the segment; with steering_grid=lane the lateral
+    offset aimed at and the steering angle the tracking law ended the segment with."""
+    action = {"acceleration": float(ACCELERATIONS[tree.action[node] // NUM_STEER])}
+    if getattr(tree, "lane_offsets", False):
+        action["lateral_offset"] = float(steerings[tree.action[node] % NUM_STEER])
+        action["steering"] = round(float(tree.controls[node, -1, 2]), 6)
+    else:
+        action["steering"] = round(float(steerings[tree.action[node] % NUM_STEER]), 6)
+    return action
 
 
 def write_tree_json(

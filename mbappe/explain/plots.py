@@ -255,9 +255,11 @@ def plot_decision_tree(tree: Tree, path: str | Path | None = None, title: str = 
     for n in others:
         if tree.depth[n] <= label_depth and tree.visits[n] >= 2:
             a = ACCELERATIONS[tree.action[n] // NUM_STEER]
-            d = np.degrees(getattr(tree, "steerings", STEERINGS)[tree.action[n] % NUM_STEER])
+            value = getattr(tree, "steerings", STEERINGS)[tree.action[n] % NUM_STEER]
+            lane = getattr(tree, "lane_offsets", False)
+            lateral = f"{value:+.1f} m" if lane else f"{np.degrees(value):+.0f}°"
             ax.annotate(
-                f"{a:+.1f}\n{d:+.0f}°\nN{tree.visits[n]}",
+                f"{a:+.1f}\n{lateral}\nN{tree.visits[n]}",
                 pos[n],
                 textcoords="offset points",
                 xytext=(0, 6),

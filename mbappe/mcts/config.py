@@ -81,6 +81,13 @@ class MctsConfig:
     time_budget_ms: float = 0.0  # stop searching once this much time is spent (0: run every simulation)
     red_light_wall: str = "lane"  # walls behind a stop signal: its junction lanes | the whole junction
     pedestrian_margin: float = 0.0  # m added to pedestrians' box length and width in the world model
+    ignore_followers: bool = False  # leave the vehicles following the ego in its lane out of the world
+    forecast_growth: float = 0.0  # m/s^2: moving agents' boxes stretched forward by 0.5 g t^2 (max 8 m)
+    jerk_limit: float = 0.0  # m/s^3, the acceleration moves towards the action's at this rate (0: off)
+    yaw_accel_limit: float = 0.0  # rad/s^2, steering rate capped at this yaw acceleration (lane mode)
+    headway_time: float = 1.0  # s, the gap kept ahead: min gap + v x this (with headway_penalty)
+    headway_min_gap: float = 2.0  # m
+    headway_penalty: float = 0.0  # reward of a segment that enters that gap behind an agent (0: off)
     preset: str = "paper"  # which preset the other fields started from (for the record)
 
     @classmethod
@@ -231,5 +238,12 @@ PRESETS: dict[str, dict[str, object]] = {
         "red_light_wall": "junction",
         "route_junctions": False,
         "pedestrian_margin": 2.0,
+        "ignore_followers": True,
+        "forecast_growth": 1.0,
+        "jerk_limit": 3.0,
+        "yaw_accel_limit": 1.5,
+        "headway_penalty": -0.5,
+        "drivable_check": "corners",
+        "drivable_margin": 0.25,
     },
 }

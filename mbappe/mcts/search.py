@@ -71,8 +71,13 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_SPEED_PENALTY,  # reward per unit of relative excess over the speed limit
     F_TAIL_WEIGHT,  # backup=best: weight of the progress extrapolated over the rest of the horizon
     F_SPEED_CAP,  # m/s, cap on the progress normaliser (inf: the lane's limit alone)
-) = range(35)
-NUM_F = 35
+    F_JERK_LIMIT,  # m/s^3, the acceleration moves towards the action's at this rate (0: no limit)
+    F_YAW_ACCEL_LIMIT,  # rad/s^2, caps the steering rate at this yaw acceleration (0: no cap)
+    F_HEADWAY_TIME,  # s, the gap kept ahead: the ego box stretched forward by min gap + v x this
+    F_HEADWAY_MIN_GAP,  # m, its minimum
+    F_HEADWAY_PENALTY,  # reward of a segment that enters the gap (0: not checked)
+) = range(40)
+NUM_F = 40
 # Indices into the int parameter vector.
 (
     I_SIMULATIONS,
@@ -201,12 +206,12 @@ def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl,
     for a in range(ag_x.shape[0]):
         dx = ag_x[a, ti] - cx
         dy = ag_y[a, ti] - cy
-        r = ego_radius + ag_rad[a]
+        r = ego_radius + ag_rad[a, ti]
         if dx * dx + dy * dy > r * r:
             continue
         ac = ag_c[a, ti]
         asn = ag_s[a, ti]
-        ahl = ag_hl[a]
+        ahl = ag_hl[a, ti]
         ahw = ag_hw[a]
         separated = False
         # axes: ego (ec, es), (-es, ec); agent (ac, asn), (-asn, ac)
@@ -305,12 +310,18 @@ def _integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_
     ref_ds = 0.5
     if ref.shape[0] > 1:
         ref_ds = max(1e-3, math.hypot(ref[1, 0] - ref[0, 0], ref[1, 1] - ref[0, 1]))
+    jerk = fp[F_JERK_LIMIT] * dt
+    a = a_start
     for step in range(steps):
         if ramp > 0:
             w = min(1.0, (step + 1.0) / ramp)
-            a = a_start + (a_target - a_start) * w
         else:
             w = 1.0
+        if jerk > 0.0:
+            a = a + min(max(a_target - a, -jerk), jerk)  # jerk-limited, from the last applied value
+        elif ramp > 0:
+            a = a_start + (a_target - a_start) * w
+        else:
             a = a_target
         if lane:
             j = _nearest_ref(ref, x, y, hint)
@@ -342,14 +353,21 @@ def _integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_
                 kappa_max = min(kappa_max, fp[F_TRACK_LAT_ACCEL] / (v * v))
             kappa = min(max(kappa, -kappa_max), kappa_max)
             new_delta = math.atan(wheelbase * kappa)
-            if steer_rate > 0.0:
-                new_delta = min(max(new_delta, delta - steer_rate * dt), delta + steer_rate * dt)
+            rate = steer_rate
+            if fp[F_YAW_ACCEL_LIMIT] > 0.0:
+                # yaw acceleration ~ v d(tan delta)/dt / L: cap the steering rate at speed
+                yaw_rate_cap = fp[F_YAW_ACCEL_LIMIT] * wheelbase / max(v, 1.0)
+                rate = yaw_rate_cap if rate <= 0.0 else min(rate, yaw_rate_cap)
+            if rate > 0.0:
+                new_delta = min(max(new_delta, delta - rate * dt), delta + rate * dt)
             delta = new_delta
         else:
             out_controls[step, 3] = 0.0
             delta = d_start + (steer_value - d_start) * w if ramp > 0 else steer_value
         v_new = max(0.0, v + a * dt)
         a_applied = (v_new - v) / dt
+        if v_new <= 0.0 and a < 0.0:
+            a = a_applied  # stopped: braking harder achieves nothing (and must not be ramped out of)
         v = v_new
         yaw = yaw + v * math.tan(delta) / wheelbase * dt
         x = x + v * math.cos(yaw) * dt
@@ -434,16 +452,20 @@ def _tail_value(fp, ip, end, child_depth, speed_limit, ref, ag_x, ag_y, ag_c, ag
                     blocked = travel
                     hit_penalty = fp[F_COLLISION_PENALTY] if hit == 1 else fp[F_STATIC_PENALTY]
                     break
-            bits = _raster_bits(raster, cx, cy, fp[F_RASTER_X0], fp[F_RASTER_Y0], fp[F_RASTER_RES])
+            # the box's front edge, where a road end or a red-light wall is met first
+            bits = _raster_bits(raster, cx + hl * math.cos(heading), cy + hl * math.sin(heading),
+                                fp[F_RASTER_X0], fp[F_RASTER_Y0], fp[F_RASTER_RES])
             if check_road and (bits & 1) == 0:
                 blocked = travel
                 hit_penalty = fp[F_OFFROAD_PENALTY]
                 break
     if blocked < 0.0:
         return fp[F_TAIL_WEIGHT] * (remaining / seg_time) * min(1.0, v * seg_time / norm)
-    room = blocked - 0.5 * v - 2.0  # the obstacle was found up to 0.5 s before this; keep a gap
-    if v * v / (2.0 * 3.0) > room:
+    # the obstacle lies up to 0.5 s of travel before where it was found: can the ego still stop
+    # 2 m short of it at 3 m/s^2? If not the branch is doomed; if so, the progress that fits
+    if v * v / (2.0 * 3.0) > blocked - 0.5 * v - 2.0:
         return hit_penalty
+    room = max(blocked - 2.0, 0.0)
     return fp[F_TAIL_WEIGHT] * min(room / norm, (remaining / seg_time) * min(1.0, v * seg_time / norm))
 
 
@@ -563,6 +585,7 @@ def _expand(
     terminal_mask = ip[I_TERMINAL_MASK]
     corners_mode = ip[I_DRIVABLE_CORNERS] != 0
     recover_depth = ip[I_RECOVER_DEPTH]
+    headway_check = fp[F_HEADWAY_PENALTY] != 0.0
     dhl = max(0.0, hl - fp[F_DRIVABLE_MARGIN])
     dhw = max(0.0, hw - fp[F_DRIVABLE_MARGIN])
     start_heading = state[node, ST_YAW]
@@ -582,6 +605,7 @@ def _expand(
         prior[c] = 1.0 / count if uniform else base_prior[k] / total
         _integrate(fp, ip, state[node], a, steers[k % NUM_STEER], steps, ref, poses[c], controls[c], state[c])
         hit = 0
+        close = False
         off_road = False
         off_route = False
         sum_sin = 0.0
@@ -614,6 +638,27 @@ def _expand(
                     ag_rad,
                     ag_static,
                 )
+            if headway_check and not close and hit == 0 and ti < ag_x.shape[1]:
+                # the gap kept ahead: the ego box stretched forward by min gap + v x headway time
+                gap = fp[F_HEADWAY_MIN_GAP] + controls[c, step, 0] * fp[F_HEADWAY_TIME]
+                ghl = hl + 0.5 * gap
+                close = _collides(
+                    cx + 0.5 * gap * math.cos(yaw),
+                    cy + 0.5 * gap * math.sin(yaw),
+                    yaw,
+                    ti,
+                    ghl,
+                    hw,
+                    math.sqrt(ghl * ghl + hw * hw),
+                    ag_x,
+                    ag_y,
+                    ag_c,
+                    ag_s,
+                    ag_hl,
+                    ag_hw,
+                    ag_rad,
+                    ag_static,
+                ) == 1
             if not off_road:
                 off_road = _off_drivable(raster, cx, cy, yaw, dhl, dhw, corners_mode, rx0, ry0, rres)
             if not off_route and (_raster_bits(raster, cx, cy, rx0, ry0, rres) & 2) == 0:
@@ -659,6 +704,8 @@ def _expand(
         centre_term = -0.5 * sum_sin / steps - 0.5 * sum_dist / steps
         if fp[F_SPEED_PENALTY] > 0.0 and v_top > speed_limit:
             centre_term -= fp[F_SPEED_PENALTY] * (v_top - speed_limit) / speed_limit
+        if close and hit == 0:
+            collision_term = fp[F_HEADWAY_PENALTY]  # too close to a moving agent ahead (not terminal)
         terms[c, 0] = progress
         terms[c, 1] = collision_term
         terms[c, 2] = route_term

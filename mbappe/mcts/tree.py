@@ -166,7 +166,7 @@ def grow_tree(
         world.agent_y,
         world.agent_cos,
         world.agent_sin,
-        world.agent_half_length.astype(np.float64),
+        world.agent_half_length_t.astype(np.float64),
         world.agent_half_width.astype(np.float64),
         world.agent_radius.astype(np.float64),
         world.agent_static,
@@ -269,4 +269,9 @@ def pack_parameters(
     fp[S.F_SPEED_PENALTY] = config.speed_penalty
     fp[S.F_TAIL_WEIGHT] = config.tail_weight
     fp[S.F_SPEED_CAP] = math.inf
+    fp[S.F_JERK_LIMIT] = config.jerk_limit
+    fp[S.F_YAW_ACCEL_LIMIT] = config.yaw_accel_limit
+    fp[S.F_HEADWAY_TIME] = config.headway_time
+    fp[S.F_HEADWAY_MIN_GAP] = config.headway_min_gap
+    fp[S.F_HEADWAY_PENALTY] = config.headway_penalty
     return fp, ip

@@ -30,8 +30,9 @@ def _tiny_world() -> SimpleNamespace:
     return SimpleNamespace(
         raster=np.full((20, 100), 3, np.uint8), raster_x0=-10.0, raster_y0=-5.0, res=0.5,
         agent_x=np.full((1, steps), 30.0), agent_y=np.zeros((1, steps)), agent_cos=np.ones((1, steps)),
-        agent_sin=np.zeros((1, steps)), agent_half_length=np.array([2.0]), agent_half_width=np.array([1.0]),
-        agent_radius=np.array([2.3]), agent_static=np.array([1], np.int8), default_speed_limit=10.0,
+        agent_sin=np.zeros((1, steps)), agent_half_length=np.array([2.0]),
+        agent_half_length_t=np.full((1, steps), 2.0), agent_half_width=np.array([1.0]),
+        agent_radius=np.full((1, steps), 2.3), agent_static=np.array([1], np.int8), default_speed_limit=10.0,
         seg_route=np.ones(1, np.uint8), map_index=index)
 
 

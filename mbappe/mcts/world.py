@@ -20,7 +20,7 @@ import shapely
 from PIL import Image, ImageDraw
 
 from mbappe.errors import MbappeError
-from mbappe.types import PLAN_STEPS, AgentKind, Observation, VehicleParameters
+from mbappe.types import DT, PLAN_STEPS, AgentKind, Observation, VehicleParameters
 
 TILE_SIZE = 64.0  # m, raster tiles are cached per map (drivable) and per route
 GRID_CELL = 4.0  # m, centreline segment grid cell
@@ -301,8 +301,9 @@ class WorldModel:
     agent_cos: np.ndarray
     agent_sin: np.ndarray
     agent_half_length: np.ndarray  # (A,) with the collision margins when enabled
+    agent_half_length_t: np.ndarray  # (A, 81) the same at each forecast time (forecast_growth stretches it)
     agent_half_width: np.ndarray
-    agent_radius: np.ndarray  # (A,) half diagonal (broad phase)
+    agent_radius: np.ndarray  # (A, 81) half diagonal at each forecast time (broad phase)
     agent_static: np.ndarray  # (A,) int8, 1 = static object (penalty -2)
     blocked_lanes: tuple[str, ...]  # lanes behind a stop signal, removed from route and drivable area
     default_speed_limit: float  # m/s, of the ego's lane (when a pose finds no lane)
@@ -390,13 +391,22 @@ def build_world(
     lane_speed: str = "legal",
     red_light_wall: str = "lane",
     pedestrian_margin: float = 0.0,
+    ignore_followers: bool = False,
+    forecast_growth: float = 0.0,
 ) -> WorldModel:
     """The world model of one tick (see the module docstring). ``red_light_wall``: behind a stop
     signal, the junction lanes of the stopped links are walls (``lane``, the paper's reading), or
     the whole junction when the route's own link through it is stopped (``junction``: a wall as
     wide as the stop line, which an ego with lateral freedom cannot drive around).
     ``pedestrian_margin``: metres added to a pedestrian's box length and width (a car yields to
-    a pedestrian in its lane rather than squeezing past at a few decimetres)."""
+    a pedestrian in its lane rather than squeezing past at a few decimetres).
+    ``ignore_followers``: leave out the vehicles following the ego in its lane (behind it, same
+    heading within 30 deg, within 2 m laterally): a constant-velocity forecast of a faster follower
+    runs into the ego whatever it does, which tells the tree nothing (and the follower is at fault).
+    ``forecast_growth`` (m/s^2): each moving agent's box is stretched forward along its heading by
+    0.5 g t^2 at forecast time t (8 m at most): the distance it would gain by accelerating g more
+    than forecast. A car waiting in a junction that then pulls away is not where a forecast made
+    from its crawl puts it; the stretch makes the ego yield to it, and never touches a car behind it."""
     road_map = observation.road_map
     index = map_index(road_map, res, lane_speed)
     ego = observation.ego
@@ -475,15 +485,30 @@ def build_world(
         pedestrian = kind == AgentKind.PEDESTRIAN
         length += np.where(pedestrian, pedestrian_margin, 0.0)
         width += np.where(pedestrian, pedestrian_margin, 0.0)
-    half_diag = 0.5 * np.hypot(length, width)
+    half_length = np.repeat(0.5 * length[:, None], steps + 1, axis=1)  # (A, 81)
+    if forecast_growth > 0 and len(ax):
+        t = DT * np.arange(steps + 1)
+        stretch = np.minimum(0.5 * forecast_growth * t * t, 8.0)[None, :] * (~static)[:, None]
+        stretch = stretch * (kind != AgentKind.PEDESTRIAN)[:, None]
+        ax = ax + 0.5 * stretch * np.cos(ah)
+        ay = ay + 0.5 * stretch * np.sin(ah)
+        half_length = half_length + 0.5 * stretch
+    half_diag = np.hypot(half_length, 0.5 * width[:, None])  # (A, 81)
     ego_reach = radius + 0.5 * math.hypot(vehicle.length, vehicle.width)
     # Keep the agents whose predicted path ever comes within the ego's reach.
     near = (
-        np.min(np.hypot(ax - ego.x, ay - ego.y), axis=1) <= ego_reach + half_diag
+        np.min(np.hypot(ax - ego.x, ay - ego.y) - half_diag, axis=1) <= ego_reach
         if len(ax)
         else np.zeros(0, dtype=bool)
     )
     keep = current_valid & near & np.all(np.isfinite(ax) & np.isfinite(ay) & np.isfinite(ah), axis=1)
+    if ignore_followers and len(ax):
+        c, s = math.cos(ego.heading), math.sin(ego.heading)
+        lon = (ax[:, 0] - ego.x) * c + (ay[:, 0] - ego.y) * s
+        lat = -(ax[:, 0] - ego.x) * s + (ay[:, 0] - ego.y) * c
+        same_way = np.cos(ah[:, 0] - ego.heading) > math.cos(math.radians(30.0))
+        follower = (lon < -0.5 * (vehicle.length + length)) & (np.abs(lat) < 2.0) & same_way & ~static
+        keep &= ~(follower & (kind != AgentKind.PEDESTRIAN))
     return WorldModel(
         raster=np.ascontiguousarray(raster),
         raster_x0=float(x0),
@@ -496,8 +521,9 @@ def build_world(
         agent_cos=np.ascontiguousarray(np.cos(ah[keep])),
         agent_sin=np.ascontiguousarray(np.sin(ah[keep])),
         agent_half_length=0.5 * length[keep],
+        agent_half_length_t=np.ascontiguousarray(half_length[keep]),
         agent_half_width=0.5 * width[keep],
-        agent_radius=half_diag[keep],
+        agent_radius=np.ascontiguousarray(half_diag[keep]),
         agent_static=static[keep].astype(np.int8),
         blocked_lanes=blocked,
         default_speed_limit=float(speed_limit),

@@ -139,6 +139,8 @@ class MbappePlanner:
             self.config.speed_limit,
             self.config.red_light_wall,
             self.config.pedestrian_margin,
+            self.config.ignore_followers,
+            self.config.forecast_growth,
         )
         t2 = time.perf_counter()
         ego = observation.ego
