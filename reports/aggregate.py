@@ -128,13 +128,75 @@ def config_label(row: pd.Series) -> str:
     return label + (f" [{', '.join(extras)}]" if extras else "")
 
 
+UNRECORDED_VERSION = "unrecorded"
+
+
+def run_catalogue_versions(run: RunData) -> list[str]:
+    """The catalogue versions of a run's rows (run.json's when the rows predate the column)."""
+    recorded = (run.config.get("provenance") or {}).get("catalogue_version") or UNRECORDED_VERSION
+    if "catalogue_version" in run.rows.columns and len(run.rows):
+        values = run.rows["catalogue_version"].fillna(recorded).astype(str)
+        return sorted(set(values))
+    return [str(recorded)]
+
+
+def check_catalogue_versions(runs: list[RunData], allow_mixed: bool = False) -> list[str]:
+    """The catalogue versions of the runs; MbappeError (one line naming two of them) when they
+    differ and ``allow_mixed`` is not set: scores on two versions of the benchmark do not compare."""
+    by_version: dict[str, list[str]] = {}
+    for run in runs:
+        for version in run_catalogue_versions(run):
+            by_version.setdefault(version, []).append(run.path.name)
+    versions = sorted(by_version)
+    if len(versions) > 1 and not allow_mixed:
+        a, b = versions[0], versions[1]
+        more = f" (and {len(versions) - 2} more)" if len(versions) > 2 else ""
+        raise MbappeError(f"the runs mix catalogue versions {a} ({', '.join(by_version[a])}) and {b} "
+                          f"({', '.join(by_version[b])}){more}: pass --allow-mixed to report them together")
+    return versions
+
+
+TRACKING_COLUMNS = ("expert_distance_mean_m", "expert_distance_max_m", "expert_distance_first_tick_over_1m",
+                    "expert_path_distance_max_m")
+
+
+def tracking_table(table: pd.DataFrame, by: str = "scenario_type") -> pd.DataFrame:
+    """Tracking error of the log-replay configs (distance of the ego to the expert, m) per ``by``
+    value and overall: mean of the scenario means, mean and max of the scenario maxima, share of
+    scenarios ever over 1 m (%), max distance to the expert's path."""
+    if table.empty or "planner" not in table or not all(c in table for c in TRACKING_COLUMNS):
+        return pd.DataFrame()
+    rows = table[(table["planner"].astype(str) == "log_replay") & (table["status"].astype(str) == "ok")]
+    if rows.empty:
+        return pd.DataFrame()
+    rows = rows.assign(**{c: pd.to_numeric(rows[c], errors="coerce") for c in TRACKING_COLUMNS})
+    frames = []
+    for frame in (rows, rows.assign(**{by: "all"})):
+        grouped = frame.groupby(["config", by], sort=True)
+        frames.append(pd.DataFrame({
+            "n": grouped.size(),
+            "mean_m": grouped["expert_distance_mean_m"].mean(),
+            "max_mean_m": grouped["expert_distance_max_m"].mean(),
+            "max_m": grouped["expert_distance_max_m"].max(),
+            "over_1m_%": 100.0 * grouped["expert_distance_first_tick_over_1m"].apply(
+                lambda v: v.notna().mean()),
+            "path_max_m": grouped["expert_path_distance_max_m"].max(),
+        }).reset_index())
+    return pd.concat(frames, ignore_index=True)
+
+
 def combine_runs(runs: list[RunData]) -> pd.DataFrame:
-    """All rows of all runs with a ``config`` label, a ``run`` name and failed rows zeroed."""
+    """All rows of all runs with a ``config`` label, a ``run`` name and failed rows zeroed. Rows
+    of different catalogue versions (allowed by ``--allow-mixed``) get the version in their
+    config label."""
     frames = []
     for run in runs:
         rows = run.rows.copy()
         if rows.empty:
             continue
+        recorded = (run.config.get("provenance") or {}).get("catalogue_version") or UNRECORDED_VERSION
+        rows["catalogue_version"] = (rows["catalogue_version"].fillna(recorded).astype(str)
+                                     if "catalogue_version" in rows.columns else str(recorded))
         planner = _run_settings(run.config).get("planner", "?")
         for column, default in (("planner", planner), ("scenario_type", "?"), ("map", "?"), ("status", "ok"),
                                 ("error", "")):
@@ -146,6 +208,8 @@ def combine_runs(runs: list[RunData]) -> pd.DataFrame:
         return pd.DataFrame(columns=["scenario_id", "scenario_type", "map", "config", "run", "status"])
     table = pd.concat(frames, ignore_index=True)
     table["config"] = table.apply(config_label, axis=1)
+    if table["catalogue_version"].nunique() > 1:
+        table["config"] = table["config"] + " {" + table["catalogue_version"] + "}"
     # The same configuration in two run folders stays two rows of the table.
     runs_per_config = table.groupby("config")["run"].nunique()
     doubled = table["config"].map(runs_per_config) > 1
@@ -230,7 +294,8 @@ def run_counts(runs: list[RunData]) -> pd.DataFrame:
         status = run.rows["status"].astype(str) if "status" in run.rows.columns else pd.Series(dtype=str)
         done = len(run.rows)
         records.append({
-            "run": run.path.name, "source": run.source, "done": done, "ok": int((status == "ok").sum()),
+            "run": run.path.name, "catalogue_version": ", ".join(run_catalogue_versions(run)),
+            "source": run.source, "done": done, "ok": int((status == "ok").sum()),
             "failed": int((status != "ok").sum()) if done else 0,
             "pending": (run.expected - done) if run.expected is not None else "unknown",
         })

@@ -30,12 +30,15 @@ def _markdown(frame: pd.DataFrame, index: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(run_dirs: list[str], out: Path, by: str = "type") -> dict[str, Path]:
+def write_report(run_dirs: list[str], out: Path, by: str = "type",
+                 allow_mixed: bool = False) -> dict[str, Path]:
     from . import aggregate, plots
 
     column = aggregate.check_by(by)
     runs = [aggregate.load_run(d) for d in run_dirs]
+    versions = aggregate.check_catalogue_versions(runs, allow_mixed)
     table = aggregate.combine_runs(runs)
+    tracking = aggregate.tracking_table(table, by=column)
     out.mkdir(parents=True, exist_ok=True)
     counts = aggregate.run_counts(runs)
     overall = aggregate.paper_table(table)
@@ -65,6 +68,8 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type") -> dict[str, 
     sections = [
         "# Closed-loop report\n",
         f"Runs: {', '.join(str(Path(d)) for d in run_dirs)}  \n"
+        f"Catalogue version{'s (mixed: each config names its own)' if len(versions) > 1 else ''}: "
+        f"{', '.join(versions)}  \n"
         f"Score: {' / '.join(score_names) or 'n/a'} (nuPlan closed-loop score, x100). CR: share of "
         "scenarios with an at-fault collision; DA: share failing drivable-area compliance; EP: mean "
         "progress ratio along the expert route. Failed scenarios count 0 in every metric.\n",
@@ -76,6 +81,11 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type") -> dict[str, 
           if singles else []),
         _markdown(pivot, index=True),
         f"## Per {by}\n", _markdown(grouped[[column, *paper_columns]] if not grouped.empty else grouped),
+        *([f"## Tracking error of log replay per {by} (m)\n",
+           "Distance of the ego's centre to the expert's at the same tick: mean of the scenario means, "
+           "mean and max of the scenario maxima, share of scenarios that ever exceed 1 m, and the largest "
+           "distance to the expert's path (cross-track).\n", _markdown(tracking)]
+          if not tracking.empty else []),
         f"## Failed scenarios ({len(failed)})\n", _markdown(failed),
         f"## Scenarios below 1 ({len(imperfect)})\n", _markdown(imperfect),
     ]
@@ -105,7 +115,7 @@ def _handle(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path(args.run_dirs[0]) / "report"
     writable_dir(out, "report", create=False)  # before any work; write_report creates it
-    files = write_report(args.run_dirs, out, by=args.by)
+    files = write_report(args.run_dirs, out, by=args.by, allow_mixed=args.allow_mixed)
     print((out / "report.md").read_text().split("## Every metric")[0].rstrip())
     print(f"\nwritten: {', '.join(str(p) for p in files.values())}")
     return 0
@@ -121,4 +131,7 @@ def register(subparsers) -> None:
     parser.add_argument("--out", help="output folder (default: RUN_DIR/report of the first run)")
     parser.add_argument("--by", choices=("type", "map"), default="type",
                         help="break the table down by scenario type (default) or by map")
+    parser.add_argument("--allow-mixed", action="store_true",
+                        help="report runs made on different catalogue versions together (each config "
+                             "is then labelled with its version); refused by default")
     parser.set_defaults(func=_handle)

@@ -197,11 +197,34 @@ def mine_log_dir(cache_dir: Path, log_id: str, force: bool = False) -> list[Scen
 # Catalogue and split selection
 
 
+# The benchmark's version: bump CATALOGUE_VERSION whenever the maps, the logged drivers or the
+# mining change what a scenario is (1: before issue 10; 2: realistic corner radii and lane widths,
+# apex turn speeds, human car drivers). The full string also names the versions of the parts.
+CATALOGUE_VERSION = 2
+
+
+def build_version() -> str:
+    """The version this code stamps on a catalogue it writes: ``v<N>-maps<M>-drivers<R>.<D>-
+    mining<I>.<thresholds hash>`` (maps.SPEC_VERSION, record.RECORDER_VERSION,
+    drivers.DRIVERS_VERSION, MINING_INPUT_VERSION and the mining thresholds)."""
+    from sumo_scenarios import mining
+    from sumo_scenarios.drivers import DRIVERS_VERSION
+    from sumo_scenarios.maps import SPEC_VERSION
+    from sumo_scenarios.record import RECORDER_VERSION
+
+    thresholds = hashlib.sha256(repr(mining.THRESHOLDS).encode()).hexdigest()[:6]
+    return (f"v{CATALOGUE_VERSION}-maps{SPEC_VERSION}-drivers{RECORDER_VERSION}.{DRIVERS_VERSION}"
+            f"-mining{MINING_INPUT_VERSION}.{thresholds}")
+
+
 def write_catalogue(cache_dir: Path) -> pd.DataFrame:
-    """catalogue.parquet = the mined scenarios of every log in the cache (sorted by id)."""
+    """catalogue.parquet = the mined scenarios of every log in the cache (sorted by id), with the
+    catalogue version (``build_version()``) in its metadata (key ``catalogue_version``)."""
     df = gather_catalogue(cache_dir)
     table = pa.Table.from_pandas(df[CATALOGUE_COLUMNS], schema=scenarios_table([]).schema,
                                  preserve_index=False)
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                           b"catalogue_version": build_version().encode()})
     write_parquet_atomic(table, Path(cache_dir) / "catalogue.parquet")
     return df
 
@@ -286,8 +309,9 @@ def _read_catalogue(cache: Path) -> pd.DataFrame:
 
 
 def catalogue_version(cache_dir=None) -> str:
-    """The version the build stamped on the catalogue (``CATALOGUE_VERSION`` in the parquet
-    metadata, key ``catalogue_version``), or "unversioned"; recorded in every run row."""
+    """The version the build stamped on the catalogue (``build_version()`` of the code that
+    wrote it, in the parquet metadata, key ``catalogue_version``), or "unversioned" (a catalogue
+    written before versions existed); recorded in run.json and every run row."""
     path = resolve_cache(cache_dir) / "catalogue.parquet"
     try:
         meta = pq.read_schema(path).metadata or {}

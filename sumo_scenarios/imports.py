@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mbappe.errors import InputFileError, MbappeError
+from sumo_scenarios.drivers import DRIVERS_VERSION, humanise_turn_speeds, humanise_vtypes
 from sumo_scenarios.maps import Demand, checksums_ok, read_meta, replace_dir, sha256_file, sumo_version
 
 DETECTOR_TAGS = {"e1Detector", "inductionLoop", "e2Detector", "laneAreaDetector", "e3Detector",
@@ -134,7 +135,8 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
     final = Path(cache_dir) / "maps" / inputs.name
     sources = {"net": sha256_file(inputs.net_file),
                "routes": [sha256_file(p) for p in inputs.route_files],
-               "additional": [sha256_file(p) for p in inputs.additional_files]}
+               "additional": [sha256_file(p) for p in inputs.additional_files],
+               "drivers_version": DRIVERS_VERSION}
     meta = read_meta(final)
     if meta and meta.get("sources") == sources and checksums_ok(final, meta):
         return final
@@ -159,11 +161,16 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
             target = f"inputs/a{k}_{p.name}"
             shutil.copyfile(p, tmp / target)
             additional.append(target)
+        # The network keeps its geometry; its logged drivers drive as people do there: junction
+        # turns at the apex speed of drivers.TURN_LATERAL_ACCEL, car vTypes with HUMAN_CAR.
+        turn_speeds = humanise_turn_speeds(tmp / "net.net.xml")
+        humanised = sum(humanise_vtypes(tmp / f) for f in [*routes, *additional])
         files = ["net.net.xml", *routes, *additional]
         meta = {"map_id": inputs.name, "family": "real", "source": str(inputs.source),
                 "sources": sources, "sumo_version": sumo_version(), "net_file": "net.net.xml",
                 "route_files": routes, "additional_files": additional, "skipped_files": skipped,
                 "begin_s": inputs.begin_s, "end_s": inputs.end_s,
+                "drivers": {"turn_speeds": turn_speeds, "humanised_vtypes": humanised},
                 "checksums": {f: sha256_file(tmp / f) for f in files}}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True))
         replace_dir(tmp, final)

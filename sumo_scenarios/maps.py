@@ -24,9 +24,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from mbappe.errors import MbappeError
+import numpy as np
 
-SPEC_VERSION = 2  # bump when a builder changes what it writes for the same spec
+from mbappe.errors import MbappeError
+from sumo_scenarios.drivers import TURN_LATERAL_ACCEL, humanise_turn_speeds
+
+SPEC_VERSION = 3  # bump when a builder changes what it writes for the same spec
+# 3: per-family corner radii and lane widths (GEOMETRY), arterial turn bays in a median,
+#    turn speeds for 2.5 m/s^2 of lateral acceleration
 FAMILIES = ("grid_tls", "junctions", "arterial", "curvy", "highway", "bus_stop")
 
 
@@ -53,7 +58,9 @@ class MapSpec:
     demand: Demand = field(default_factory=Demand)
 
     def spec_hash(self) -> str:
-        payload = json.dumps({"version": SPEC_VERSION, **asdict(self)}, sort_keys=True)
+        geometry = asdict(map_geometry(self.map_id)) if self.map_id in MAP_SPECS else None
+        payload = json.dumps({"version": SPEC_VERSION, **asdict(self), "geometry": geometry,
+                              "turn_lateral_accel": TURN_LATERAL_ACCEL}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -77,7 +84,7 @@ MAP_SPECS: dict[str, MapSpec] = {s.map_id: s for s in [
           junction_type="allway_stop", lanes=1, speed=13.89, side_speed=11.11, sidewalks=False),
     _spec("arterial_a", "arterial", Demand(1500, truck_share=0.1, bicycles_per_hour=20),
           junctions=2, spacing=250.0, lanes=2, speed=16.67, side_lanes=1, side_speed=11.11),
-    _spec("arterial_b", "arterial", Demand(2700, truck_share=0.12, pedestrians_per_hour=300),
+    _spec("arterial_b", "arterial", Demand(3000, truck_share=0.12, pedestrians_per_hour=300),
           junctions=3, spacing=220.0, lanes=3, speed=16.67, side_lanes=1, side_speed=11.11,
           sidewalks=True),
     _spec("curvy_a", "curvy", Demand(500, truck_share=0.1),
@@ -98,6 +105,46 @@ MAP_SPECS: dict[str, MapSpec] = {s.map_id: s for s in [
                                            parked_vehicles=6, cones=4),
           lanes=2, speed=13.89, length=320.0),
 ]}
+
+
+# Road geometry per family: kerb radius at the junction corners (m; netconvert's
+# --default.junctions.radius is the corner of the junction shape, which includes the sidewalks,
+# so the 2 m sidewalk is added where there is one; SUMO's default is 4 m) and lane width (m,
+# SUMO's default 3.2).
+# Values from urban road design guidance (docs/scenarios.md, "Road geometry"): kerb-return radii
+# of 8-12 m where buses and trucks turn on main and suburban streets, tighter (5-6 m) in old town
+# centres; lane widths 3.0-3.5 m in towns, 3.5-3.75 m on rural roads and motorways.
+
+
+@dataclass(frozen=True)
+class Geometry:
+    corner_radius: float  # kerb radius (m)
+    lane_width: float
+    label: str
+
+
+GEOMETRY: dict[str, Geometry] = {
+    "grid_tls": Geometry(9.0, 3.25, "urban grid: signalised four-way junctions"),
+    "grid_tls_c": Geometry(6.0, 3.0, "old town: narrow lanes, tight corners, 40 km/h"),
+    "junctions": Geometry(10.0, 3.25, "suburban priority / right-before-left / all-way stop"),
+    "arterial": Geometry(12.0, 3.25, "arterial: buses and trucks turn"),
+    "curvy": Geometry(10.0, 3.5, "rural road"),
+    "highway": Geometry(12.0, 3.75, "motorway"),
+    "bus_stop": Geometry(10.0, 3.25, "urban street with a bus route"),
+}
+
+
+SIDEWALK_WIDTH = 2.0
+
+
+def _has_sidewalks(spec: MapSpec) -> bool:
+    return spec.family in ("grid_tls", "bus_stop") or bool(spec.params.get("sidewalks"))
+
+
+def map_geometry(map_id: str) -> Geometry:
+    """Corner radius and lane width of a synthetic map (variant entry first, then its family)."""
+    spec = MAP_SPECS[map_id]
+    return GEOMETRY.get(map_id) or GEOMETRY[spec.family]
 
 
 def map_family(map_id: str) -> str:
@@ -188,9 +235,21 @@ def _junctions(p: dict, folder: Path):
 
 def _arterial(p: dict, folder: Path):
     """A multi-lane signalised arterial with side streets. Each main approach gains a left-turn
-    lane over its last ``turn_length`` metres (an extra node where the lane opens)."""
+    lane over its last ``turn_length`` metres (an extra node where the lane opens). The two
+    directions are one lane width apart (a painted median) and each turn bay opens into that
+    median, so the through lanes run straight past the node where the bay opens (SUMO spreads
+    lanes to the right of an edge's line: with both directions on one line the extra lane pushed
+    every through lane one lane width sideways there, an S-bend at arterial speed)."""
     g = _Plain()
     n, d, turn = p["junctions"], p["spacing"], p.get("turn_length", 50.0)
+    half = 0.5 * p["lane_width"]
+
+    def line(xa, xb, left: bool):
+        """Edge line from xa to xb, half a lane width left (the bay) or right of the road axis."""
+        side = 1.0 if xb > xa else -1.0  # +y is left when driving towards +x
+        y = half * side * (1.0 if left else -1.0)
+        return [(xa, y), (xb, y)]
+
     xs = [0.0] + [d * (i + 1) for i in range(n)] + [d * (n + 1)]
     main = ["W"] + [f"A{i}" for i in range(n)] + ["E"]
     g.node("W", 0, 0)
@@ -208,10 +267,15 @@ def _arterial(p: dict, folder: Path):
                 xt = xb - math.copysign(turn, xb - xa)
                 tid = f"T{a}{b}"
                 g.node(tid, xt, 0)
-                g.edge(a, tid, lanes, p["speed"], priority=3, sidewalk=sw, edge_id=f"{a}_{b}")
-                g.edge(tid, b, lanes + 1, p["speed"], priority=3, sidewalk=sw, edge_id=f"{a}_{b}_turn")
+                g.edge(a, tid, lanes, p["speed"], priority=3, sidewalk=sw, edge_id=f"{a}_{b}",
+                       shape=line(xa, xt, left=False))
+                g.edge(tid, b, lanes + 1, p["speed"], priority=3, sidewalk=sw, edge_id=f"{a}_{b}_turn",
+                       shape=line(xt, xb, left=True))
+                lane0 = 1 if sw else 0  # lane 0 is the sidewalk where there is one
+                for k in range(lanes):  # through lanes go straight on; the bay is reached by a lane change
+                    g.connection(f"{a}_{b}", f"{a}_{b}_turn", lane0 + k, lane0 + k)
             else:
-                g.edge(a, b, lanes, p["speed"], priority=3, sidewalk=sw)
+                g.edge(a, b, lanes, p["speed"], priority=3, sidewalk=sw, shape=line(xa, xb, left=False))
     for i in range(n):
         g.both(f"N{i}", f"A{i}", p["side_lanes"], p["side_speed"], sidewalk=sw)
         g.both(f"S{i}", f"A{i}", p["side_lanes"], p["side_speed"], sidewalk=sw)
@@ -278,10 +342,19 @@ def _highway(p: dict, folder: Path):
     g.edge("M1", "M2", lanes + 1, p["speed"], priority=3, disallow=no_vru)
     g.edge("M2", "M3", lanes, p["speed"], priority=3, disallow=no_vru)
     g.edge("M3", "E", lanes, p["speed"], priority=3, disallow=no_vru)
+    # Ramps are smooth (half a cosine wave, tangent to the main road where they meet it; largest
+    # curvature 1/300 m): a polyline with corners turns a vehicle's heading in jumps.
+    def ramp(x0, y0, x1, y1, n=24):
+        t = np.linspace(0.0, 1.0, n + 1)
+        return [(x0 + (x1 - x0) * tk, y0 + (y1 - y0) * (1 - np.cos(np.pi * tk)) / 2) for tk in t]
+
+    # The on-ramp ends beside the main lanes, in line with the acceleration lane; the off-ramp
+    # starts in line with the right lane it forks from.
+    w = p["lane_width"]
     g.edge("R0", "M1", 1, p["ramp_speed"], priority=1, disallow=no_vru,
-           shape=[(m1 - 300, -60), (m1 - 120, -12), (m1, 0)])
+           shape=ramp(m1 - 300, -60, m1, -lanes * w))
     g.edge("M3", "X", 1, p["ramp_speed"], priority=1, disallow=no_vru,
-           shape=[(m3, 0), (m3 + 120, -12), (m3 + 280, -70)])
+           shape=ramp(m3, -(lanes - 1) * w, m3 + 280, -70))
     g.connection("R0_M1", "M1_M2", 0, 0)
     for lane in range(lanes):
         g.connection("W_M1", "M1_M2", lane, lane + 1)
@@ -417,14 +490,20 @@ def build_map(spec: MapSpec, cache_dir: Path, force: bool = False) -> Path:
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{spec.map_id}-", dir=final.parent))
     try:
-        tool, args = BUILDERS[spec.family](spec.params, tmp)
-        args = args + ["-o", "net.net.xml", "--no-warnings", "--junctions.corner-detail", "5",
+        geometry = map_geometry(spec.map_id)
+        tool, args = BUILDERS[spec.family]({**spec.params, "lane_width": geometry.lane_width}, tmp)
+        args = args + ["-o", "net.net.xml", "--no-warnings", "--junctions.corner-detail", "8",
+                       "--default.junctions.radius",
+                       f"{geometry.corner_radius + (SIDEWALK_WIDTH if _has_sidewalks(spec) else 0.0):g}",
+                       "--default.lanewidth", f"{geometry.lane_width:g}",
                        # smooth junction lanes: coarse ones make headings turn in steps
                        # (the expert then fails the yaw-rate/yaw-acceleration comfort bounds)
                        "--junctions.internal-link-detail", "20",
-                       # turn speeds for 3 m/s^2 of lateral acceleration (SUMO: 5.5), under nuPlan's 4.89
-                       "--junctions.limit-turn-speed", "3.0"]
+                       # turn speeds for 2.5 m/s^2 of lateral acceleration (SUMO: 5.5), what
+                       # drivers use in urban turns (docs/scenarios.md)
+                       "--junctions.limit-turn-speed", f"{TURN_LATERAL_ACCEL:g}"]
         _run_tool(tool, args, tmp)
+        turn_speeds = humanise_turn_speeds(tmp / "net.net.xml")
         files = ["net.net.xml"]
         if spec.family == "bus_stop":
             import sumolib
@@ -433,6 +512,7 @@ def build_map(spec: MapSpec, cache_dir: Path, force: bool = False) -> Path:
             (tmp / "stops.add.xml").write_text(stops_additional(spec, net))
             files.append("stops.add.xml")
         meta = {"map_id": spec.map_id, "family": spec.family, "spec": asdict(spec),
+                "geometry": asdict(geometry), "turn_speeds": turn_speeds,
                 "spec_hash": spec.spec_hash(), "sumo_version": sumo_version(),
                 "net_file": "net.net.xml", "additional_files": files[1:], "route_files": [],
                 "checksums": {f: sha256_file(tmp / f) for f in files}}

@@ -32,7 +32,7 @@ from mbappe.types import AgentKind, sumo_angle_to_heading
 from sumo_scenarios import schema
 from sumo_scenarios.maps import Demand, MapSpec, replace_dir, sha256_file, sumo_version
 
-RECORDER_VERSION = 6
+RECORDER_VERSION = 7  # 7: cars minGap 2.0, decel 2.5
 STATIC_TYPE_PREFIXES = ("parked", "cone")  # vType ids of objects that never move
 FLUSH_STEPS = 300  # convert the Python lists of a chunk of steps to numpy arrays this often
 
@@ -41,10 +41,12 @@ VTYPES_XML = "".join(f"  <vType {attrs}/>\n" for attrs in [
     # (accel < 2.4, decel < 4.05 m/s^2) and speeds (never above the limit) must pass the nuPlan
     # metrics, as a human expert mostly does. SUMO's defaults (accel 2.6, decel 4.5, sigma 0.5,
     # speed factors up to 1.3) made the log-replay expert fail comfort in 75 % of val14.
-    'id="car" vClass="passenger" length="4.6" width="1.8" accel="1.6" minGap="1.5" '
-    'decel="3.0" sigma="0.1" carFollowModel="EIDM" speedFactor="normc(0.92,0.05,0.75,1.0)"',
-    'id="car_small" vClass="passenger" length="3.9" width="1.7" accel="1.7" minGap="1.5" '
-    'decel="3.0" sigma="0.1" carFollowModel="EIDM" speedFactor="normc(0.92,0.05,0.75,1.0)"',
+    # Cars stop 2 m behind the car ahead (between VISSIM's 1.5 m and SUMO's 2.5 m) and brake
+    # at up to 2.5 m/s^2 to a stop (sumo_scenarios/drivers.py HUMAN_CAR, docs/scenarios.md).
+    'id="car" vClass="passenger" length="4.6" width="1.8" accel="1.6" minGap="2.0" '
+    'decel="2.5" sigma="0.1" carFollowModel="EIDM" speedFactor="normc(0.92,0.05,0.75,1.0)"',
+    'id="car_small" vClass="passenger" length="3.9" width="1.7" accel="1.7" minGap="2.0" '
+    'decel="2.5" sigma="0.1" carFollowModel="EIDM" speedFactor="normc(0.92,0.05,0.75,1.0)"',
     'id="truck" vClass="truck" length="9.0" width="2.5" '
     'accel="1.3" decel="4.0" sigma="0.1" maxSpeed="25"',
     'id="truck_long" vClass="truck" length="12.0" width="2.55" '

@@ -24,6 +24,10 @@ from mbappe.errors import InputFileError
 from mbappe.paths import default_cache_dir
 
 EGO_VCLASS = "passenger"
+# The roadway (drivable area): lanes of any road motor vehicle, so bus lanes count as in nuPlan's
+# drivable area; sidewalks, bicycle-only lanes and rails do not.
+ROAD_VCLASSES = frozenset({"passenger", "private", "taxi", "bus", "coach", "delivery", "truck", "trailer",
+                           "emergency", "evehicle", "hov", "motorcycle", "authority", "army", "vip"})
 _MIN_SEGMENT = 1e-9
 
 
@@ -262,6 +266,9 @@ class RoadMap:
         self.lane_ids = np.array(list(self.lanes), dtype=object)
         self.lane_index = {lane_id: i for i, lane_id in enumerate(self.lane_ids)}
         self._car_lane_mask = np.array([self.lanes[i].allows_car for i in self.lane_ids], dtype=bool)
+        self._road_lane_mask = np.array([
+            self.edge_function[self.lanes[i].edge_id] in ("", "internal")
+            and bool(self._permissions[i] & ROAD_VCLASSES) for i in self.lane_ids], dtype=bool)
 
         # Polygons.
         def lane_polygon(lane: Lane):
@@ -326,9 +333,10 @@ class RoadMap:
 
     @property
     def drivable_area(self):
-        """shapely (Multi)Polygon: union of car lanes (normal + internal) and junction shapes."""
+        """shapely (Multi)Polygon: union of the road lanes (normal + internal lanes of any road
+        motor vehicle: car lanes and bus lanes, not sidewalks or cycle tracks) and junction shapes."""
         if self._drivable_area is None:
-            parts = list(self._lane_polygons[self._car_lane_mask]) + list(self.junction_shapes.values())
+            parts = list(self._lane_polygons[self._road_lane_mask]) + list(self.junction_shapes.values())
             area = shapely.union_all(parts) if parts else shapely.Polygon()
             shapely.prepare(area)
             self._drivable_area = area

@@ -11,6 +11,12 @@ Keys: the eight metric scores under nuPlan's names (``METRIC_NAMES``), ``score``
 ``ep_ratio``, collision counts/class/energy, ``min_ttc_s``, ``max_da_violation_m``,
 ``max_backward_m``, ``overspeed_integral``, the comfort extremes and ``*_first_failure_s``
 (seconds since the scenario start, NaN when the metric never fails).
+
+Tracking error (``expert_distance``): the distance (m) between the ego's and the expert's box
+centres at the same tick, mean and max over the scenario, and the first tick where it exceeds
+1 m (NaN when never); ``expert_path_distance``: the distance from the ego's centre to the
+expert's whole path (the cross-track part, what decides drivable-area failures). For log replay
+it is the controller's tracking error (0 under perfect tracking).
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ RAW_KEYS = (
     "max_abs_lat_accel", "max_abs_lon_jerk", "max_abs_jerk", "max_abs_yaw_rate", "max_abs_yaw_accel",
     "comfort_failing_signals", "nc_first_failure_s", "dac_first_failure_s", "ddc_first_failure_s",
     "ttc_first_failure_s", "slc_first_failure_s", "comfort_first_failure_s",
+    *("expert_distance_mean_m", "expert_distance_max_m", "expert_distance_first_tick_over_1m",
+      "expert_path_distance_mean_m", "expert_path_distance_max_m"),
 )
 RESULT_KEYS = (*METRIC_NAMES, "score", *RAW_KEYS)
 
@@ -129,8 +137,49 @@ def evaluate_arrays(ego: pd.DataFrame, expert: pd.DataFrame | None, agents: pd.D
         else float("nan"),
         "slc_first_failure_s": slc.first_failure_s,
         "comfort_first_failure_s": comfort.first_failure_s,
+        **tracking_error(ego, expert),
     })
     return row
+
+
+def _point_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance of each point (N, 2) to the polyline ``path`` (M, 2)."""
+    if len(path) == 1:
+        return np.hypot(*(points - path[0]).T)
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    length2 = np.maximum((ab ** 2).sum(axis=1), 1e-12)
+    t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(axis=2) / length2[None], 0.0, 1.0)
+    nearest = a[None] + t[..., None] * ab[None]
+    return np.sqrt(((points[:, None, :] - nearest) ** 2).sum(axis=2)).min(axis=1)
+
+
+def tracking_error(ego: pd.DataFrame, expert: pd.DataFrame | None) -> dict[str, float]:
+    """Distance of the ego to the expert: same tick (mean, max, first tick over 1 m) and to the
+    expert's path (mean, max). NaN without an expert."""
+    nan = float("nan")
+    keys = ("expert_distance_mean_m", "expert_distance_max_m", "expert_distance_first_tick_over_1m",
+            "expert_path_distance_mean_m", "expert_path_distance_max_m")
+    if expert is None or len(expert) == 0 or len(ego) == 0:
+        return dict.fromkeys(keys, nan)
+    if "tick" in ego and "tick" in expert:
+        merged = ego[["tick", "x", "y"]].merge(expert[["tick", "x", "y"]], on="tick", suffixes=("", "_e"))
+        ticks = merged["tick"].to_numpy(float)
+    else:
+        n = min(len(ego), len(expert))
+        merged = pd.DataFrame({"x": ego["x"].to_numpy()[:n], "y": ego["y"].to_numpy()[:n],
+                               "x_e": expert["x"].to_numpy()[:n], "y_e": expert["y"].to_numpy()[:n]})
+        ticks = np.arange(n, dtype=float)
+    if merged.empty:
+        return dict.fromkeys(keys, nan)
+    dist = np.hypot(merged["x"].to_numpy(float) - merged["x_e"].to_numpy(float),
+                    merged["y"].to_numpy(float) - merged["y_e"].to_numpy(float))
+    over = np.nonzero(dist > 1.0)[0]
+    path = _point_to_path(ego[["x", "y"]].to_numpy(float), expert[["x", "y"]].to_numpy(float))
+    return {"expert_distance_mean_m": float(dist.mean()), "expert_distance_max_m": float(dist.max()),
+            "expert_distance_first_tick_over_1m": float(ticks[over[0]]) if len(over) else nan,
+            "expert_path_distance_mean_m": float(path.mean()),
+            "expert_path_distance_max_m": float(path.max())}
 
 
 def evaluate(history, road_map=None) -> dict[str, float | str]:
