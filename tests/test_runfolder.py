@@ -59,7 +59,8 @@ def test_compare_finds_a_changed_row(tmp_path, capsys):
 
     for name, score in (("a", 0.5), ("b", 0.5), ("c", 0.25)):
         (tmp_path / name / "rows").mkdir(parents=True)
-        row = {"scenario_id": "s1", "status": "ok", "score": score, "wall_s": {"a": 1.0}.get(name, 9.0)}
+        row = {"scenario_id": "s1", "status": "ok", "error": "", "score": score,
+               "wall_s": {"a": 1.0}.get(name, 9.0)}
         (tmp_path / name / "rows" / "s1.json").write_text(json.dumps(row))
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b")]) == 0  # wall_s is timing
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "c")]) == 1
