@@ -14,8 +14,10 @@ def register(subparsers) -> None:
     sumo = sub.add_parser(
         "sumo", help="a .sumocfg that replays one scenario of a run in sumo-gui",
         description="Write a SUMO configuration that replays the closed-loop run of one scenario: the ego "
-                    "and the agents as driven (fcd-replay), the traffic lights as seen (a static program "
-                    "of the observed states), the ego highlighted. Open with: sumo-gui -c DIR/replay.sumocfg")
+                    "and the agents as driven, the traffic lights as seen (a static program of the "
+                    "observed states), the ego highlighted (red, tracked). Exact replay: python "
+                    "DIR/replay.py (TraCI, sumo-gui; --nogui --check compares every position); SUMO alone, "
+                    "approximate (lane-snapped fcd-replay): sumo-gui -c DIR/replay.sumocfg")
     sumo.add_argument("run_dir", metavar="RUN_DIR")
     sumo.add_argument("scenario_id", metavar="SCENARIO_ID")
     sumo.add_argument("--out", required=True, metavar="DIR")
@@ -27,5 +29,6 @@ def handle_sumo(args: argparse.Namespace) -> int:
 
     files = export_sumo(args.run_dir, args.scenario_id, args.out)
     print(json.dumps({k: str(v) for k, v in files.items()}))
-    print(f"open it with: sumo-gui -c {files['config']}")
+    print(f"exact replay in sumo-gui: python {files['script']}   (--nogui --check: compare every position)")
+    print(f"SUMO alone (fcd-replay device, lane-snapped, approximate): sumo-gui -c {files['config']}")
     return 0
