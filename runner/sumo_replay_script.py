@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Replay an exported closed-loop run in SUMO (written by ``mbappe export sumo`` as replay.py).
 
-    python replay.py            # sumo-gui, the ego (red, 'ego') tracked, real time
+    python replay.py            # sumo-gui, the ego (red, 'ego') tracked; close the window to end
     python replay.py --nogui --check   # sumo without gui: compare every position with the export
 
 Every tick each object of ``replay.fcd.xml`` is put exactly where the run had it (TraCI
@@ -59,6 +59,8 @@ def main(argv=None):
                                                       "front bumper; pedestrians: centre)")
     parser.add_argument("--tolerance", type=float, default=0.05, help="m, for --check (default 0.05)")
     parser.add_argument("--binary", help="the sumo / sumo-gui binary (default: from PATH)")
+    parser.add_argument("--quit", action="store_true",
+                        help="close sumo-gui at the end (by default its window stays open until closed)")
     args = parser.parse_args(argv)
     import traci
 
@@ -69,7 +71,8 @@ def main(argv=None):
                "--begin", "0", "--step-length", "0.1", "--collision.action", "none",
                "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true"]
     if not args.nogui:
-        command += ["--gui-settings-file", os.path.join(HERE, "gui.xml"), "--start", "true"]
+        command += ["--gui-settings-file", os.path.join(HERE, "gui.xml"), "--start", "true",
+                    "--quit-on-end", "true" if args.quit else "false"]
     frames = load_frames(os.path.join(HERE, "replay.fcd.xml"))
     lights = load_lights(os.path.join(HERE, "lights.add.xml"))
     dump = open(args.dump, "w") if args.dump else None  # noqa: SIM115 - closed in finally
