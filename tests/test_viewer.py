@@ -104,6 +104,8 @@ def test_viewer_draws_in_chromium(site, tmp_path):
     index = selftest(out / "index.html")
     assert index["ok"], index
     assert index["rows"] == len(ids) == index["scenarios"]
+    assert index["sorted"]  # a click on a score header sorts the rows by it
+    assert index["filtered_da"] == 0  # no run of the fixtures fails DA
     for scenario_id in ids:
         page = out / "scenarios" / f"{scenario_id}.html"
         check = selftest(page)

@@ -113,5 +113,17 @@
   var shown = render();
   var selftest = {ok: window.VIEWER_ERRORS.length === 0, rows: document.querySelectorAll("#scenarios tbody tr").length,
                   scenarios: D.rows.length, shown: shown, configs: D.configs.length, errors: window.VIEWER_ERRORS};
+  if (/selftest/.test(location.hash) && D.configs.length) {
+    // sort by the first configuration's score through the header, as a click would, and read the cells back
+    var header = document.querySelector("#scenarios thead th[data-col='3']");
+    header.click();
+    var cells = Array.prototype.map.call(document.querySelectorAll("#scenarios tbody tr"), function (tr) {
+      var text = tr.children[3].textContent; return text === "" ? Infinity : +text;
+    });
+    selftest.sorted = cells.every(function (v, i) { return i === 0 || cells[i - 1] <= v; });
+    header.click();
+    sortKey = null; render();
+    $("f-da").checked = true; selftest.filtered_da = render(); $("f-da").checked = false; render();
+  }
   $("selftest").textContent = JSON.stringify(selftest);
 })();
