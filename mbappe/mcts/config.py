@@ -88,6 +88,7 @@ class MctsConfig:
     headway_time: float = 1.0  # s, the gap kept ahead: min gap + v x this (with headway_penalty)
     headway_min_gap: float = 2.0  # m
     headway_penalty: float = 0.0  # reward of a segment that enters that gap behind an agent (0: off)
+    ttc_penalty: float = 0.0  # reward of a segment on course to meet an agent within 0.9 s (0: off)
     preset: str = "paper"  # which preset the other fields started from (for the record)
 
     @classmethod
@@ -243,6 +244,7 @@ PRESETS: dict[str, dict[str, object]] = {
         "jerk_limit": 3.0,
         "yaw_accel_limit": 1.5,
         "headway_penalty": -0.5,
+        "ttc_penalty": -1.0,
         "drivable_check": "corners",
         "drivable_margin": 0.25,
     },

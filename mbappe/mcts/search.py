@@ -76,8 +76,9 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_HEADWAY_TIME,  # s, the gap kept ahead: the ego box stretched forward by min gap + v x this
     F_HEADWAY_MIN_GAP,  # m, its minimum
     F_HEADWAY_PENALTY,  # reward of a segment that enters the gap (0: not checked)
-) = range(40)
-NUM_F = 40
+    F_TTC_PENALTY,  # reward of a segment whose straight projection hits an agent within 0.9 s
+) = range(41)
+NUM_F = 41
 # Indices into the int parameter vector.
 (
     I_SIMULATIONS,
@@ -319,6 +320,10 @@ def _integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_
             w = 1.0
         if jerk > 0.0:
             a = a + min(max(a_target - a, -jerk), jerk)  # jerk-limited, from the last applied value
+            if a < 0.0:
+                # a smooth stop: the deceleration fades out as the speed does (sqrt(2 j v)), so the
+                # acceleration does not jump from braking to 0 when the car comes to rest
+                a = max(a, -math.sqrt(2.0 * fp[F_JERK_LIMIT] * max(v, 0.0)))
         elif ramp > 0:
             a = a_start + (a_target - a_start) * w
         else:
@@ -586,6 +591,7 @@ def _expand(
     corners_mode = ip[I_DRIVABLE_CORNERS] != 0
     recover_depth = ip[I_RECOVER_DEPTH]
     headway_check = fp[F_HEADWAY_PENALTY] != 0.0
+    ttc_check = fp[F_TTC_PENALTY] != 0.0
     dhl = max(0.0, hl - fp[F_DRIVABLE_MARGIN])
     dhw = max(0.0, hw - fp[F_DRIVABLE_MARGIN])
     start_heading = state[node, ST_YAW]
@@ -659,6 +665,19 @@ def _expand(
                     ag_rad,
                     ag_static,
                 ) == 1
+            if ttc_check and not close and hit == 0 and step % 5 == 4:
+                # nuPlan's time-to-collision: the ego projected straight along its heading at its
+                # speed, against the agents' forecasts, at 0.3, 0.6 and 0.9 s (bound 0.95 s)
+                vs = controls[c, step, 0]
+                for k in range(1, 4):
+                    tk = ti + 3 * k
+                    if tk >= ag_x.shape[1] or vs < 0.1:
+                        break
+                    travel = vs * 0.3 * k
+                    if _collides(cx + travel * math.cos(yaw), cy + travel * math.sin(yaw), yaw, tk, hl, hw,
+                                 ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad, ag_static) == 1:
+                        close = True
+                        break
             if not off_road:
                 off_road = _off_drivable(raster, cx, cy, yaw, dhl, dhw, corners_mode, rx0, ry0, rres)
             if not off_route and (_raster_bits(raster, cx, cy, rx0, ry0, rres) & 2) == 0:
@@ -705,7 +724,8 @@ def _expand(
         if fp[F_SPEED_PENALTY] > 0.0 and v_top > speed_limit:
             centre_term -= fp[F_SPEED_PENALTY] * (v_top - speed_limit) / speed_limit
         if close and hit == 0:
-            collision_term = fp[F_HEADWAY_PENALTY]  # too close to a moving agent ahead (not terminal)
+            # too close to a moving agent ahead, or on course to meet one within 0.9 s (not terminal)
+            collision_term = min(fp[F_HEADWAY_PENALTY], fp[F_TTC_PENALTY])
         terms[c, 0] = progress
         terms[c, 1] = collision_term
         terms[c, 2] = route_term

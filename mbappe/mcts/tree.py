@@ -274,4 +274,5 @@ def pack_parameters(
     fp[S.F_HEADWAY_TIME] = config.headway_time
     fp[S.F_HEADWAY_MIN_GAP] = config.headway_min_gap
     fp[S.F_HEADWAY_PENALTY] = config.headway_penalty
+    fp[S.F_TTC_PENALTY] = config.ttc_penalty
     return fp, ip
