@@ -30,6 +30,15 @@ def _markdown(frame: pd.DataFrame, index: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _metres(frame: pd.DataFrame) -> pd.DataFrame:
+    """Distances with two decimals (the tables' default one is too coarse for tracking errors)."""
+    out = frame.copy()
+    for column in out.columns:
+        if column.endswith("_m"):
+            out[column] = out[column].map(lambda v: "" if pd.isna(v) else f"{v:.2f}")
+    return out
+
+
 def write_report(run_dirs: list[str], out: Path, by: str = "type",
                  allow_mixed: bool = False) -> dict[str, Path]:
     from . import aggregate, plots
@@ -84,7 +93,7 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
         *([f"## Tracking error of log replay per {by} (m)\n",
            "Distance of the ego's centre to the expert's at the same tick: mean of the scenario means, "
            "mean and max of the scenario maxima, share of scenarios that ever exceed 1 m, and the largest "
-           "distance to the expert's path (cross-track).\n", _markdown(tracking)]
+           "distance to the expert's path (cross-track).\n", _markdown(_metres(tracking))]
           if not tracking.empty else []),
         f"## Failed scenarios ({len(failed)})\n", _markdown(failed),
         f"## Scenarios below 1 ({len(imperfect)})\n", _markdown(imperfect),
