@@ -89,6 +89,7 @@ class MctsConfig:
     headway_min_gap: float = 2.0  # m
     headway_penalty: float = 0.0  # reward of a segment that enters that gap behind an agent (0: off)
     ttc_penalty: float = 0.0  # reward of a segment on course to meet an agent within 0.9 s (0: off)
+    tail_turn_speed: bool = False  # the tail meets curves too sharp for the speed (must slow down first)
     preset: str = "paper"  # which preset the other fields started from (for the record)
 
     @classmethod
@@ -246,6 +247,7 @@ PRESETS: dict[str, dict[str, object]] = {
         "headway_penalty": -0.5,
         "ttc_penalty": -1.0,
         "drivable_check": "corners",
-        "drivable_margin": 0.25,
+        "drivable_margin": 0.0,  # the 0.5 m raster already tolerates up to ~0.35 m
+        "tail_turn_speed": True,
     },
 }

@@ -77,8 +77,9 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_HEADWAY_MIN_GAP,  # m, its minimum
     F_HEADWAY_PENALTY,  # reward of a segment that enters the gap (0: not checked)
     F_TTC_PENALTY,  # reward of a segment whose straight projection hits an agent within 0.9 s
-) = range(41)
-NUM_F = 41
+    F_TAIL_TURN_SPEED,  # 1: the tail also meets the path's curves too sharp for the speed
+) = range(42)
+NUM_F = 42
 # Indices into the int parameter vector.
 (
     I_SIMULATIONS,
@@ -443,6 +444,21 @@ def _tail_value(fp, ip, end, child_depth, speed_limit, ref, ag_x, ag_y, ag_c, ag
                 heading = ref[idx, 2]
                 rx = ref[idx, 0] - offset * math.sin(heading)
                 ry = ref[idx, 1] + offset * math.cos(heading)
+                if fp[F_TAIL_TURN_SPEED] > 0.0:
+                    # a curve the tracking law cannot hold at this speed (its lateral-acceleration
+                    # cap) is met like a wall: the ego must slow down before it, or go wide
+                    half = max(1, int(max(4.0, v) / (2.0 * ref_ds)))
+                    lo = max(0, idx - half)
+                    hi = min(ref.shape[0] - 1, idx + half)
+                    if hi > lo:
+                        kappa = abs(ref[hi, 2] - ref[lo, 2]) / ((hi - lo) * ref_ds)
+                        if v * v * kappa > 1.1 * fp[F_TRACK_LAT_ACCEL]:
+                            v_ok = math.sqrt(fp[F_TRACK_LAT_ACCEL] / kappa)
+                            if (v * v - v_ok * v_ok) / (2.0 * max(travel - 0.5 * v, 0.1)) > 3.0:
+                                return fp[F_OFFROAD_PENALTY]  # too fast to slow down for it in time
+                            # it can slow down: progress at the curve's speed from here on
+                            rate = min(1.0, v_ok * seg_time / norm)
+                            return fp[F_TAIL_WEIGHT] * (remaining / seg_time) * rate
             else:
                 heading = end[ST_YAW]
                 rx = end[ST_X] + travel * math.cos(heading)

@@ -275,4 +275,5 @@ def pack_parameters(
     fp[S.F_HEADWAY_MIN_GAP] = config.headway_min_gap
     fp[S.F_HEADWAY_PENALTY] = config.headway_penalty
     fp[S.F_TTC_PENALTY] = config.ttc_penalty
+    fp[S.F_TAIL_TURN_SPEED] = float(config.tail_turn_speed)
     return fp, ip
