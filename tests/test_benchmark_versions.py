@@ -115,3 +115,29 @@ def test_humanise_turn_speeds_and_vtypes(tmp_path):
     assert drivers.humanise_vtypes(vtypes) == 1
     text = vtypes.read_text()
     assert 'carFollowModel="EIDM"' in text and 'id="b" vClass="bus" accel="2.6" decel="4.5"' in text
+
+
+def test_map_geometry_turn_radii_straight_through_lanes_and_turn_speeds(tmp_path):
+    import sumolib
+
+    from sumo_scenarios.maps import MAP_SPECS, build_map, read_meta
+
+    for map_id, min_right in (("arterial_a", 8.0), ("grid_tls_c", 5.0), ("junctions_a", 8.0)):
+        folder = build_map(MAP_SPECS[map_id], tmp_path)
+        assert read_meta(folder)["turn_speeds"]["slowed"] > 0
+        net = sumolib.net.readNet(str(folder / "net.net.xml"), withInternal=True)
+        for edge in net.getEdges():
+            if edge.getFunction():
+                continue
+            for lane in edge.getLanes():
+                for conn in lane.getOutgoing():
+                    if not conn.getViaLaneID() or not lane.allows("passenger"):
+                        continue
+                    via = net.getLane(conn.getViaLaneID())
+                    radius = drivers.apex_radius(np.array(via.getShape()))
+                    if conn.getDirection() == "s" and map_id == "arterial_a":  # no jog at the turn bays
+                        assert radius > 100.0, (map_id, via.getID(), radius)
+                    elif conn.getDirection() == "r":
+                        assert radius >= min_right, (map_id, via.getID(), radius)
+                    # every turn within the lateral-acceleration budget at its apex
+                    assert via.getSpeed() ** 2 / radius <= drivers.TURN_LATERAL_ACCEL + 0.05
