@@ -272,7 +272,8 @@ def _run_locked(scenarios, spec, out: Path, workers, resume, progress, run_info,
     rows, corrupt = scan_rows(out)
     run_json = out / "run.json"
     if not resume and (rows or corrupt or run_json.exists()):
-        held = f"{len(rows) + len(corrupt)} result rows" if rows or corrupt else "the run.json of another run"
+        count = len(rows) + len(corrupt)
+        held = f"{count} result row{'s' * (count != 1)}" if count else "the run.json of another run"
         raise MbappeError(f"{out} already holds {held}: pass --resume to finish that run, "
                           f"or choose another --out")
     config = {**spec.run.as_dict(), "planner": spec.planner, "planner_options": spec.planner_options,
