@@ -607,6 +607,12 @@ def _expand(
     corners_mode = ip[I_DRIVABLE_CORNERS] != 0
     recover_depth = ip[I_RECOVER_DEPTH]
     headway_check = fp[F_HEADWAY_PENALTY] != 0.0
+    # the tail looks for the road's end at the box front: unless the front is already off the
+    # road (a corner off the road at the root, e.g. after a tracking error, must not disable it)
+    front_heading = state[0, ST_YAW]
+    front_on_road = (_raster_bits(raster, state[0, ST_X] + (r2c + hl) * math.cos(front_heading),
+                                  state[0, ST_Y] + (r2c + hl) * math.sin(front_heading),
+                                  rx0, ry0, rres) & 1) != 0
     ttc_check = fp[F_TTC_PENALTY] != 0.0
     dhl = max(0.0, hl - fp[F_DRIVABLE_MARGIN])
     dhw = max(0.0, hw - fp[F_DRIVABLE_MARGIN])
@@ -770,7 +776,7 @@ def _expand(
             q[c] = reward[c]
             if kind == 0:
                 q[c] += _tail_value(fp, ip, state[c], child_depth, speed_limit, ref, ag_x, ag_y, ag_c, ag_s,
-                                    ag_hl, ag_hw, ag_rad, ag_static, raster, not root_flags[0])
+                                    ag_hl, ag_hw, ag_rad, ag_static, raster, front_on_road)
     num_children[node] = n_nodes - first
     return n_nodes
 
