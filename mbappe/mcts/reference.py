@@ -41,6 +41,30 @@ def path_table(points: np.ndarray, spacing: float = SPACING) -> np.ndarray:
     return np.column_stack([points, heading, curvature])
 
 
+def route_from_ego(road_map, route: tuple[str, ...], x: float, y: float,
+                   heading: float) -> tuple[str, ...]:
+    """The route, with the ego's own edge put first when the route starts after it (a scenario
+    whose route begins on the edge past the junction the ego is about to cross): otherwise the
+    centreline would start there, metres away, the ego's lane would be off the route, and the ego
+    would cut across to it. (x, y) is the rear axle."""
+    if not route or road_map is None:
+        return route
+    found = road_map.project(np.array([[x, y]]), heading=np.array([heading]), max_distance=5.0)
+    lane = str(found.lane_id[0]) if len(found.lane_id) else ""
+    if not lane or lane.startswith(":") or lane not in road_map.lanes:
+        return route
+    edge = road_map.lanes[lane].edge_id
+    if edge in route:
+        return route
+    first = set(route[:1])
+    for sibling in road_map.lanes.values():  # any lane of the ego's edge linking to the route
+        if sibling.edge_id != edge:
+            continue
+        if any(road_map.lanes[c.to_lane].edge_id in first for c in road_map.connections_from(sibling.id)):
+            return (edge, *route)
+    return route
+
+
 class ReferencePath:
     def __init__(self, road_map, route_edges: tuple[str, ...], replan_distance: float = 4.0):
         self.road_map = road_map

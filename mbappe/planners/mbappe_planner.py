@@ -31,7 +31,7 @@ from mbappe.mcts.actions import (
 )
 from mbappe.mcts.config import MctsConfig
 from mbappe.mcts.prior import continuous_index, crafted_centre, prior_tables
-from mbappe.mcts.reference import ReferencePath
+from mbappe.mcts.reference import ReferencePath, route_from_ego
 from mbappe.mcts.search import ST_ACHIEVED, extend_path, lateral_offset, nearest_ref_global
 from mbappe.mcts.tree import Tree, grow_tree
 from mbappe.mcts.world import WorldModel, build_world, reach_radius
@@ -72,6 +72,7 @@ class MbappePlanner:
         self.previous_steerings: np.ndarray = STEERINGS  # the steering grid previous_action indexes
         self.reference: ReferencePath | None = None  # steering_grid=lane: the route centreline
         self.previous_offset: float | None = None  # lateral-offset target of the last plan at 0.1 s
+        self._route_key, self._route = None, ()  # the observation's route and route_for's answer
         self.last_tree: Tree | None = None
         self.last_world: WorldModel | None = None
         self.last_prediction = None
@@ -85,6 +86,7 @@ class MbappePlanner:
         self.previous_action = None
         self.previous_steerings = STEERINGS
         self.previous_offset = None
+        self._route_key, self._route = None, ()
         self.last_tree = None
         self.reference = (ReferencePath(context.road_map, self.route_edges)
                           if self.config.steering_grid == "lane" else None)
@@ -126,7 +128,7 @@ class MbappePlanner:
         t0 = time.perf_counter()
         prediction = self.predictor.predict(observation, PLAN_STEPS)
         t1 = time.perf_counter()
-        route = tuple(observation.route_edges) or self.route_edges
+        route = self.route_for(observation)
         world = build_world(
             observation,
             prediction,
@@ -202,6 +204,17 @@ class MbappePlanner:
         return trajectory
 
     # --- steps ----------------------------------------------------------------------------------
+    def route_for(self, observation: Observation) -> tuple[str, ...]:
+        """The observation's route, with the ego's own edge first when the route starts past it
+        (``reference.route_from_ego``; worked out once per route)."""
+        route = tuple(observation.route_edges) or self.route_edges
+        if self._route_key != route:
+            ego, r2c = observation.ego, observation.vehicle.rear_axle_to_center
+            self._route_key = route
+            self._route = route_from_ego(observation.road_map, route, ego.x - r2c * math.cos(ego.heading),
+                                         ego.y - r2c * math.sin(ego.heading), ego.heading)
+        return self._route
+
     def steerings(self, speed: float, wheelbase: float) -> np.ndarray:
         """The tick's 13 steering angles (``steering_grid``; uniform: the paper's constant)."""
         config = self.config
