@@ -27,5 +27,5 @@ if ! python -c "import torch" 2>/dev/null; then
     step "installing torch 2.13.0 (CPU build, the largest download: about a minute)..." \
         python -m pip install "torch==2.13.0"
 fi
-step "installing the project and its tools (pip install -e .[dev]: numba, SUMO, pandas...)..." \
-    python -m pip install -e ".[dev]"
+step "installing the project and its tools (pip install -e .[dev,cluster]: numba, SUMO, pandas, ray...)..." \
+    python -m pip install -e ".[dev,cluster]"
