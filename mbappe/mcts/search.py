@@ -248,7 +248,13 @@ def _nearest_ref(ref, x, y, hint):
         return -1
     lo = max(0, hint - 6)
     hi = min(n - 1, hint + 24)
-    best = lo
+    return _nearest_between(ref, x, y, lo, hi)
+
+
+@njit(cache=True)
+def _nearest_between(ref, x, y, lo, hi):
+    """Index of the path point nearest (x, y) among rows lo..hi (-1 when the range is empty)."""
+    best = -1
     best_d2 = 1e300
     for j in range(lo, hi + 1):
         dx = x - ref[j, 0]
@@ -263,16 +269,7 @@ def _nearest_ref(ref, x, y, hint):
 @njit(cache=True)
 def nearest_ref_global(ref, x, y):
     """Index of the reference-path point nearest (x, y) over the whole path (once per tick)."""
-    best = -1
-    best_d2 = 1e300
-    for j in range(ref.shape[0]):
-        dx = x - ref[j, 0]
-        dy = y - ref[j, 1]
-        d2 = dx * dx + dy * dy
-        if d2 < best_d2:
-            best_d2 = d2
-            best = j
-    return best
+    return _nearest_between(ref, x, y, 0, ref.shape[0] - 1)
 
 
 @njit(cache=True)
