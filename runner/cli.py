@@ -24,6 +24,7 @@ COMMANDS = [
     ("runner.view_cli", "register"),  # mbappe view
     ("runner.export_cli", "register"),  # mbappe export sumo
     ("runner.predictor_cli", "register"),  # mbappe predictor train|eval
+    ("runner.study_cli", "register"),  # mbappe study NAME (paper comparison, ablations)
 ]
 # Benchmarks: ``mbappe bench NAME``; each module adds its own sub-command under ``bench``.
 BENCHMARKS = [

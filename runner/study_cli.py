@@ -1,0 +1,284 @@
+"""``mbappe study NAME``: a named set of planner configurations (runner/studies.py) run on one
+split, one ``mbappe run`` folder per configuration inside the study folder, and one report
+(reports/study.py: study.md, study.csv, study.parquet) with bootstrap intervals beside the
+paper's numbers.
+
+Study folder ``DIR``: ``study.json`` (the study, its settings, argv, each resume), ``<config>/``
+(a normal run folder: run.json, rows/, histories/, results.parquet), ``timings.json`` (driver
+wall time per configuration, summed over resumes), ``study.md`` / ``.csv`` / ``.parquet``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from mbappe.errors import MbappeError
+
+# What makes two invocations the same study (checked by --resume): the scenario selection and the
+# run settings every configuration shares.
+SETTING_KEYS = ("split", "types", "limit", "per_type", "seed", "agents", "controller", "max_ticks",
+                "planner_timeout")
+
+
+def register(subparsers) -> None:
+    from runner.studies import STUDIES
+
+    parser = subparsers.add_parser(
+        "study", help="run a named set of configurations (paper comparison, ablations) and report them",
+        description="Run every configuration of a named study on a split (one mbappe run folder per "
+                    "configuration inside --out) and write one report, study.md/.csv/.parquet, with 95 % "
+                    "bootstrap intervals and the paper's numbers. Studies: " + ", ".join(STUDIES) + ".")
+    add = parser.add_argument
+    add("name", metavar="NAME", help=f"the study: {', '.join(STUDIES)}")
+    add("--split", default="val14", help="scenario split (default val14)")
+    add("--types", nargs="+", default=None, metavar="TYPE", help="only scenarios tagged with one of these")
+    add("--per-type", type=int, default=None, metavar="N",
+        help="a stratified subset: N scenarios of each type, drawn with --seed")
+    add("--limit", type=int, default=None, metavar="N", help="the first N scenarios (after --per-type)")
+    add("--workers", type=int, default=1, metavar="N", help="scenarios run at a time (processes)")
+    add("--agents", choices=["non-reactive", "reactive"], default="non-reactive",
+        help="non-reactive (CLS-NR, default) or reactive (CLS-R)")
+    add("--controller", choices=["lqr", "perfect"], default="lqr")
+    add("--seed", type=int, default=0)
+    add("--out", default=None, metavar="DIR",
+        help="study folder (default runs/study-NAME-<split>[-ptN]-<agents>-<controller>-s<seed>)")
+    add("--only", default=None, metavar="CONFIG[,CONFIG]", help="run only these configurations")
+    add("--resume", action="store_true",
+        help="continue the study in --out: finished configurations are skipped, unfinished ones resumed, "
+             "new ones (--only) added")
+    add("--allow-code-change", action="store_true",
+        help="let --resume finish a configuration's run with another code version than its start")
+    add("--dry-run", action="store_true", help="print the configurations and exit")
+    add("--report-only", action="store_true",
+        help="write the report from the run folders already in --out (nothing runs)")
+    add("--planner-timeout", type=float, default=None, metavar="S",
+        help="fail a scenario whose planner takes longer than S seconds in one call")
+    add("--max-ticks", type=int, default=None, metavar="N", help="stop each scenario after N ticks")
+    add("--cache-dir", default=None, metavar="DIR", help="scenario cache (default $MBAPPE_CACHE_DIR)")
+    add("--no-progress", action="store_true", help="no per-scenario progress bar")
+    parser.set_defaults(func=handle)
+
+
+def default_out(args: argparse.Namespace) -> Path:
+    subset = f"-pt{args.per_type}" if args.per_type else ""
+    return Path("runs") / (f"study-{args.name}-{args.split}{subset}-{args.agents}-{args.controller}"
+                           f"-s{args.seed}")
+
+
+def _settings(args: argparse.Namespace) -> dict:
+    return {k: getattr(args, k) for k in SETTING_KEYS}
+
+
+def _entries_for(study, agents: str):
+    """The report's entries: the paper's CLS-NR row, or under reactive agents the published CLS-R
+    figure where the study has one (else the CLS-NR row, which the report flags)."""
+    from reports.study import StudyEntry
+
+    entries = []
+    for config in study.configs:
+        paper = config.paper_reactive if agents == "reactive" and config.paper_reactive else config.paper
+        entries.append(StudyEntry(config.name, config.label, config.planner, dict(config.options),
+                                  paper.as_dict() if paper else None))
+    return entries
+
+
+def _run_args(args: argparse.Namespace, out: Path, config) -> str:
+    """The ``mbappe run`` command a configuration amounts to (what the study runs in-process)."""
+    parts = [config.run_command(), f"--split {args.split}"]
+    if args.types:
+        parts.append("--types " + " ".join(args.types))
+    if args.per_type:
+        parts.append(f"--per-type {args.per_type}")
+    if args.limit:
+        parts.append(f"--limit {args.limit}")
+    parts.append(f"--agents {args.agents} --controller {args.controller} --seed {args.seed}")
+    if args.max_ticks:
+        parts.append(f"--max-ticks {args.max_ticks}")
+    if args.planner_timeout:
+        parts.append(f"--planner-timeout {args.planner_timeout}")
+    parts.append(f"--workers {args.workers} --out {out / config.name}")
+    return " ".join(parts)
+
+
+def dry_run(study, configs, args) -> int:
+    from mbappe.planning import BUILTIN_PLANNERS
+
+    out = Path(args.out) if args.out else default_out(args)
+    print(f"study {study.name}: {study.title}")
+    print(f"  {study.description}")
+    print(f"  split {args.split}" + (f", {args.per_type} per type" if args.per_type else "")
+          + f", agents {args.agents}, controller {args.controller}, seed {args.seed}; folder {out}")
+    for config in configs:
+        paper = config.paper
+        values = (paper.cr, paper.da, paper.ep, paper.score) if paper else ()
+        paper_text = (f"paper {paper.label}: " + "/".join("-" if v is None else f"{v:.0f}" for v in values)
+                      if paper else "paper -")
+        missing = config.planner not in BUILTIN_PLANNERS and ":" not in config.planner
+        print(f"{config.name}: {config.label}; {paper_text}"
+              + ("; planner not registered yet" if missing else ""))
+        print(f"    {_run_args(args, out, config)}")
+    return 0
+
+
+def write_report(study, out: Path, settings: dict) -> dict:
+    from reports.study import write_study_report
+
+    return write_study_report(out, study.title, _entries_for(study, settings.get("agents", "non-reactive")),
+                              settings, reference=study.reference, notes=study.notes,
+                              paper_source=study.paper_source, description=study.description)
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MbappeError(f"{path}: cannot be read ({exc})") from exc
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    from runner.batch import write_json_atomic
+
+    write_json_atomic(path, payload)
+
+
+def _finished(run_dir: Path, ids: list[str]) -> bool:
+    """A configuration is done when its run.json asked for these scenarios and each has a row."""
+    from runner.batch import finished_ids
+
+    run_json = run_dir / "run.json"
+    if not run_json.exists():
+        return False
+    config = _read_json(run_json).get("config", {})
+    return config.get("scenario_ids") == ids and set(ids) <= finished_ids(run_dir)
+
+
+def report_only(study, args) -> int:
+    out = Path(args.out) if args.out else default_out(args)
+    study_json = out / "study.json"
+    if study_json.exists():
+        recorded = _read_json(study_json)
+        if recorded.get("study") != study.name:
+            raise MbappeError(f"{out} holds study '{recorded.get('study')}', not '{study.name}'")
+        settings = recorded.get("settings", _settings(args))
+    else:  # run folders gathered by hand: the command line says what they are
+        settings = _settings(args)
+    files = write_report(study, out, settings)
+    print(files["markdown"].read_text().rstrip())
+    print(f"\nwritten: {', '.join(str(p) for p in files.values())}")
+    return 0
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Exit codes as ``mbappe run``: 0 every scenario of every configuration ok, 1 some failed,
+    2 a user error (unknown study or configuration, a planner that is not registered or refuses
+    its options, a bad selection, a folder of another study...), before anything runs."""
+    from runner.studies import check_config, get_study
+
+    study = get_study(args.name)
+    configs = study.select(args.only)
+    if args.dry_run and args.report_only:
+        raise MbappeError("--dry-run and --report-only exclude each other")
+    if args.dry_run:
+        return dry_run(study, configs, args)
+    if args.report_only:
+        return report_only(study, args)
+    if args.max_ticks is not None and args.max_ticks < 1:
+        raise MbappeError(f"--max-ticks must be at least 1, got {args.max_ticks}")
+    if args.workers < 1:
+        raise MbappeError(f"--workers must be at least 1, got {args.workers}")
+    for config in configs:  # every planner builds (and loads its predictor) before anything runs
+        check_config(config)
+
+    from mbappe.paths import writable_dir
+    from runner.batch import BatchSpec, run_batch
+    from runner.closed_loop import RunConfig
+    from runner.run_cli import select_scenarios
+    from runner.runfolder import RunLock
+    from sumo_scenarios.catalogue import load_split, resolve_cache, verify_logs
+
+    scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit,
+                                 args.per_type, args.seed)
+    if not scenarios:
+        raise MbappeError(f"no scenario of split '{args.split}' matches the selection")
+    verify_logs(scenarios)
+    ids = [s.scenario_id for s in scenarios]
+    out = Path(args.out) if args.out else default_out(args)
+    settings = _settings(args)
+    writable_dir(out, "study")
+    with RunLock(out):
+        study_json = out / "study.json"
+        record = {"study": study.name, "settings": settings, "scenario_ids": ids,
+                  "cache_dir": str(resolve_cache(args.cache_dir)), "argv": sys.argv,
+                  "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        if study_json.exists():
+            if not args.resume:
+                raise MbappeError(f"{out} already holds a study: pass --resume to continue it, "
+                                  f"or choose another --out")
+            previous = _read_json(study_json)
+            if previous.get("study") != study.name:
+                raise MbappeError(f"{out} holds study '{previous.get('study')}', not '{study.name}'")
+            changed = [k for k in SETTING_KEYS if previous.get("settings", {}).get(k) != settings[k]]
+            if changed:
+                raise MbappeError(f"{study_json}: --resume with different settings ({', '.join(changed)})")
+            if previous.get("scenario_ids") != ids:
+                raise MbappeError(f"{study_json}: --resume selects other scenarios than the study's "
+                                  f"(the split changed?)")
+            previous.setdefault("resumes", []).append({k: record[k] for k in ("argv", "started_utc")})
+            _write_json(study_json, previous)
+        else:
+            held = [c.name for c in study.configs if (out / c.name).exists()]
+            if held and not args.resume:
+                raise MbappeError(f"{out} already holds run folders ({', '.join(held)}): pass --resume, "
+                                  f"or choose another --out")
+            _write_json(study_json, record)
+        timings_file = out / "timings.json"
+        timings = _read_json(timings_file) if timings_file.exists() else {}
+        run = RunConfig(agents=args.agents, controller=args.controller, seed=args.seed,
+                        planner_timeout=args.planner_timeout, max_ticks=args.max_ticks)
+        info = {"split": args.split, "types": args.types, "limit": args.limit, "per_type": args.per_type,
+                "cache_dir": str(resolve_cache(args.cache_dir)), "backend": "local", "study": study.name}
+        any_failed = False
+        for index, config in enumerate(configs, 1):
+            run_dir = out / config.name
+            head = f"[{index}/{len(configs)}] {config.name}"
+            if _finished(run_dir, ids):
+                print(f"{head}: done already, skipped", flush=True)
+                any_failed |= _failed_rows(run_dir) > 0
+                continue
+            resume = (run_dir / "run.json").exists() or (run_dir / "rows").is_dir()
+            print(f"{head}: {'resuming' if resume else 'running'} {config.run_command()} on "
+                  f"{len(ids)} scenarios", flush=True)
+            started = time.perf_counter()
+            results = run_batch(scenarios, BatchSpec(config.planner, dict(config.options), run), run_dir,
+                                workers=args.workers, resume=resume, progress=not args.no_progress,
+                                run_info=info, allow_code_change=args.allow_code_change)
+            wall = time.perf_counter() - started
+            entry = timings.setdefault(config.name, {"wall_s": 0.0, "sessions": 0})
+            entry["wall_s"] = float(entry["wall_s"]) + wall
+            entry["sessions"] = int(entry["sessions"]) + 1
+            _write_json(timings_file, timings)
+            failed = int((results["status"] != "ok").sum())
+            any_failed |= failed > 0
+            mean = ""
+            if "score" in results and len(results):
+                scores = results["score"].where(results["status"] == "ok", 0.0).astype(float).fillna(0.0)
+                mean = f", score {100.0 * scores.mean():.1f}"
+            print(f"{head}: {len(results) - failed} ok, {failed} failed{mean}, {wall:.0f} s", flush=True)
+            for row in results[results["status"] != "ok"].itertuples():
+                print(f"{head}: failed {row.scenario_id}: {' '.join(str(row.error).split())}", flush=True)
+        files = write_report(study, out, settings)
+    print()
+    print(files["markdown"].read_text().rstrip())
+    print(f"\nwritten: {', '.join(str(p) for p in files.values())}")
+    return 1 if any_failed else 0
+
+
+def _failed_rows(run_dir: Path) -> int:
+    from runner.batch import gather
+
+    rows = gather(run_dir)
+    return int((rows["status"] != "ok").sum()) if len(rows) else 0
