@@ -253,14 +253,16 @@ def handle(args: argparse.Namespace) -> int:
             print(f"{head}: {'resuming' if resume else 'running'} {config.run_command()} on "
                   f"{len(ids)} scenarios", flush=True)
             started = time.perf_counter()
-            results = run_batch(scenarios, BatchSpec(config.planner, dict(config.options), run), run_dir,
-                                workers=args.workers, resume=resume, progress=not args.no_progress,
-                                run_info=info, allow_code_change=args.allow_code_change)
-            wall = time.perf_counter() - started
-            entry = timings.setdefault(config.name, {"wall_s": 0.0, "sessions": 0})
-            entry["wall_s"] = float(entry["wall_s"]) + wall
-            entry["sessions"] = int(entry["sessions"]) + 1
-            _write_json(timings_file, timings)
+            try:
+                results = run_batch(scenarios, BatchSpec(config.planner, dict(config.options), run), run_dir,
+                                    workers=args.workers, resume=resume, progress=not args.no_progress,
+                                    run_info=info, allow_code_change=args.allow_code_change)
+            finally:  # an interrupted session's time counts too (--resume adds the rest)
+                wall = time.perf_counter() - started
+                entry = timings.setdefault(config.name, {"wall_s": 0.0, "sessions": 0})
+                entry["wall_s"] = float(entry["wall_s"]) + wall
+                entry["sessions"] = int(entry["sessions"]) + 1
+                _write_json(timings_file, timings)
             failed = int((results["status"] != "ok").sum())
             any_failed |= failed > 0
             mean = ""

@@ -101,6 +101,18 @@ def tiny(monkeypatch):
     return TINY
 
 
+def test_a_planner_that_is_not_registered_stops_the_study_before_anything_runs(monkeypatch, cache, tmp_path,
+                                                                              capsys):
+    broken = Study("broken", "t", "d", (StudyConfig("ok", "ok", "log_replay"),
+                                        StudyConfig("later", "later", "not_a_planner")))
+    monkeypatch.setitem(studies.STUDIES, "broken", broken)
+    out = tmp_path / "s"
+    assert main(["study", "broken", "--split", "smoke", "--cache-dir", cache, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "configuration 'later': unknown planner 'not_a_planner'" in err[0]
+    assert not out.exists()
+
+
 def _argv(cache, out, *extra):
     return ["study", "tiny", "--split", "smoke", "--cache-dir", cache, "--out", str(out), "--max-ticks", "5",
             "--controller", "perfect", "--no-progress", *extra]
