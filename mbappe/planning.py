@@ -27,6 +27,8 @@ BUILTIN_PLANNERS: dict[str, str] = {
     "constant_velocity": "mbappe.planners.constant_velocity:ConstantVelocityPlanner",
     "idm": "mbappe.planners.idm:IDMPlanner",
     "mbappe": "mbappe.planners.mbappe_planner:MbappePlanner",
+    "pdm_closed": "mbappe.planners.pdm_closed:PDMClosedPlanner",
+    "learned": "mbappe.planners.learned_only:LearnedOnlyPlanner",
 }
 
 

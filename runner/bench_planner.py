@@ -31,7 +31,9 @@ def register(subparsers) -> None:
     add = parser.add_argument
     add("--split", default=None, help="take observations from this split (e.g. val14); default: hand-built")
     add("--ticks", type=int, default=100, metavar="N", help="observations to time (default 100)")
-    add("--simulations", type=int, default=256)
+    add("--planner", default="mbappe",
+        help="planner to time (built-in name or package.module:Class; default mbappe)")
+    add("--simulations", type=int, default=256, help="MBAPPE simulations (mbappe only)")
     add("--agents", type=int, default=30, help="agents per hand-built scene (default 30)")
     add("--net", default=str(BOLOGNA_NET), help="network of the hand-built scenes")
     add(
@@ -239,6 +241,30 @@ def time_planner(observations, options: dict) -> dict:
     }
 
 
+def time_other_planner(observations, name: str, options: dict) -> dict:
+    """Per-tick time of any planner: per observation, ``initialize`` and one ``plan`` (per-scenario
+    work such as a centreline), then the timed ``plan``."""
+    from mbappe.mcts import scenes
+    from mbappe.planning import make_planner
+
+    planner = make_planner(name, options)
+    started = time.perf_counter()
+    planner.initialize(scenes.context(observations[0].road_map, observations[0].route_edges))
+    planner.plan(observations[0])
+    warmup_s = time.perf_counter() - started
+    totals = []
+    for obs in observations:
+        planner.initialize(scenes.context(obs.road_map, obs.route_edges))
+        planner.plan(obs)
+        t0 = time.perf_counter()
+        planner.plan(obs)
+        totals.append(1e3 * (time.perf_counter() - t0))
+    totals = np.array(totals)
+    return {"planner": name, "p50_ms": float(np.median(totals)), "p95_ms": float(np.percentile(totals, 95)),
+            "max_ms": float(totals.max()), "mean_ms": float(totals.mean()), "ticks": len(totals),
+            "agents": int(np.median([o.agents.num_agents for o in observations])), "warmup_s": warmup_s}
+
+
 def handle(args: argparse.Namespace) -> int:
     from mbappe.planning import parse_options
 
@@ -250,14 +276,32 @@ def handle(args: argparse.Namespace) -> int:
     if args.ticks < 1:
         raise MbappeError(f"--ticks must be at least 1, got {args.ticks}")
     options = parse_options(args.planner_opt)
-    options["simulations"] = args.simulations
-    options.setdefault("seed", args.seed)
+    if args.planner == "mbappe":
+        options["simulations"] = args.simulations
+        options.setdefault("seed", args.seed)
+    else:
+        from mbappe.planning import make_planner
+
+        make_planner(args.planner, options)  # a bad name or option fails before the observations
     if args.split:
         observations = split_observations(args.split, args.ticks, args.cache_dir)
         source = f"split {args.split}"
     else:
         observations = hand_built_observations(args.net, args.ticks, args.agents, args.seed)
         source = f"hand-built scenes on {Path(args.net).name}"
+    if args.planner != "mbappe":
+        result = time_other_planner(observations, args.planner, options)
+        result["source"] = source
+        result["options"] = dict(options)
+        if args.format == "json":
+            print(json.dumps(result))
+            return 0
+        print(f"{args.planner} planner, {result['ticks']} ticks ({source}), agents observed median "
+              f"{result['agents']}")
+        print(f"  per tick: median {result['p50_ms']:.1f} ms, p95 {result['p95_ms']:.1f} ms, "
+              f"max {result['max_ms']:.1f} ms, mean {result['mean_ms']:.1f} ms")
+        print(f"  first call (left out): {result['warmup_s']:.2f} s")
+        return 0
     result = time_planner(observations, options)
     result["source"] = source
     result["options"] = {k: v for k, v in options.items()}
