@@ -211,3 +211,16 @@ def test_recompute_and_lane_change_options(two_lane_net):
     assert planner.last["centerline_lanes"] == ["E0_1"]
     planner.plan(obs)
     assert planner._paths[0] is not first
+
+
+def test_simulated_output_starts_at_the_ego_and_tracks_the_path(straight_net):
+    """output=simulated returns the LQR-tracked proposal: it starts at the ego (0.4 m right of the
+    lane centre here), not on the path, and converges to the path."""
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",), output="simulated")
+    trajectory = planner.plan(scenes.observation(road_map, (20.0, -2.0, 0.0, 8.0), ("E0",)))
+    assert (trajectory.x[0], trajectory.y[0]) == pytest.approx((20.0, -2.0))
+    assert abs(trajectory.y[-1] + 1.6) < 0.1
+    assert len(trajectory) == 81 and np.all(np.isfinite(trajectory.steering))
+    with pytest.raises(MbappeError, match="output must be"):
+        make_planner("pdm_closed", {"output": "poses"})

@@ -10,7 +10,9 @@ Each tick:
 3. 15 proposals: IDM at 0.2 .. 1.0 x the starting lane's speed limit along the 3 paths, 4 s;
 4. each proposal simulated from the true ego state by the LQR tracker and kinematic bicycle;
 5. the PDM scorer; the emergency brake when the best proposal has an at-fault collision
-   within 2 s and the ego is slower than 5 m/s; otherwise the best proposal extended to 8 s.
+   within 2 s and the ego is slower than 5 m/s; otherwise the best proposal extended to 8 s
+   (its IDM poses on the path; ``output=simulated``: the LQR-tracked version of them, for
+   ``--controller perfect``, which would otherwise put the ego on the path at once).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import time
 
 import numpy as np
 
-from mbappe.control import ego_to_rear_axle_state
+from mbappe.control import StateIndex, ego_to_rear_axle_state
 from mbappe.planners.pdm import centerline as route_search
 from mbappe.planners.pdm.geometry import box_corners
 from mbappe.planners.pdm.observation import forecast, red_lights, update_collided
@@ -60,7 +62,7 @@ class PDMClosedPlanner:
     def __init__(self, recompute_centerline: bool = False, lane_change: bool = False,
                  lane_change_cost: float = 50.0, lateral_offsets: tuple | str = (-1.0, 1.0),
                  speed_fractions: tuple | str = (0.2, 0.4, 0.6, 0.8, 1.0), emergency_brake: bool = True,
-                 leader_at_first_step: bool = True):
+                 leader_at_first_step: bool = True, output: str = "path"):
         def floats(value, name):
             if isinstance(value, str):
                 value = [v for v in value.replace(";", ",").split(",") if v.strip()]
@@ -76,6 +78,9 @@ class PDMClosedPlanner:
         for name, flag in flags.items():
             if not isinstance(flag, bool):
                 raise ValueError(f"{name} must be true or false, got {flag!r}")
+        if output not in ("path", "simulated"):
+            raise ValueError(f"output must be 'path' or 'simulated', got {output!r}")
+        self.output = output
         self.recompute_centerline, self.lane_change = recompute_centerline, lane_change
         self.lane_change_cost = float(lane_change_cost)
         self.lateral_offsets = floats(lateral_offsets, "lateral_offsets")
@@ -181,6 +186,14 @@ class PDMClosedPlanner:
         generator.unroll(np.array([best]), PROPOSAL_STEPS + 1, PLAN_STEPS)
         poses = generator.poses(np.array([best]), PLAN_STEPS + 1)[0]  # rear axle
         r2c = vehicle.rear_axle_to_center
+        if self.output == "simulated":  # what the LQR tracker would make of the path, 8 s
+            sim = simulate(state, poses[None], vehicle.wheelbase)[0]
+            self.last.update(plan_ms=1e3 * (time.perf_counter() - started))
+            heading = sim[:, StateIndex.HEADING]
+            return Trajectory(time=DT * np.arange(PLAN_STEPS + 1), x=sim[:, 0] + r2c * np.cos(heading),
+                              y=sim[:, 1] + r2c * np.sin(heading), heading=heading,
+                              speed=sim[:, StateIndex.SPEED], acceleration=sim[:, StateIndex.ACCELERATION],
+                              steering=sim[:, StateIndex.STEERING])
         speed = generator.speed[best]
         accel = np.append(np.diff(speed) / DT, 0.0)
         self.last.update(plan_ms=1e3 * (time.perf_counter() - started))
