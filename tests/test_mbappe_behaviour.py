@@ -308,3 +308,59 @@ def test_a_time_budget_stops_the_search_early(straight_net):
     trajectory = planner.plan(scenes.observation(road_map, (20.0, -1.6, 0.0, 10.0), ("E0",)))
     trajectory.validate()
     assert 0 < planner.last_tree.simulations < 200_000
+
+
+def test_waits_in_a_queue_when_the_lead_seems_to_roll_back(junction_net):
+    """The ego stands 1.5 m behind a stopped car on west_in (one lane east, y=-1.6; the oncoming
+    lane west_out is free). The car creeps back at 0.4 m/s, as a learned forecast of a stopped car
+    often has it. A stopped ego is not at fault (as in nuPlan), so waiting costs nothing; it must
+    stay still and in its lane for 3 s. (Before that rule every branch was penalised, waiting as
+    much as moving, and the ego drove into the car or out of its lane to escape the queue.)"""
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "east_out")
+    planner = planner_for(road_map, route)
+    lead_rear = -38.0 + EGO_LENGTH / 2 + 1.5
+    obs = scenes.observation(road_map, (-38.0, -1.6, 0.0, 0.0), route,
+                             [AgentSpec("lead", lead_rear + 2.25, -1.6, 0.0, -0.4, length=4.5)])
+    observations, _ = scenes.closed_loop(planner, obs, ticks=30)
+    xs = np.array([o.ego.x for o in observations])
+    ys = np.array([o.ego.y for o in observations])
+    assert np.all(np.abs(ys + 1.6) < 0.1)
+    assert np.all(xs < -38.0 + 0.3)
+
+
+def test_drives_off_when_an_agent_runs_into_it_from_behind(straight_net):
+    """Non-reactive replay: a cyclist that followed the expert rides inside the ego's rear half
+    (in line, 0.5 m/s). The road ahead is free. The cyclist hitting the ego from behind is not the
+    ego's fault (nuPlan's active-rear class), so the ego must still drive off, not freeze."""
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",))
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 0.0), ("E0",),
+                             [AgentSpec("bike", 18.0, -1.6, 0.0, 0.5, kind=AgentKind.BICYCLE, length=1.8,
+                                        width=0.6)])
+    observations, _ = scenes.closed_loop(planner, obs, ticks=30)
+    assert observations[-1].ego.speed > 1.5
+    assert observations[-1].ego.x > 22.0
+
+
+def test_brakes_hard_when_the_tree_window_allows_only_collisions(straight_net):
+    """The tree constraint centres the root on last tick's action (+2 m/s^2 here), so the root
+    sees only 0.5..2 m/s^2 while a stopped car is 26 m ahead at 15 m/s: every branch collides.
+    The planner then searches again with the whole grid and brakes at once."""
+    from mbappe.mcts.actions import accel_index
+
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",))
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 15.0), ("E0",),
+                             [AgentSpec("car", 20.0 + 2.5 + 26.0 + 2.25, -1.6, 0.0, 0.0, length=4.5)],
+                             acceleration=2.0)
+    planner.previous_action = (accel_index(2.0), 6)
+    planner.plan(obs)
+    assert planner.last_timing["widened"]
+    first = int(planner.last_tree.chosen[0])
+    assert planner.last_tree.action[first] // 13 < accel_index(-2.0) + 1  # brakes at -2 m/s^2 or harder
+
+    stuck = planner_for(road_map, ("E0",), widen_when_doomed=False)
+    stuck.previous_action = (accel_index(2.0), 6)
+    stuck.plan(obs)
+    assert stuck.last_tree.action[int(stuck.last_tree.chosen[0])] // 13 >= accel_index(0.5)

@@ -90,6 +90,13 @@ class MctsConfig:
     headway_penalty: float = 0.0  # reward of a segment that enters that gap behind an agent (0: off)
     ttc_penalty: float = 0.0  # reward of a segment on course to meet an agent within 0.9 s (0: off)
     tail_turn_speed: bool = False  # the tail meets curves too sharp for the speed (must slow down first)
+    # m/s: collisions are not counted while the ego is at or below this speed, as nuPlan does not
+    # count them against it (its stopped-ego class); -1: every overlap counts (the paper)
+    stopped_ego_speed: float = -1.0
+    # an agent running into the ego from behind (centre behind the ego's, in line) is not counted
+    rear_collisions_ok: bool = False
+    # search again without the tree constraint's root window when every branch it allows collides
+    widen_when_doomed: bool = False
     preset: str = "paper"  # which preset the other fields started from (for the record)
 
     @classmethod
@@ -249,5 +256,8 @@ PRESETS: dict[str, dict[str, object]] = {
         "drivable_check": "corners",
         "drivable_margin": 0.0,  # the 0.5 m raster already tolerates up to ~0.35 m
         "tail_turn_speed": True,
+        "stopped_ego_speed": 0.05,
+        "widen_when_doomed": True,
+        "rear_collisions_ok": True,
     },
 }

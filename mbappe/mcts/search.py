@@ -78,8 +78,10 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_HEADWAY_PENALTY,  # reward of a segment that enters the gap (0: not checked)
     F_TTC_PENALTY,  # reward of a segment whose straight projection hits an agent within 0.9 s
     F_TAIL_TURN_SPEED,  # 1: the tail also meets the path's curves too sharp for the speed
-) = range(42)
-NUM_F = 42
+    F_STOPPED_EGO_SPEED,  # m/s: an agent meeting the ego at or below this speed is not its fault (<0: off)
+    F_REAR_OK,  # 1: an agent running into the ego from behind is not its fault
+) = range(44)
+NUM_F = 44
 # Indices into the int parameter vector.
 (
     I_SIMULATIONS,
@@ -198,10 +200,14 @@ def _centreline(x, y, heading, seg, seg_route, cell_start, cell_items, gx0, gy0,
 
 
 @njit(cache=True)
-def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad, ag_static):
+def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad, ag_static,
+              rear_ok=False):
     """Ego box (centre cx, cy, heading ch) against every agent at future time index ``ti``:
     circle broad phase, then the separating-axis test on the 4 box axes.
-    Returns 0 none, CAUSE_COLLISION (vehicle / VRU) or CAUSE_COLLISION_STATIC; a moving agent wins."""
+    Returns 0 none, CAUSE_COLLISION (vehicle / VRU) or CAUSE_COLLISION_STATIC; a moving agent wins.
+    ``rear_ok``: a moving agent whose centre is behind the ego's, in line with it, does not count
+    (it runs into the ego from behind: not the ego's fault in nuPlan, and in a non-reactive log
+    replay the agents that followed the expert drive through an ego that is ahead of it)."""
     result = 0
     ec = math.cos(ch)
     es = math.sin(ch)
@@ -210,6 +216,8 @@ def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl,
         dy = ag_y[a, ti] - cy
         r = ego_radius + ag_rad[a, ti]
         if dx * dx + dy * dy > r * r:
+            continue
+        if rear_ok and ag_static[a] == 0 and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
             continue
         ac = ag_c[a, ti]
         asn = ag_s[a, ti]
@@ -465,7 +473,7 @@ def _tail_value(fp, ip, end, child_depth, speed_limit, ref, ag_x, ag_y, ag_c, ag
             ti = base_ti + 5 * k
             if ti < ag_x.shape[1]:
                 hit = _collides(cx, cy, heading, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw,
-                                ag_rad, ag_static)
+                                ag_rad, ag_static, fp[F_REAR_OK] > 0.0)
                 if hit != 0:
                     blocked = travel
                     hit_penalty = fp[F_COLLISION_PENALTY] if hit == 1 else fp[F_STATIC_PENALTY]
@@ -611,6 +619,7 @@ def _expand(
                                   state[0, ST_Y] + (r2c + hl) * math.sin(front_heading),
                                   rx0, ry0, rres) & 1) != 0
     ttc_check = fp[F_TTC_PENALTY] != 0.0
+    rear_ok = fp[F_REAR_OK] > 0.0
     dhl = max(0.0, hl - fp[F_DRIVABLE_MARGIN])
     dhw = max(0.0, hw - fp[F_DRIVABLE_MARGIN])
     start_heading = state[node, ST_YAW]
@@ -645,7 +654,11 @@ def _expand(
             yaw = poses[c, step, 2]
             v_top = max(v_top, controls[c, step, 0])
             ti = (child_depth - 1) * steps + step + 1  # agents' future time index (0 = now)
-            if hit == 0 and ti < ag_x.shape[1]:
+            # as nuPlan's at-fault rule: an agent that runs into a stopped ego is not its fault;
+            # nor is a stopped ego too close to the car ahead (without this, a queue penalises
+            # waiting as much as pulling out, and the ego leaves its lane to escape it)
+            ego_moving = controls[c, step, 0] > fp[F_STOPPED_EGO_SPEED]
+            if hit == 0 and ego_moving and ti < ag_x.shape[1]:
                 hit = _collides(
                     cx,
                     cy,
@@ -662,8 +675,9 @@ def _expand(
                     ag_hw,
                     ag_rad,
                     ag_static,
+                    rear_ok,
                 )
-            if headway_check and not close and hit == 0 and ti < ag_x.shape[1]:
+            if headway_check and ego_moving and not close and hit == 0 and ti < ag_x.shape[1]:
                 # the gap kept ahead: the ego box stretched forward by min gap + v x headway time
                 gap = fp[F_HEADWAY_MIN_GAP] + controls[c, step, 0] * fp[F_HEADWAY_TIME]
                 ghl = hl + 0.5 * gap
@@ -683,6 +697,7 @@ def _expand(
                     ag_hw,
                     ag_rad,
                     ag_static,
+                    rear_ok,
                 ) == 1
             if ttc_check and not close and hit == 0 and step % 5 == 4:
                 # nuPlan's time-to-collision: the ego projected straight along its heading at its
@@ -694,7 +709,8 @@ def _expand(
                         break
                     travel = vs * 0.3 * k
                     if _collides(cx + travel * math.cos(yaw), cy + travel * math.sin(yaw), yaw, tk, hl, hw,
-                                 ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad, ag_static) == 1:
+                                 ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad, ag_static,
+                                 rear_ok) == 1:
                         close = True
                         break
             if not off_road:

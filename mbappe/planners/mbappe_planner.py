@@ -32,7 +32,14 @@ from mbappe.mcts.actions import (
 from mbappe.mcts.config import MctsConfig
 from mbappe.mcts.prior import continuous_index, crafted_centre, prior_tables
 from mbappe.mcts.reference import ReferencePath, route_from_ego
-from mbappe.mcts.search import ST_ACHIEVED, extend_path, lateral_offset, nearest_ref_global
+from mbappe.mcts.search import (
+    CAUSE_COLLISION,
+    CAUSE_COLLISION_STATIC,
+    ST_ACHIEVED,
+    extend_path,
+    lateral_offset,
+    nearest_ref_global,
+)
 from mbappe.mcts.tree import Tree, grow_tree
 from mbappe.mcts.world import WorldModel, build_world, reach_radius
 from mbappe.predictors.base import make_predictor
@@ -160,21 +167,21 @@ class MbappePlanner:
             if self.reference.table is not table:
                 self.previous_offset = None  # a new path: offsets are measured from it now
         early, late = self.prior_tables(observation, prediction, world, steerings, reference)
-        tree = grow_tree(
-            world,
-            vehicle,
-            (ego.x, ego.y, ego.heading),
-            ego.speed,
-            self.config,
-            early,
-            late,
-            self.root_window_centre(observation, steerings, reference),
-            steerings,
-            reference,
-            (float(ego.acceleration), float(ego.steering)),
-            self.speed_cap(observation, world),
-            self.previous_offset,
-        )
+        root_action = self.root_window_centre(observation, steerings, reference)
+
+        def search(root):
+            return grow_tree(world, vehicle, (ego.x, ego.y, ego.heading), ego.speed, self.config, early, late,
+                             root, steerings, reference, (float(ego.acceleration), float(ego.steering)),
+                             self.speed_cap(observation, world), self.previous_offset)
+
+        tree = search(root_action)
+        widened = False
+        if self.config.widen_when_doomed and root_action is not None and self.config.tree_constraint \
+                and np.isin(tree.cause[tree.chosen], (CAUSE_COLLISION, CAUSE_COLLISION_STATIC)).any():
+            # every branch the tree constraint allows ends in a collision (e.g. it centres on last
+            # tick's acceleration and a lead brakes hard): search again with the whole grid at
+            # the root, so that a hard brake is among the choices
+            tree, widened = search(None), True
         t3 = time.perf_counter()
         trajectory = self.trajectory(tree, observation)
         if tree.chosen.size:
@@ -198,6 +205,7 @@ class MbappePlanner:
             simulations=tree.simulations,
             **tree_depths(tree),
             agents=int(world.agent_x.shape[0]),
+            widened=widened,
         )
         self.last_tree, self.last_world, self.last_prediction = tree, world, prediction
         self.last_observation, self.last_timing = observation, timing
