@@ -73,7 +73,7 @@ def study_rows(study_dir: Path, entries: list[StudyEntry], reference: str | None
     records = []
     for entry in entries:
         record: dict[str, Any] = {"config": entry.name, "label": entry.label, "planner": entry.planner,
-                                  "options": json.dumps(entry.options, sort_keys=True)}
+                                  "options": json.dumps(entry.options)}
         table = tables.get(entry.name)
         if table is None:
             record.update(status="not run", n=0, ok=0, failed=0, pending=None)
