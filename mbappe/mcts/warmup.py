@@ -15,7 +15,8 @@ import numpy as np
 
 from mbappe.mcts.config import MctsConfig
 from mbappe.mcts.prior import prior_tables
-from mbappe.mcts.search import _centreline
+from mbappe.mcts.reference import path_table
+from mbappe.mcts.search import _centreline, extend_path
 from mbappe.mcts.tree import grow_tree
 from mbappe.types import VehicleParameters
 
@@ -37,11 +38,23 @@ def _tiny_world() -> SimpleNamespace:
 
 
 def warm_up() -> None:
-    """Run a few simulations of the default configuration, so numba loads the compiled search."""
-    config = MctsConfig(simulations=4)
-    early, late = prior_tables(config.prior, (6.0, 6.0), None, config.prior_sigma2, config.prior_kernel)
+    """Run a few simulations of the default configuration (lane-relative steering along a straight
+    reference path) and of the paper's, and extend a path, so numba loads every compiled entry
+    point a plan calls (the search, the tail extension, the offset look-ups)."""
     world = _tiny_world()
-    grow_tree(world, VehicleParameters(), (0.0, 0.0, 0.0), 5.0, config, early, late, None)
+    reference = path_table(np.column_stack([np.arange(0.0, 40.0, 0.5), np.zeros(80)]))
+    default = MctsConfig.from_options(simulations=4)
+    frozen = world.raster.copy()
+    frozen.setflags(write=False)  # the world's raster is read-only on ticks without red-light walls
+    writable = world.raster
+    for config, raster in ((default, writable), (default, frozen), (MctsConfig(simulations=4), writable)):
+        world.raster = raster
+        early, late = prior_tables(config.prior, (6.0, 6.0), None, config.prior_sigma2, config.prior_kernel)
+        lane = config.steering_grid == "lane"
+        tree = grow_tree(world, VehicleParameters(), (0.0, 0.0, 0.0), 5.0, config, early, late, None,
+                         reference=reference if lane else None)
+        fp, ip = tree.params
+        extend_path(fp, ip, tree.state[0], 0.0, 0.0, 3, reference if lane else np.zeros((0, 4)))
     index = world.map_index
     _centreline(1.0, 0.0, 0.0, index.seg, world.seg_route, index.cell_start, index.cell_items,  # lane speeds
                 index.grid_x0, index.grid_y0, 4.0, index.grid_nx, index.grid_ny, 4.0)
