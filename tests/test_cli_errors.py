@@ -260,8 +260,8 @@ def test_show_with_an_unknown_id_writes_nothing(cache, capsys):
 
 def test_option_abbreviations_are_refused(capsys):
     with pytest.raises(SystemExit) as exit_info:
-        main(["bench", "planner", "--planner", "mbappe"])
+        main(["bench", "planner", "--simul", "64"])  # (--planner is an option of its own now)
     assert exit_info.value.code == 2
-    assert "unrecognized arguments: --planner" in capsys.readouterr().err
+    assert "unrecognized arguments: --simul" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["run", "--plan", "idm", "--split", "smoke"])
