@@ -364,3 +364,27 @@ def test_brakes_hard_when_the_tree_window_allows_only_collisions(straight_net):
     stuck.previous_action = (accel_index(2.0), 6)
     stuck.plan(obs)
     assert stuck.last_tree.action[int(stuck.last_tree.chosen[0])] // 13 >= accel_index(0.5)
+
+
+def test_a_pedestrian_walking_beside_on_the_sidewalk_does_not_stop_the_ego(junction_net, monkeypatch):
+    """A pedestrian walks east on the sidewalk (y=-3.9, off the road) level with the ego (lane
+    y=-1.6, 5 m/s). Its 2 m safety margin already reaches the ego's box: a margin that touches the
+    ego now is dropped (the true box is 1.4 m away), so the ego drives on. Without that rule every
+    branch collides at once and the planner brakes to a stop."""
+    import mbappe.mcts.world as world
+
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "east_out")
+
+    def run():
+        planner = planner_for(road_map, route)
+        obs = scenes.observation(road_map, (-38.0, -1.6, 0.0, 5.0), route,
+                                 [AgentSpec("ped", -37.0, -3.9, 0.0, 1.4, kind=AgentKind.PEDESTRIAN)])
+        observations, _ = scenes.closed_loop(planner, obs, ticks=20)
+        return observations[-1].ego.speed, planner.last_timing["emergency_brake"]
+
+    speed, braking = run()
+    assert speed > 5.0 and not braking
+    monkeypatch.setattr(world, "boxes_overlap", lambda *args: np.zeros(len(args[5]), dtype=bool))
+    speed, braking = run()
+    assert speed < 3.0 and braking  # the doomed tree falls back to the hardest brake

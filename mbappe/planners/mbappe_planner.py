@@ -40,7 +40,7 @@ from mbappe.mcts.search import (
     lateral_offset,
     nearest_ref_global,
 )
-from mbappe.mcts.tree import Tree, grow_tree
+from mbappe.mcts.tree import PENALTY_STATIC, Tree, grow_tree
 from mbappe.mcts.world import WorldModel, build_world, reach_radius
 from mbappe.predictors.base import make_predictor
 from mbappe.predictors.ego_prior import ego_prior_action
@@ -177,11 +177,17 @@ class MbappePlanner:
         tree = search(root_action)
         widened = False
         if self.config.widen_when_doomed and root_action is not None and self.config.tree_constraint \
-                and np.isin(tree.cause[tree.chosen], (CAUSE_COLLISION, CAUSE_COLLISION_STATIC)).any():
+                and self._doomed(tree):
             # every branch the tree constraint allows ends in a collision (e.g. it centres on last
             # tick's acceleration and a lead brakes hard): search again with the whole grid at
             # the root, so that a hard brake is among the choices
             tree, widened = search(None), True
+        braking = False
+        if self.config.widen_when_doomed and self._doomed(tree):
+            # still no branch without a collision: every choice is as bad to the tree, which then
+            # picks by progress and drives on through what it hits. Brake as hard as the grid
+            # allows and keep the lateral target, to end the danger (and any damage) soonest.
+            tree.chosen, braking = self._hardest_brake(tree), True
         t3 = time.perf_counter()
         trajectory = self.trajectory(tree, observation)
         if tree.chosen.size:
@@ -206,12 +212,35 @@ class MbappePlanner:
             **tree_depths(tree),
             agents=int(world.agent_x.shape[0]),
             widened=widened,
+            emergency_brake=braking,
         )
         self.last_tree, self.last_world, self.last_prediction = tree, world, prediction
         self.last_observation, self.last_timing = observation, timing
         return trajectory
 
     # --- steps ----------------------------------------------------------------------------------
+    def _hardest_brake(self, tree: Tree) -> np.ndarray:
+        """[the root child with the lowest acceleration, and among those the steering value
+        nearest to holding course: the current lateral target (lane bins) or straight wheels]."""
+        kids = tree.children(0)
+        if not len(kids):
+            return tree.chosen
+        accel_bins = tree.action[kids] // NUM_STEER
+        kids = kids[accel_bins == accel_bins.min()]
+        hold = self.previous_offset if tree.lane_offsets and self.previous_offset is not None else 0.0
+        values = np.asarray(tree.steerings)[tree.action[kids] % NUM_STEER]
+        return np.array([int(kids[int(np.argmin(np.abs(values - hold)))])], dtype=np.int64)
+
+    @staticmethod
+    def _doomed(tree: Tree) -> bool:
+        """The chosen path ends in a collision, or the best root child is worth no more than a
+        collision with a static object (its best continuation collides: backup=best values)."""
+        if not tree.chosen.size:
+            return False
+        if np.isin(tree.cause[tree.chosen], (CAUSE_COLLISION, CAUSE_COLLISION_STATIC)).any():
+            return True
+        return float(tree.q[int(tree.chosen[0])]) <= PENALTY_STATIC
+
     def route_for(self, observation: Observation) -> tuple[str, ...]:
         """The observation's route, with the ego's own edge first when the route starts past it
         (``reference.route_from_ego``; worked out once per route)."""
