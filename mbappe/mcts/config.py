@@ -256,6 +256,9 @@ PRESETS: dict[str, dict[str, object]] = {
         "drivable_check": "corners",
         "drivable_margin": 0.0,  # the 0.5 m raster already tolerates up to ~0.35 m
         "tail_turn_speed": True,
+        # a human's turn (2-3 m/s^2 at the apex, as the logged drivers): at 4 m/s^2 the LQR tracker's
+        # lag put the turn exits 0.3-1.2 m off the road (val14 turn types 0.32-0.43 under LQR)
+        "track_lat_accel": 1.5,
         "stopped_ego_speed": 0.05,
         "widen_when_doomed": True,
         "rear_collisions_ok": True,
