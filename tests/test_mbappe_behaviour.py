@@ -248,10 +248,9 @@ def test_takes_a_tight_right_turn_without_leaving_the_road(junction_net):
 
 def test_follows_a_gentle_highway_curve_at_25_m_s(tmp_path):
     """A 400 m radius left curve on a 100 km/h road. From 25 m/s on the approach the ego keeps
-    most of its speed through the curve (paper grid: every 7.5 deg bin is masked above 14.4 m/s,
-    so it drives straight off; the default slows only to what its 1.5 m/s^2 lateral budget allows,
-    24.5 m/s at the apex, less a margin) and stays on the lane: every corner drivable, within 0.5 m
-    of the lane centre at the end, heading turned with the road."""
+    its speed through the curve (paper grid: every 7.5 deg bin is masked above 14.4 m/s, so it
+    drives straight off) and stays on the lane: every corner drivable, within 0.5 m of the lane
+    centre at the end, heading turned with the road."""
     from sumo_scenarios.testnets import curve
 
     net = curve(tmp_path, radius=400.0, lead_length=100.0, speed=27.78, name="highway_curve")
@@ -262,7 +261,7 @@ def test_follows_a_gentle_highway_curve_at_25_m_s(tmp_path):
     observations, _ = scenes.closed_loop(planner, obs, ticks=150)
     xs, ys, heads = (np.array([getattr(o.ego, k) for o in observations]) for k in ("x", "y", "heading"))
     assert np.all(road_map.is_drivable(box_corners(xs, ys, heads).reshape(-1, 2)))
-    assert min(o.ego.speed for o in observations) > 21.0
+    assert min(o.ego.speed for o in observations) > 23.0
     assert heads[-1] > np.radians(10)
     last = observations[-1].ego
     assert road_map.project(np.array([[last.x, last.y]])).distance[0] < 0.5

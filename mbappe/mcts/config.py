@@ -63,7 +63,9 @@ class MctsConfig:
     # (LANE_OFFSETS), reached by a path-tracking law inside each decision
     track_omega: float = 1.0  # rad/s, natural frequency of the tracking law's lateral response
     track_zeta: float = 0.9  # its damping
-    track_lat_accel: float = 4.0  # m/s^2, its curvature cap at the current speed
+    track_lat_accel: float = 4.0  # m/s^2, its curvature cap at the current speed (up to 8 m/s)
+    # m/s^2 from 16 m/s up, linear in between (0: track_lat_accel at every speed)
+    track_lat_accel_high: float = 0.0
     track_speed_floor: float = 2.0  # m/s, speed used in its gains below it
     steer_rate_limit: float = 0.0  # rad/s, |d delta / dt| in the tree (0: none)
     ramp_steps: int = 0  # 0: actions held 10 steps (paper); k: ramped from the parent's in k steps
@@ -256,9 +258,11 @@ PRESETS: dict[str, dict[str, object]] = {
         "drivable_check": "corners",
         "drivable_margin": 0.0,  # the 0.5 m raster already tolerates up to ~0.35 m
         "tail_turn_speed": True,
-        # a human's turn (2-3 m/s^2 at the apex, as the logged drivers): at 4 m/s^2 the LQR tracker's
-        # lag put the turn exits 0.3-1.2 m off the road (val14 turn types 0.32-0.43 under LQR)
+        # junction turns at a human's lateral acceleration: at 4 m/s^2 the LQR tracker's lag put
+        # the turn exits 0.3-1.2 m off the road (val14 turn types 32-43 under LQR); open-road
+        # curves at speed keep 4 (1.5 there made the ego go wide on the curvy maps)
         "track_lat_accel": 1.5,
+        "track_lat_accel_high": 4.0,
         "stopped_ego_speed": 0.05,
         "widen_when_doomed": True,
         "rear_collisions_ok": True,

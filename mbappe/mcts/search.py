@@ -80,8 +80,12 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_TAIL_TURN_SPEED,  # 1: the tail also meets the path's curves too sharp for the speed
     F_STOPPED_EGO_SPEED,  # m/s: an agent meeting the ego at or below this speed is not its fault (<0: off)
     F_REAR_OK,  # 1: an agent running into the ego from behind is not its fault
-) = range(44)
-NUM_F = 44
+    F_TRACK_LAT_ACCEL_HIGH,  # m/s^2, the tracking law's lateral-acceleration cap from 16 m/s up
+) = range(45)
+NUM_F = 45
+# The tracking law's lateral-acceleration cap rises linearly from F_TRACK_LAT_ACCEL at this speed
+# to F_TRACK_LAT_ACCEL_HIGH at that one (a human's budget in a junction turn, more on open roads).
+LAT_BUDGET_LOW_SPEED, LAT_BUDGET_HIGH_SPEED = 8.0, 16.0
 # Indices into the int parameter vector.
 (
     I_SIMULATIONS,
@@ -197,6 +201,17 @@ def _centreline(x, y, heading, seg, seg_route, cell_start, cell_items, gx0, gy0,
     if route_speed > 0.0:
         return math.sqrt(route_d2), route_sin, route_speed
     return math.sqrt(best_d2), best_sin, best_speed
+
+
+@njit(cache=True)
+def _lat_budget(fp, v):
+    """The tracking law's lateral-acceleration cap at speed v."""
+    low = fp[F_TRACK_LAT_ACCEL]
+    high = fp[F_TRACK_LAT_ACCEL_HIGH]
+    if high <= low:
+        return low
+    f = (v - LAT_BUDGET_LOW_SPEED) / (LAT_BUDGET_HIGH_SPEED - LAT_BUDGET_LOW_SPEED)
+    return low + min(1.0, max(0.0, f)) * (high - low)
 
 
 @njit(cache=True)
@@ -361,7 +376,7 @@ def _integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_
             kappa = kappa_ff - k_heading * math.sin(dpsi) - k_offset * (e - target)
             kappa_max = math.tan(fp[F_MAX_STEER]) / wheelbase
             if v > 0.1:
-                kappa_max = min(kappa_max, fp[F_TRACK_LAT_ACCEL] / (v * v))
+                kappa_max = min(kappa_max, _lat_budget(fp, v) / (v * v))
             kappa = min(max(kappa, -kappa_max), kappa_max)
             new_delta = math.atan(wheelbase * kappa)
             rate = steer_rate
@@ -457,8 +472,10 @@ def _tail_value(fp, ip, end, child_depth, speed_limit, ref, ag_x, ag_y, ag_c, ag
                     hi = min(ref.shape[0] - 1, idx + half)
                     if hi > lo:
                         kappa = abs(ref[hi, 2] - ref[lo, 2]) / ((hi - lo) * ref_ds)
-                        if v * v * kappa > 1.1 * fp[F_TRACK_LAT_ACCEL]:
+                        if v * v * kappa > 1.1 * _lat_budget(fp, v):
                             v_ok = math.sqrt(fp[F_TRACK_LAT_ACCEL] / kappa)
+                            for _ in range(4):  # the speed at which the curve fits the budget
+                                v_ok = math.sqrt(_lat_budget(fp, v_ok) / kappa)
                             if (v * v - v_ok * v_ok) / (2.0 * max(travel - 0.5 * v, 0.1)) > 3.0:
                                 return fp[F_OFFROAD_PENALTY]  # too fast to slow down for it in time
                             # it can slow down: progress at the curve's speed from here on
