@@ -385,6 +385,6 @@ def test_a_pedestrian_walking_beside_on_the_sidewalk_does_not_stop_the_ego(junct
 
     speed, braking = run()
     assert speed > 5.0 and not braking
-    monkeypatch.setattr(world, "boxes_overlap", lambda *args: np.zeros(len(args[5]), dtype=bool))
+    monkeypatch.setattr(world, "boxes_overlap", lambda ego, agents: np.zeros(len(agents), dtype=bool))
     speed, braking = run()
     assert speed < 3.0 and braking  # the doomed tree falls back to the hardest brake

@@ -20,6 +20,7 @@ import shapely
 from PIL import Image, ImageDraw
 
 from mbappe.errors import MbappeError
+from mbappe.geometry import box_corners, boxes_overlap
 from mbappe.types import DT, PLAN_STEPS, AgentKind, Observation, VehicleParameters
 
 TILE_SIZE = 64.0  # m, raster tiles are cached per map (drivable) and per route
@@ -321,23 +322,6 @@ def ego_box_polygon(x: float, y: float, heading: float, vehicle: VehicleParamete
     return shapely.Polygon(corners)
 
 
-def boxes_overlap(x: float, y: float, heading: float, half_length: float, half_width: float,
-                  ax: np.ndarray, ay: np.ndarray, ah: np.ndarray, a_half_length: np.ndarray,
-                  a_half_width: np.ndarray) -> np.ndarray:
-    """(A,) whether each agent box overlaps the ego box (separating-axis test, vectorised)."""
-    dx, dy = ax - x, ay - y
-    ec, es = math.cos(heading), math.sin(heading)
-    ac, asn = np.cos(ah), np.sin(ah)
-    separated = np.zeros(len(ax), dtype=bool)
-    for ux, uy in ((ec, es), (-es, ec), (ac, asn), (-asn, ac)):
-        dist = np.abs(dx * ux + dy * uy)
-        ego_extent = half_length * np.abs(ec * ux + es * uy) + half_width * np.abs(-es * ux + ec * uy)
-        agent_extent = (a_half_length * np.abs(ac * ux + asn * uy)
-                        + a_half_width * np.abs(-asn * ux + ac * uy))
-        separated |= dist > ego_extent + agent_extent
-    return ~separated
-
-
 def reach_radius(speed: float, speed_limit: float, horizon: float) -> float:
     """How far from the ego the tree can plausibly go: progress is capped at the speed limit."""
     return float(np.clip(max(speed, speed_limit) * horizon * 1.15 + 20.0, 40.0, 260.0))
@@ -506,8 +490,8 @@ def build_world(
         # A margin that already reaches the ego now (a pedestrian walking beside it on the
         # sidewalk, a car alongside in the next lane) would make every branch collide at once:
         # such agents keep their true box.
-        touching = boxes_overlap(ego.x, ego.y, ego.heading, 0.5 * vehicle.length, 0.5 * vehicle.width,
-                                 ax[:, 0], ay[:, 0], ah[:, 0], 0.5 * length, 0.5 * width)
+        touching = boxes_overlap(box_corners(ego.x, ego.y, ego.heading, vehicle.length, vehicle.width),
+                                 box_corners(ax[:, 0], ay[:, 0], ah[:, 0], length, width))
         length = np.where(touching, agents.length, length)
         width = np.where(touching, agents.width, width)
     half_length = np.repeat(0.5 * length[:, None], steps + 1, axis=1)  # (A, 81)
