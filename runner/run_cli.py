@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from mbappe.errors import MbappeError
+from mbappe.planning import BUILTIN_PLANNERS
 
 
 def register(subparsers) -> None:
@@ -17,16 +18,9 @@ def register(subparsers) -> None:
                     "at the end.")
     add = parser.add_argument
     add("--planner", required=True,
-        help="built-in name (log_replay, constant_velocity, idm, mbappe) or package.module:Class")
+        help=f"built-in name ({', '.join(BUILTIN_PLANNERS)}) or package.module:Class")
     add("--split", required=True, help="smoke, val14, real, full (built by mbappe scenarios build)")
-    add("--types", nargs="+", default=None, metavar="TYPE", help="only scenarios tagged with one of these")
-    add("--limit", type=int, default=None, metavar="N", help="the first N scenarios (after --types)")
-    add("--per-type", type=int, default=None, metavar="N",
-        help="a stratified subset: N scenarios of each type, drawn with --seed (before --limit)")
-    add("--workers", type=int, default=1, metavar="N", help="scenarios run at a time (processes)")
-    add("--agents", choices=["non-reactive", "reactive"], default="non-reactive")
-    add("--controller", choices=["lqr", "perfect"], default="lqr")
-    add("--seed", type=int, default=0)
+    add_selection_options(add)
     add("--out", default=None, metavar="DIR",
         help="run folder (default runs/<planner>-<split>-<agents>-<controller>-s<seed>)")
     add("--resume", action="store_true", help="finish the run in --out, skipping finished rows")
@@ -40,12 +34,30 @@ def register(subparsers) -> None:
         help="Ray cluster address (default: start Ray on this machine)")
     add("--planner-opt", action="append", default=[], metavar="KEY=VALUE",
         help="planner constructor option (repeatable)")
+    add_run_limits(add)
+    parser.set_defaults(func=handle)
+
+
+def add_selection_options(add) -> None:
+    """Which scenarios run and how (shared by ``mbappe run`` and ``mbappe study``)."""
+    add("--types", nargs="+", default=None, metavar="TYPE", help="only scenarios tagged with one of these")
+    add("--limit", type=int, default=None, metavar="N", help="the first N scenarios (after --types)")
+    add("--per-type", type=int, default=None, metavar="N",
+        help="a stratified subset: N scenarios of each type, drawn with --seed (before --limit)")
+    add("--workers", type=int, default=1, metavar="N", help="scenarios run at a time (processes)")
+    add("--agents", choices=["non-reactive", "reactive"], default="non-reactive",
+        help="non-reactive (CLS-NR, default) or reactive (CLS-R)")
+    add("--controller", choices=["lqr", "perfect"], default="lqr")
+    add("--seed", type=int, default=0)
+
+
+def add_run_limits(add) -> None:
+    """Per-scenario limits, the cache and the progress bar (shared by ``run`` and ``study``)."""
     add("--planner-timeout", type=float, default=None, metavar="S",
         help="fail a scenario whose planner takes longer than S seconds in one call")
     add("--max-ticks", type=int, default=None, metavar="N", help="stop each scenario after N ticks")
     add("--cache-dir", default=None, metavar="DIR", help="scenario cache (default $MBAPPE_CACHE_DIR)")
     add("--no-progress", action="store_true", help="no progress bar")
-    parser.set_defaults(func=handle)
 
 
 def stratified(scenarios, per_type: int, seed: int = 0):

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from mbappe.errors import MbappeError
+from runner.run_cli import add_run_limits, add_selection_options
 
 # What makes two invocations the same study (checked by --resume): the scenario selection and the
 # run settings every configuration shares.
@@ -35,15 +36,7 @@ def register(subparsers) -> None:
     add = parser.add_argument
     add("name", metavar="NAME", help=f"the study: {', '.join(STUDIES)}")
     add("--split", default="val14", help="scenario split (default val14)")
-    add("--types", nargs="+", default=None, metavar="TYPE", help="only scenarios tagged with one of these")
-    add("--per-type", type=int, default=None, metavar="N",
-        help="a stratified subset: N scenarios of each type, drawn with --seed")
-    add("--limit", type=int, default=None, metavar="N", help="the first N scenarios (after --per-type)")
-    add("--workers", type=int, default=1, metavar="N", help="scenarios run at a time (processes)")
-    add("--agents", choices=["non-reactive", "reactive"], default="non-reactive",
-        help="non-reactive (CLS-NR, default) or reactive (CLS-R)")
-    add("--controller", choices=["lqr", "perfect"], default="lqr")
-    add("--seed", type=int, default=0)
+    add_selection_options(add)
     add("--out", default=None, metavar="DIR",
         help="study folder (default runs/study-NAME-<split>[-ptN]-<agents>-<controller>-s<seed>)")
     add("--only", default=None, metavar="CONFIG[,CONFIG]", help="run only these configurations")
@@ -55,11 +48,7 @@ def register(subparsers) -> None:
     add("--dry-run", action="store_true", help="print the configurations and exit")
     add("--report-only", action="store_true",
         help="write the report from the run folders already in --out (nothing runs)")
-    add("--planner-timeout", type=float, default=None, metavar="S",
-        help="fail a scenario whose planner takes longer than S seconds in one call")
-    add("--max-ticks", type=int, default=None, metavar="N", help="stop each scenario after N ticks")
-    add("--cache-dir", default=None, metavar="DIR", help="scenario cache (default $MBAPPE_CACHE_DIR)")
-    add("--no-progress", action="store_true", help="no per-scenario progress bar")
+    add_run_limits(add)
     parser.set_defaults(func=handle)
 
 
