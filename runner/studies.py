@@ -11,7 +11,7 @@ table means.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from mbappe.errors import MbappeError
@@ -66,6 +66,26 @@ class Study:
                 return config
         raise MbappeError(f"study {self.name}: unknown configuration '{name}' "
                           f"(known: {', '.join(c.name for c in self.configs)})")
+
+    def studied_options(self) -> set[str]:
+        """The MBAPPE options this study varies across its MBAPPE rows (prior, constraints, predictor)."""
+        rows = [c.options for c in self.configs if c.planner == "mbappe"]
+        keys = set().union(*rows) if rows else set()
+        return {k for k in keys if len({repr(r.get(k)) for r in rows}) > 1}
+
+    def with_mbappe_options(self, extra: dict[str, Any]) -> Study:
+        """The study with ``extra`` added to every MBAPPE row (``mbappe study --mbappe-opt``), e.g.
+        ``preset=paper`` to run an ablation on the paper's literal reading; baselines are untouched.
+        The option the study varies cannot be overridden (the rows would all be the same)."""
+        if not extra:
+            return self
+        clash = sorted(set(extra) & self.studied_options())
+        if clash:
+            raise MbappeError(f"--mbappe-opt {clash[0]}=...: study {self.name} varies '{clash[0]}' "
+                              f"across its rows; set another option")
+        configs = tuple(replace(c, options={**c.options, **extra}) if c.planner == "mbappe" else c
+                        for c in self.configs)
+        return replace(self, configs=configs)
 
     def select(self, only: str | None) -> list[StudyConfig]:
         """The configurations named by ``--only a,b`` (in the study's order), or all."""

@@ -40,6 +40,9 @@ def register(subparsers) -> None:
     add("--out", default=None, metavar="DIR",
         help="study folder (default runs/study-NAME-<split>[-ptN]-<agents>-<controller>-s<seed>)")
     add("--only", default=None, metavar="CONFIG[,CONFIG]", help="run only these configurations")
+    add("--mbappe-opt", action="append", default=[], metavar="KEY=VALUE",
+        help="an MBAPPE option added to every MBAPPE row (repeatable; e.g. preset=paper runs the study on "
+             "the paper's literal reading); the option the study varies cannot be set")
     add("--resume", action="store_true",
         help="continue the study in --out: finished configurations are skipped, unfinished ones resumed, "
              "new ones (--only) added")
@@ -52,14 +55,25 @@ def register(subparsers) -> None:
     parser.set_defaults(func=handle)
 
 
+def _mbappe_options(args: argparse.Namespace) -> dict:
+    from mbappe.planning import parse_options
+
+    return parse_options(getattr(args, "mbappe_opt", None))
+
+
 def default_out(args: argparse.Namespace) -> Path:
     subset = f"-pt{args.per_type}" if args.per_type else ""
-    return Path("runs") / (f"study-{args.name}-{args.split}{subset}-{args.agents}-{args.controller}"
+    extra = "".join(f"-{k}-{v}" for k, v in sorted(_mbappe_options(args).items()))
+    return Path("runs") / (f"study-{args.name}-{args.split}{subset}{extra}-{args.agents}-{args.controller}"
                            f"-s{args.seed}")
 
 
 def _settings(args: argparse.Namespace) -> dict:
-    return {k: getattr(args, k) for k in SETTING_KEYS}
+    settings = {k: getattr(args, k) for k in SETTING_KEYS}
+    extra = _mbappe_options(args)
+    if extra:  # only when given, so the study.json of a study without it stays as it was
+        settings["mbappe_options"] = extra
+    return settings
 
 
 def _entries_for(study, agents: str):
@@ -153,6 +167,10 @@ def report_only(study, args) -> int:
         if recorded.get("study") != study.name:
             raise MbappeError(f"{out} holds study '{recorded.get('study')}', not '{study.name}'")
         settings = recorded.get("settings", _settings(args))
+        # the report describes the rows as they ran: the study's recorded --mbappe-opt, not this call's
+        from runner.studies import get_study
+
+        study = get_study(study.name).with_mbappe_options(settings.get("mbappe_options") or {})
     else:  # run folders gathered by hand: the command line says what they are
         settings = _settings(args)
     files = write_report(study, out, settings)
@@ -167,7 +185,7 @@ def handle(args: argparse.Namespace) -> int:
     its options, a bad selection, a folder of another study...), before anything runs."""
     from runner.studies import check_config, get_study
 
-    study = get_study(args.name)
+    study = get_study(args.name).with_mbappe_options(_mbappe_options(args))
     configs = study.select(args.only)
     if args.dry_run and args.report_only:
         raise MbappeError("--dry-run and --report-only exclude each other")
@@ -210,7 +228,8 @@ def handle(args: argparse.Namespace) -> int:
             previous = _read_json(study_json)
             if previous.get("study") != study.name:
                 raise MbappeError(f"{out} holds study '{previous.get('study')}', not '{study.name}'")
-            changed = [k for k in SETTING_KEYS if previous.get("settings", {}).get(k) != settings[k]]
+            changed = [k for k in (*SETTING_KEYS, "mbappe_options")
+                       if previous.get("settings", {}).get(k) != settings.get(k)]
             if changed:
                 raise MbappeError(f"{study_json}: --resume with different settings ({', '.join(changed)})")
             if previous.get("scenario_ids") != ids:

@@ -217,3 +217,41 @@ def test_report_intervals_paired_difference_and_pending(tmp_path):
     files = write_study_report(tmp_path, "T", entries, {"agents": "reactive"}, reference="a")
     assert "| b | 39 (+1 pending) |" in files["markdown"].read_text()
     assert "CLS-R" in files["markdown"].read_text()
+
+
+def test_mbappe_opt_reaches_every_mbappe_row_and_not_the_baselines(capsys):
+    study = STUDIES["paper-comparison"].with_mbappe_options({"preset": "paper"})
+    for config in study.configs:
+        assert (config.options.get("preset") == "paper") == (config.planner == "mbappe")
+    unchanged = STUDIES["paper-comparison"].config("mbappe-learned").options
+    assert unchanged == {"predictor": "learned"}
+    planner = check_config(study.config("mbappe-oracle"), preflight=False)
+    assert planner.config.preset == "paper" and planner.predictor_name == "oracle"
+    # the dry run shows the commands that will run, and the default folder names the option
+    assert main(["study", "prior-ablation", "--dry-run", "--mbappe-opt", "preset=paper"]) == 0
+    out = capsys.readouterr().out
+    assert "--planner-opt predictor=learned --planner-opt prior=none --planner-opt preset=paper" in out
+    assert "study-prior-ablation-val14-preset-paper-non-reactive-lqr-s0" in out
+
+
+def test_mbappe_opt_cannot_override_the_studied_option(capsys):
+    assert STUDIES["prior-ablation"].studied_options() == {"prior"}
+    assert STUDIES["paper-comparison"].studied_options() == {"predictor"}
+    assert main(["study", "prior-ablation", "--dry-run", "--mbappe-opt", "prior=none"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["mbappe: error: --mbappe-opt prior=...: study prior-ablation varies 'prior' "
+                   "across its rows; set another option"]
+    # a fixed option of the study may be changed (the constraints ablation under another prior)
+    study = STUDIES["constraints-ablation"].with_mbappe_options({"prior": "crafted"})
+    assert {c.options["prior"] for c in study.configs} == {"crafted"}
+
+
+def test_mbappe_opt_is_a_study_setting_that_resume_checks(tiny, cache, tmp_path, capsys):
+    out = tmp_path / "study"
+    assert main(_argv(cache, out, "--only", "replay", "--mbappe-opt", "preset=paper")) == 0
+    capsys.readouterr()
+    assert json.loads((out / "study.json").read_text())["settings"]["mbappe_options"] == {"preset": "paper"}
+    assert main(_argv(cache, out, "--resume")) == 2
+    assert "different settings (mbappe_options)" in capsys.readouterr().err
+    assert main(_argv(cache, out, "--resume", "--only", "replay", "--mbappe-opt", "preset=paper")) == 0
+    assert "replay: done already, skipped" in capsys.readouterr().out
