@@ -20,7 +20,7 @@ from mbappe.errors import MbappeError
 from runner.run_cli import add_run_limits, add_selection_options
 
 # What makes two invocations the same study (checked by --resume): the scenario selection and the
-# run settings every configuration shares.
+# run settings every configuration shares (and the --mbappe-opt options, recorded only when given).
 SETTING_KEYS = ("split", "types", "limit", "per_type", "seed", "agents", "controller", "max_ticks",
                 "planner_timeout")
 
