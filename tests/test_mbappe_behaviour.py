@@ -388,3 +388,20 @@ def test_a_pedestrian_walking_beside_on_the_sidewalk_does_not_stop_the_ego(junct
     monkeypatch.setattr(world, "boxes_overlap", lambda ego, agents: np.zeros(len(agents), dtype=bool))
     speed, braking = run()
     assert speed < 3.0 and braking  # the doomed tree falls back to the hardest brake
+
+
+def test_emergency_stop_brakes_harder_than_the_grid_when_every_branch_collides(straight_net):
+    """A stopped car 12 m ahead of an ego at 15 m/s: no branch of the grid (at most -3 m/s^2)
+    stops in time, even with the whole grid at the root. With emergency_decel=6 the plan is a
+    stop at 6 m/s^2, reached within 0.5 s; without it, the hardest bin of the grid."""
+    road_map = RoadMap.load(straight_net)
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 15.0), ("E0",),
+                             [AgentSpec("car", 20.0 + 2.5 + 12.0 + 2.25, -1.6, 0.0, 0.0, length=4.5)])
+    hard = planner_for(road_map, ("E0",), emergency_decel=6.0)
+    plan = hard.plan(obs)
+    assert hard.last_timing["emergency_brake"]
+    assert plan.acceleration[5] == pytest.approx(-6.0) and plan.acceleration.min() >= -6.0 - 1e-9
+    assert np.all(np.diff(plan.speed) <= 1e-9) and plan.speed[-1] == 0.0
+    grid = planner_for(road_map, ("E0",))
+    plan = grid.plan(obs)
+    assert grid.last_timing["emergency_brake"] and plan.acceleration.min() >= -3.0 - 1e-9

@@ -10,7 +10,7 @@ from mbappe.mcts import scenes
 from mbappe.mcts.scenes import AgentSpec
 from mbappe.mcts.world import build_world
 from mbappe.predictors.constant_velocity import ConstantVelocityPredictor
-from mbappe.types import AgentKind
+from mbappe.types import AgentKind, AgentsHistory
 
 ROUTE = ("west_in", "east_out")
 
@@ -125,3 +125,33 @@ def test_centreline_prefers_the_route_connector(junction):
         terms[mode] = tree.terms[coast, 4]
     assert terms["all"] > -0.05
     assert terms["route"] < terms["all"] - 0.2
+
+
+def test_brake_growth_stretches_a_braking_lead_back_to_its_stop(junction):
+    """A lead at 6 m/s braking at 4 m/s^2 (its last 0.2 s of speeds) stops 4.5 m on. The
+    constant-velocity forecast puts it 6 m on at 1 s; with brake_growth its box keeps the
+    forecast's front and reaches back to where holding the deceleration leaves it (4 m on at
+    1 s: 6 - 0.5 * 4 * 1^2), by at most BRAKING_STRETCH_MAX (10 m: at 8 s the forecast is 48 m
+    on). A car easing off at 1 m/s^2 and one at constant speed are untouched."""
+    specs = [AgentSpec("lead", -20.0, -1.6, 0.0, 6.0), AgentSpec("steady", -30.0, 1.6, np.pi, 5.0),
+             AgentSpec("easing", 10.0, 1.6, np.pi, 6.0)]
+    agents = scenes.agents_history(specs)
+    speed = agents.speed.copy()
+    speed[0, -3:] = [6.8, 6.4, 6.0]
+    speed[2, -3:] = [6.2, 6.1, 6.0]
+    agents = AgentsHistory(agents.ids, agents.kind, agents.length, agents.width, agents.x, agents.y,
+                           agents.heading, speed, agents.valid)
+    obs = scenes.observation(junction, (-40.0, -1.6, 0.0, 8.0), ROUTE, agents)
+    prediction = ConstantVelocityPredictor().predict(obs, 80)
+    plain = build_world(obs, prediction, ROUTE, 0.5, 8.0, False)
+    grown = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, brake_growth=True)
+    assert list(grown.agent_ids) == ["lead", "steady", "easing"]
+    hl = 4.5 / 2
+    for world in (plain, grown):
+        assert world.agent_x[0, 10] + world.agent_half_length_t[0, 10] == pytest.approx(-20.0 + 6.0 + hl)
+    assert plain.agent_x[0, 10] - plain.agent_half_length_t[0, 10] == pytest.approx(-20.0 + 6.0 - hl)
+    assert grown.agent_x[0, 10] - grown.agent_half_length_t[0, 10] == pytest.approx(-20.0 + 4.0 - hl)
+    assert grown.agent_x[0, 80] - grown.agent_half_length_t[0, 80] == pytest.approx(-20.0 + 48.0 - 10.0 - hl)
+    for other in (1, 2):
+        np.testing.assert_allclose(grown.agent_x[other], plain.agent_x[other])
+        np.testing.assert_allclose(grown.agent_half_length_t[other], plain.agent_half_length_t[other])

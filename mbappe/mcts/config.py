@@ -85,6 +85,7 @@ class MctsConfig:
     pedestrian_margin: float = 0.0  # m added to pedestrians' box length and width in the world model
     ignore_followers: bool = False  # leave the vehicles following the ego in its lane out of the world
     forecast_growth: float = 0.0  # m/s^2: moving agents' boxes stretched forward by 0.5 g t^2 (max 8 m)
+    brake_growth: bool = False  # braking vehicles' boxes stretched back to where they would stop
     jerk_limit: float = 0.0  # m/s^3, the acceleration moves towards the action's at this rate (0: off)
     yaw_accel_limit: float = 0.0  # rad/s^2, steering rate capped at this yaw acceleration (lane mode)
     headway_time: float = 1.0  # s, the gap kept ahead: min gap + v x this (with headway_penalty)
@@ -99,6 +100,9 @@ class MctsConfig:
     rear_collisions_ok: bool = False
     # search again without the tree constraint's root window when every branch it allows collides
     widen_when_doomed: bool = False
+    # m/s^2: when even the widened search collides, stop at this deceleration (0: the grid's
+    # hardest bin, -3 m/s^2, at the tree's comfort ramp)
+    emergency_decel: float = 0.0
     preset: str = "paper"  # which preset the other fields started from (for the record)
 
     @classmethod
@@ -169,6 +173,8 @@ class MctsConfig:
             raise MbappeError("mbappe planner: track_omega, track_zeta and track_lat_accel must be > 0")
         if self.max_accel < -3.0 or self.time_budget_ms < 0 or self.steer_rate_limit < 0:
             raise MbappeError("mbappe planner: max_accel >= -3, time_budget_ms and steer_rate_limit >= 0")
+        if not 0.0 <= self.emergency_decel <= 10.0:
+            raise MbappeError("mbappe planner: emergency_decel must be in 0..10 m/s^2")
         if self.steering_lat_accel <= 0 or self.steering_speed_floor <= 0:
             raise MbappeError("mbappe planner: steering_lat_accel and steering_speed_floor must be > 0")
         for name in self.terminal_names:
@@ -251,6 +257,8 @@ PRESETS: dict[str, dict[str, object]] = {
         "pedestrian_margin": 2.0,
         "ignore_followers": True,
         "forecast_growth": 1.0,
+        # a braking lead is not assumed to stop braking (val14 under LQR: CR 5.4 -> 4.3 %)
+        "brake_growth": True,
         "jerk_limit": 3.0,
         "yaw_accel_limit": 1.5,
         "headway_penalty": -0.5,

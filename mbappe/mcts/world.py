@@ -380,6 +380,34 @@ def stop_lanes(observation: Observation, route_lanes: frozenset, ego_polygon) ->
     return tuple(lane for lane in lanes if lane not in green)
 
 
+BRAKING_ACCEL = -1.5  # m/s^2: below this an agent counts as braking (brake_growth), not just easing off
+BRAKING_STRETCH_MAX = 10.0  # m: the stretch is a near-term hedge, not a second forecast
+
+
+def braking_shortfall(agents, ax, ay, ah, kind) -> np.ndarray:
+    """(A, T) metres by which each forecast pose lies beyond where the agent would be if it held
+    its current deceleration to a stop (0 for agents that are not braking, static objects and
+    pedestrians). Deceleration: the speed change over the last 0.2 s of history."""
+    out = np.zeros(ax.shape)
+    if agents.speed.shape[1] < 3:
+        return out
+    v = agents.speed[:, -1].astype(float)
+    accel = (agents.speed[:, -1] - agents.speed[:, -3]) / (2.0 * DT)
+    ok = agents.valid[:, -1] & agents.valid[:, -3]
+    vehicle_like = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
+    braking = ok & (accel < BRAKING_ACCEL) & (v > 0.1) & vehicle_like
+    if not braking.any():
+        return out
+    t = DT * np.arange(ax.shape[1])[None, :]
+    b = -accel[braking][:, None]
+    vb = v[braking][:, None]
+    hold = np.where(t < vb / b, vb * t - 0.5 * b * t * t, 0.5 * vb * vb / b)
+    c0, s0 = np.cos(ah[braking, :1]), np.sin(ah[braking, :1])
+    forecast = (ax[braking] - ax[braking, :1]) * c0 + (ay[braking] - ay[braking, :1]) * s0
+    out[braking] = np.clip(forecast - hold, 0.0, BRAKING_STRETCH_MAX)
+    return out
+
+
 def build_world(
     observation: Observation,
     prediction,
@@ -394,6 +422,7 @@ def build_world(
     pedestrian_margin: float = 0.0,
     ignore_followers: bool = False,
     forecast_growth: float = 0.0,
+    brake_growth: bool = False,
 ) -> WorldModel:
     """The world model of one tick (see the module docstring). ``red_light_wall``: behind a stop
     signal, the junction lanes of the stopped links are walls (``lane``, the paper's reading), or
@@ -407,7 +436,12 @@ def build_world(
     ``forecast_growth`` (m/s^2): each moving agent's box is stretched forward along its heading by
     0.5 g t^2 at forecast time t (8 m at most): the distance it would gain by accelerating g more
     than forecast. A car waiting in a junction that then pulls away is not where a forecast made
-    from its crawl puts it; the stretch makes the ego yield to it, and never touches a car behind it."""
+    from its crawl puts it; the stretch makes the ego yield to it, and never touches a car behind it.
+    ``brake_growth``: each vehicle that is braking now (its last 0.2 s of speeds) has its box's
+    rear stretched back to where holding that deceleration to a stop would leave it, when the
+    forecast puts it further on: a lead that brakes is then not assumed to stop braking (the
+    forecasts carry speed, not deceleration, and a lead stopping hard in front of an ego that
+    eased off was the most common at-fault collision on val14)."""
     road_map = observation.road_map
     index = map_index(road_map, res, lane_speed)
     ego = observation.ego
@@ -495,6 +529,11 @@ def build_world(
         length = np.where(touching, agents.length, length)
         width = np.where(touching, agents.width, width)
     half_length = np.repeat(0.5 * length[:, None], steps + 1, axis=1)  # (A, 81)
+    if brake_growth and len(ax):
+        back = braking_shortfall(agents, ax, ay, ah, kind)
+        ax = ax - 0.5 * back * np.cos(ah)
+        ay = ay - 0.5 * back * np.sin(ah)
+        half_length = half_length + 0.5 * back
     if forecast_growth > 0 and len(ax):
         t = DT * np.arange(steps + 1)
         stretch = np.minimum(0.5 * forecast_growth * t * t, 8.0)[None, :] * (~static)[:, None]

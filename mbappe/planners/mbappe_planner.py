@@ -35,7 +35,10 @@ from mbappe.mcts.reference import ReferencePath, route_from_ego
 from mbappe.mcts.search import (
     CAUSE_COLLISION,
     CAUSE_COLLISION_STATIC,
+    F_JERK_LIMIT,
+    I_RAMP_STEPS,
     ST_ACHIEVED,
+    ST_OFFSET,
     extend_path,
     lateral_offset,
     nearest_ref_global,
@@ -45,6 +48,8 @@ from mbappe.mcts.world import WorldModel, build_world, reach_radius
 from mbappe.predictors.base import make_predictor
 from mbappe.predictors.ego_prior import ego_prior_action
 from mbappe.types import DT, PLAN_STEPS, Observation, PlannerContext, Trajectory
+
+EMERGENCY_JERK = 20.0  # m/s^3: an emergency stop reaches its deceleration in a few tenths of a second
 
 log = logging.getLogger(__name__)
 
@@ -150,6 +155,7 @@ class MbappePlanner:
             self.config.pedestrian_margin,
             self.config.ignore_followers,
             self.config.forecast_growth,
+            self.config.brake_growth,
         )
         t2 = time.perf_counter()
         ego = observation.ego
@@ -189,7 +195,10 @@ class MbappePlanner:
             # allows and keep the lateral target, to end the danger (and any damage) soonest.
             tree.chosen, braking = self._hardest_brake(tree), True
         t3 = time.perf_counter()
-        trajectory = self.trajectory(tree, observation)
+        if braking and self.config.emergency_decel > 0:
+            trajectory = self.emergency_stop(tree, observation)
+        else:
+            trajectory = self.trajectory(tree, observation)
         if tree.chosen.size:
             first = int(tree.chosen[0])
             # the tree constraint's centre at the next tick: the action executed now (with ramps,
@@ -303,11 +312,27 @@ class MbappePlanner:
         top = float(np.clip(moving.max() if moving.size else 0.0, 6.0, 10.0))
         return min(13.4, top + 1.0)
 
+    def emergency_stop(self, tree: Tree, observation: Observation) -> Trajectory:
+        """A stop at ``emergency_decel`` from the current state, reached at EMERGENCY_JERK rather
+        than the tree's comfort ramp, holding the hardest-brake child's lateral target: what a
+        driver does when every choice in the comfort grid (at most -3 m/s^2) runs into something.
+        A collision is a zero in nuPlan's score, a comfort failure costs a fraction of it."""
+        fp, ip = (value.copy() for value in tree.params)
+        fp[F_JERK_LIMIT] = EMERGENCY_JERK
+        ip[I_RAMP_STEPS] = 0
+        first = int(tree.chosen[0]) if tree.chosen.size else 0
+        if tree.chosen.size:  # a lateral offset (lane bins) or a steering angle
+            hold = float(tree.steerings[tree.action[first] % NUM_STEER])
+        else:
+            hold = float(tree.state[0, ST_OFFSET]) if tree.lane_offsets else 0.0
+        poses, controls = extend_path(fp, ip, tree.state[0], -self.config.emergency_decel, hold, PLAN_STEPS,
+                                      tree.reference if tree.lane_offsets else np.zeros((0, 4)))
+        return self._as_trajectory(observation, poses, controls)
+
     def trajectory(self, tree: Tree, observation: Observation) -> Trajectory:
         """The chosen path's own integrated steps (as the tree simulated them), continued with its
         last action to 8 s (from the root with a = 0 and no steering, or the route centreline, when
         nothing was chosen)."""
-        ego = observation.ego
         chosen = [int(n) for n in tree.chosen][: PLAN_STEPS // STEPS_PER_DECISION]
         poses = [tree.poses[n] for n in chosen]
         controls = [tree.controls[n] for n in chosen]
@@ -324,8 +349,13 @@ class MbappePlanner:
                                                     tree.reference if tree.lane_offsets else np.zeros((0, 4)))
             poses.append(tail_poses)
             controls.append(tail_controls)
-        poses = np.concatenate(poses, axis=0)
-        controls = np.concatenate(controls, axis=0)
+        poses, controls = np.concatenate(poses, axis=0), np.concatenate(controls, axis=0)
+        return self._as_trajectory(observation, poses, controls)
+
+    @staticmethod
+    def _as_trajectory(observation: Observation, poses: np.ndarray, controls: np.ndarray) -> Trajectory:
+        """The plan from the current pose through ``poses`` (box centres, PLAN_STEPS rows)."""
+        ego = observation.ego
         heading = np.concatenate([[ego.heading], poses[:, 2]])
         return Trajectory(
             time=DT * np.arange(PLAN_STEPS + 1),
