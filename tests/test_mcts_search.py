@@ -268,3 +268,24 @@ def test_drivable_check_centre_corners_and_margin(road):
         planner, _ = plan(road, (50.0, -0.4, 0.0, 8.0), constraints="none", simulations=1, **options)
         tree = planner.last_tree
         assert tree.terms[root_child(tree, coast // 13, coast % 13), 3] == expected, options
+
+
+def test_lateral_growth_widens_the_ego_against_moving_agents_only():
+    """Ego box 4.5 x 1.8 at the origin heading +x; a car and a parked car 2.4 m to its left
+    (centre to centre, 0.6 m of clear gap). No overlap as they are; with the ego's half width
+    grown by 0.8 m (lateral_growth's cap) the moving car overlaps, the parked one never does."""
+    from mbappe.mcts import search as S
+
+    T = 3
+    ag_x = np.zeros((2, T))
+    ag_y = np.full((2, T), 2.4)
+    ag_c, ag_s = np.ones((2, T)), np.zeros((2, T))
+    ag_hl = np.full((2, T), 2.25)
+    ag_hw = np.full(2, 0.9)
+    ag_rad = np.hypot(ag_hl, 0.9)
+    static = np.array([0, 1], dtype=np.int8)
+    radius = float(np.hypot(2.25, 0.9))
+    args = (0.0, 0.0, 0.0, 1, 2.25, 0.9, radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad)
+    assert S._collides(*args, static, False, 0.0) == 0
+    assert S._collides(*args, static, False, S.LATERAL_GROWTH_MAX) == S.CAUSE_COLLISION
+    assert S._collides(*args, np.array([1, 1], dtype=np.int8), False, S.LATERAL_GROWTH_MAX) == 0

@@ -86,6 +86,9 @@ class MctsConfig:
     ignore_followers: bool = False  # leave the vehicles following the ego in its lane out of the world
     forecast_growth: float = 0.0  # m/s^2: moving agents' boxes stretched forward by 0.5 g t^2 (max 8 m)
     brake_growth: bool = False  # braking vehicles' boxes stretched back to where they would stop
+    # m/s^2: against moving agents the ego's half width grows by 0.5 g t^2 (t: forecast time, max
+    # 0.8 m), a hedge on lateral moves the forecast does not show (a car cutting in)
+    lateral_growth: float = 0.0
     jerk_limit: float = 0.0  # m/s^3, the acceleration moves towards the action's at this rate (0: off)
     yaw_accel_limit: float = 0.0  # rad/s^2, steering rate capped at this yaw acceleration (lane mode)
     headway_time: float = 1.0  # s, the gap kept ahead: min gap + v x this (with headway_penalty)

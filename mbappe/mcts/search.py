@@ -81,8 +81,10 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_STOPPED_EGO_SPEED,  # m/s: an agent meeting the ego at or below this speed is not its fault (<0: off)
     F_REAR_OK,  # 1: an agent running into the ego from behind is not its fault
     F_TRACK_LAT_ACCEL_HIGH,  # m/s^2, the tracking law's lateral-acceleration cap from 16 m/s up
-) = range(45)
-NUM_F = 45
+    F_LATERAL_GROWTH,  # m/s^2: the ego's half width against moving agents grows by 0.5 g t^2 (capped)
+) = range(46)
+NUM_F = 46
+LATERAL_GROWTH_MAX = 0.8  # m: the lateral_growth hedge never exceeds a quarter of a lane
 # The tracking law's lateral-acceleration cap rises linearly from F_TRACK_LAT_ACCEL at this speed
 # to F_TRACK_LAT_ACCEL_HIGH at that one (a human's budget in a junction turn, more on open roads).
 LAT_BUDGET_LOW_SPEED, LAT_BUDGET_HIGH_SPEED = 8.0, 16.0
@@ -216,22 +218,25 @@ def _lat_budget(fp, v):
 
 @njit(cache=True)
 def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad, ag_static,
-              rear_ok=False):
+              rear_ok=False, grow=0.0):
     """Ego box (centre cx, cy, heading ch) against every agent at future time index ``ti``:
     circle broad phase, then the separating-axis test on the 4 box axes.
     Returns 0 none, CAUSE_COLLISION (vehicle / VRU) or CAUSE_COLLISION_STATIC; a moving agent wins.
     ``rear_ok``: a moving agent whose centre is behind the ego's, in line with it, does not count
     (it runs into the ego from behind: not the ego's fault in nuPlan, and in a non-reactive log
-    replay the agents that followed the expert drive through an ego that is ahead of it)."""
+    replay the agents that followed the expert drive through an ego that is ahead of it).
+    ``grow``: metres added to the ego's half width against moving agents only."""
     result = 0
     ec = math.cos(ch)
     es = math.sin(ch)
     for a in range(ag_x.shape[0]):
         dx = ag_x[a, ti] - cx
         dy = ag_y[a, ti] - cy
-        r = ego_radius + ag_rad[a, ti]
+        moving = ag_static[a] == 0
+        r = ego_radius + ag_rad[a, ti] + (grow if moving else 0.0)
         if dx * dx + dy * dy > r * r:
             continue
+        ehw = hw + grow if moving else hw
         if rear_ok and ag_static[a] == 0 and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
             continue
         ac = ag_c[a, ti]
@@ -250,7 +255,7 @@ def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl,
             else:
                 ux, uy = -asn, ac
             dist = abs(dx * ux + dy * uy)
-            ego_extent = hl * abs(ec * ux + es * uy) + hw * abs(-es * ux + ec * uy)
+            ego_extent = hl * abs(ec * ux + es * uy) + ehw * abs(-es * ux + ec * uy)
             ag_extent = ahl * abs(ac * ux + asn * uy) + ahw * abs(-asn * ux + ac * uy)
             if dist > ego_extent + ag_extent:
                 separated = True
@@ -676,6 +681,8 @@ def _expand(
             # waiting as much as pulling out, and the ego leaves its lane to escape it)
             ego_moving = controls[c, step, 0] > fp[F_STOPPED_EGO_SPEED]
             if hit == 0 and ego_moving and ti < ag_x.shape[1]:
+                t_ahead = ti * dt
+                grow = min(0.5 * fp[F_LATERAL_GROWTH] * t_ahead * t_ahead, LATERAL_GROWTH_MAX)
                 hit = _collides(
                     cx,
                     cy,
@@ -693,6 +700,7 @@ def _expand(
                     ag_rad,
                     ag_static,
                     rear_ok,
+                    grow,
                 )
             if headway_check and ego_moving and not close and hit == 0 and ti < ag_x.shape[1]:
                 # the gap kept ahead: the ego box stretched forward by min gap + v x headway time
