@@ -440,8 +440,8 @@ def build_world(
     ``brake_growth``: each vehicle that is braking now (its last 0.2 s of speeds) has its box's
     rear stretched back to where holding that deceleration to a stop would leave it, when the
     forecast puts it further on: a lead that brakes is then not assumed to stop braking (the
-    forecasts carry speed, not deceleration, and a lead stopping hard in front of an ego that
-    eased off was the most common at-fault collision on val14)."""
+    forecasts carry speed, not deceleration: on val14 an ego that eased off while its lead
+    stopped hard ran into it)."""
     road_map = observation.road_map
     index = map_index(road_map, res, lane_speed)
     ego = observation.ego
