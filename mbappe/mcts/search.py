@@ -237,7 +237,7 @@ def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl,
         if dx * dx + dy * dy > r * r:
             continue
         ehw = hw + grow if moving else hw
-        if rear_ok and ag_static[a] == 0 and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
+        if rear_ok and moving and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
             continue
         ac = ag_c[a, ti]
         asn = ag_s[a, ti]
@@ -261,7 +261,7 @@ def _collides(cx, cy, ch, ti, hl, hw, ego_radius, ag_x, ag_y, ag_c, ag_s, ag_hl,
                 separated = True
                 break
         if not separated:
-            if ag_static[a] == 0:
+            if moving:
                 return 1  # CAUSE_COLLISION: the worst, stop looking
             result = 2
     return result

@@ -320,9 +320,8 @@ class MbappePlanner:
         fp, ip = (value.copy() for value in tree.params)
         fp[F_JERK_LIMIT] = EMERGENCY_JERK
         ip[I_RAMP_STEPS] = 0
-        first = int(tree.chosen[0]) if tree.chosen.size else 0
         if tree.chosen.size:  # a lateral offset (lane bins) or a steering angle
-            hold = float(tree.steerings[tree.action[first] % NUM_STEER])
+            hold = float(tree.steerings[tree.action[int(tree.chosen[0])] % NUM_STEER])
         else:
             hold = float(tree.state[0, ST_OFFSET]) if tree.lane_offsets else 0.0
         poses, controls = extend_path(fp, ip, tree.state[0], -self.config.emergency_decel, hold, PLAN_STEPS,
