@@ -32,6 +32,7 @@ BENCHMARKS = [
     ("runner.bench_planner", "register"),  # mbappe bench planner
     ("reports.bench", "register"),  # mbappe bench metrics
     ("runner.bench_predictor", "register"),  # mbappe bench predictor
+    ("runner.bench_tracker", "register"),  # mbappe bench tracker
 ]
 
 

@@ -284,3 +284,35 @@ def test_batched_lqr_commands_match_the_devkit_arithmetic():
         ref_accel, ref_steering_rate = _devkit_lqr(state, poses, WHEELBASE)
         assert accel[0] == pytest.approx(ref_accel, abs=1e-8)
         assert steering_rate[0] == pytest.approx(ref_steering_rate, abs=1e-8)
+
+
+def _expert_table(speed: np.ndarray):
+    import pandas as pd
+
+    # Ballistic positions along x: the displacement over each tick is the mean of its two speeds.
+    x = np.concatenate([[0.0], np.cumsum(0.05 * (speed[1:] + speed[:-1]))])
+    return pd.DataFrame({"x": x, "y": 0.0, "heading": 0.0, "speed": speed,
+                         "acceleration": np.gradient(speed, 0.1)})
+
+
+def test_speed_only_tracking_floor_grows_a_tenth_of_a_metre_per_mps_of_speed_change():
+    # mbappe bench tracker: the expert's speed profile alone through the LQR controller. A steady
+    # drive is followed exactly. Pulling away at a steady acceleration leaves the ego behind for
+    # good (no position term): 0.1 x dv from the gain k = 10/11 (a speed deficit of 0.1 a held
+    # for dv / a seconds) plus a fixed part from the acceleration's two steps (actuator lag and
+    # the 1 s look-ahead). So 0 -> 12 m/s ends exactly 0.1 x 6 = 0.6 m further behind than
+    # 0 -> 6 m/s at the same 1.5 m/s^2, and at 1.0 m/s^2 the fixed part is smaller.
+    from runner.bench_tracker import speed_only_tracking_error
+
+    vehicle = VehicleParameters.from_box(4.6, 1.8)
+    steady = speed_only_tracking_error(_expert_table(np.full(150, 10.0)), vehicle)
+    assert steady.max() < 1e-6
+
+    def final_offset(accel, top):
+        errors = speed_only_tracking_error(_expert_table(np.minimum(accel * 0.1 * np.arange(200), top)),
+                                           vehicle)
+        assert errors[-30:].std() < 0.01  # settled, not drifting back
+        return errors[-1]
+
+    assert final_offset(1.5, 12.0) - final_offset(1.5, 6.0) == pytest.approx(0.6, abs=0.02)
+    assert 0.6 < final_offset(1.0, 6.0) < final_offset(1.5, 6.0) < 1.2
