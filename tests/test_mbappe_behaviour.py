@@ -405,3 +405,47 @@ def test_emergency_stop_brakes_harder_than_the_grid_when_every_branch_collides(s
     grid = planner_for(road_map, ("E0",))
     plan = grid.plan(obs)
     assert grid.last_timing["emergency_brake"] and plan.acceleration.min() >= -3.0 - 1e-9
+
+
+def test_tracked_check_takes_another_root_choice_when_the_tracked_plan_hits_something(straight_net):
+    """tracked_check: the plans of the best root choices are driven through nuPlan's LQR tracker
+    (from the measured state, 3 s) and checked against the road and the world's agents. On an
+    empty straight road the chosen plan passes and is kept (None). A small static box put where
+    just into the chosen plan's tracked front bumper at 2 s (and nowhere in the tree's own search)
+    makes the check take another root choice: a slower one, whose tracked rollout is behind it."""
+    from dataclasses import replace as replace_fields
+
+    from mbappe.control import centre_poses_to_rear_axle, ego_to_rear_axle_state
+    from mbappe.planners.pdm.simulator import simulate
+
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",), tracked_check=6)
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 10.0), ("E0",))
+    planner.plan(obs)
+    tree, world = planner.last_tree, planner.last_world
+    assert planner.tracked_choice(tree, obs, world) is None
+
+    def tracked(path):
+        plan = planner.trajectory(tree, obs, path)
+        poses = np.stack([plan.x, plan.y, plan.heading], axis=-1)[None, :41]
+        vehicle = obs.vehicle
+        states = simulate(ego_to_rear_axle_state(obs.ego, vehicle), centre_poses_to_rear_axle(poses, vehicle),
+                          vehicle.wheelbase)[0]
+        heading = states[:, 2]
+        return states[:, 0] + vehicle.rear_axle_to_center * np.cos(heading), states[:, 1], heading
+
+    x, y, _ = tracked(tree.chosen)
+    steps = world.agent_x.shape[1]
+    box = dict(agent_ids=np.array(["cone"]), agent_kind=np.array([int(AgentKind.STATIC)], dtype=np.int8),
+               agent_x=np.full((1, steps), 1e4), agent_y=np.full((1, steps), 1e4),
+               agent_cos=np.ones((1, steps)), agent_sin=np.zeros((1, steps)),
+               agent_half_length=np.array([0.25]), agent_half_length_t=np.full((1, steps), 0.25),
+               agent_half_width=np.array([0.25]), agent_radius=np.full((1, steps), 0.36),
+               agent_static=np.ones(1, dtype=np.int8))
+    cone = x[20] + 0.5 * EGO_LENGTH + 0.2  # 0.05 m into the tracked front bumper at 2 s
+    box["agent_x"][0, 20], box["agent_y"][0, 20] = cone, y[20]
+    blocked = replace_fields(world, **box)
+    other = planner.tracked_choice(tree, obs, blocked)
+    assert other is not None and int(other[0]) != int(tree.chosen[0])
+    ox, _, _ = tracked(other)
+    assert ox[20] + 0.5 * EGO_LENGTH < cone - 0.25  # slower: its tracked front is behind the cone

@@ -9,6 +9,7 @@ from mbappe.map.roadmap import RoadMap
 from mbappe.mcts import scenes
 from mbappe.mcts.scenes import AgentSpec
 from mbappe.mcts.world import build_world
+from mbappe.predictors.base import Prediction
 from mbappe.predictors.constant_velocity import ConstantVelocityPredictor
 from mbappe.types import AgentKind, AgentsHistory
 
@@ -155,3 +156,27 @@ def test_brake_growth_stretches_a_braking_lead_back_to_its_stop(junction):
     for other in (1, 2):
         np.testing.assert_allclose(grown.agent_x[other], plain.agent_x[other])
         np.testing.assert_allclose(grown.agent_half_length_t[other], plain.agent_half_length_t[other])
+
+
+def test_hedge_keeps_a_car_angling_into_the_lane_where_its_heading_takes_it(junction):
+    """A car in the next lane (y = +1.6, 8 m/s) already angled 10 deg towards the ego's lane,
+    whose forecast keeps it in its own lane: with hedge_horizon = 2 s it gets a second box on its
+    constant-velocity future for 2 s (16 m on at 10 deg: y = 1.6 - 16 sin 10 deg = -1.18 at 2 s,
+    inside the ego's lane) that rejoins the forecast after 2 s. A car whose forecast is
+    its constant-velocity future gets no second box; hedge_horizon = 0 adds none."""
+    angle = np.radians(-10.0)
+    specs = [AgentSpec("merging", -30.0, 1.6, angle, 8.0), AgentSpec("steady", -25.0, -1.6, 0.0, 8.0)]
+    obs = scenes.observation(junction, (-40.0, -1.6, 0.0, 8.0), ROUTE, scenes.agents_history(specs))
+    t = 0.1 * np.arange(1, 81)
+    x = np.stack([-30.0 + 8.0 * t, -25.0 + 8.0 * t])
+    y = np.stack([np.full(80, 1.6), np.full(80, -1.6)])
+    prediction = Prediction(x=x, y=y, heading=np.zeros((2, 80)), speed=np.full((2, 80), 8.0))
+    plain = build_world(obs, prediction, ROUTE, 0.5, 8.0, False)
+    hedged = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, hedge_horizon=2.0)
+    assert list(plain.agent_ids) == ["merging", "steady"]
+    assert list(hedged.agent_ids) == ["merging", "steady", "merging"]
+    np.testing.assert_allclose(hedged.agent_y[:2], plain.agent_y)
+    assert hedged.agent_y[2, 20] == pytest.approx(1.6 + 16.0 * np.sin(angle))
+    assert hedged.agent_x[2, 20] == pytest.approx(-30.0 + 16.0 * np.cos(angle))
+    assert hedged.agent_cos[2, 20] == pytest.approx(np.cos(angle))
+    assert hedged.agent_y[2, 21] == pytest.approx(1.6)  # the forecast again after 2 s

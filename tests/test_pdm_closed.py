@@ -224,3 +224,28 @@ def test_simulated_output_starts_at_the_ego_and_tracks_the_path(straight_net):
     assert len(trajectory) == 81 and np.all(np.isfinite(trajectory.steering))
     with pytest.raises(MbappeError, match="output must be"):
         make_planner("pdm_closed", {"output": "poses"})
+
+
+def test_compiled_rollout_matches_the_numpy_simulation():
+    # simulate_compiled (MBAPPE's tracked_check) is simulate's loop in numba: same states to
+    # rounding, on curved references at several speeds, from a state off the reference, and in
+    # the stop controller's regime; `steps` cuts it short without changing the first states.
+    from mbappe.planners.pdm.simulator import simulate, simulate_compiled
+
+    rng = np.random.default_rng(0)
+    t = 0.1 * np.arange(41)
+    poses = np.zeros((4, 41, 3))
+    for b in range(4):
+        speed, curvature = rng.uniform(2.0, 15.0), rng.uniform(-0.1, 0.1)
+        heading = curvature * speed * t
+        poses[b, 1:, 0] = np.cumsum(0.1 * speed * np.cos(heading[:-1]))
+        poses[b, 1:, 1] = np.cumsum(0.1 * speed * np.sin(heading[:-1]))
+        poses[b, :, 2] = heading
+    start = np.array([0.3, -0.2, 0.05, 8.0, 0.5, 0.02, 0.0])
+    full = simulate(start, poses, 2.8)
+    assert np.abs(simulate_compiled(start, poses, 2.8) - full).max() < 1e-9
+    assert np.abs(simulate_compiled(start, poses, 2.8, steps=30) - full[:, :31]).max() < 1e-9
+    standing = np.repeat(poses[:1, :1], 41, axis=1)
+    slow = start.copy()
+    slow[3] = 0.1
+    assert np.abs(simulate_compiled(slow, standing, 2.8) - simulate(slow, standing, 2.8)).max() < 1e-12

@@ -86,6 +86,8 @@ class MctsConfig:
     ignore_followers: bool = False  # leave the vehicles following the ego in its lane out of the world
     forecast_growth: float = 0.0  # m/s^2: moving agents' boxes stretched forward by 0.5 g t^2 (max 8 m)
     brake_growth: bool = False  # braking vehicles' boxes stretched back to where they would stop
+    tracked_check: int = 0  # root choices whose plans are LQR-tracked and checked (0: off)
+    hedge_horizon: float = 0.0  # s: vehicles also kept on their constant-velocity future this long (0: off)
     # m/s^2: against moving agents the ego's half width grows by 0.5 g t^2 (t: forecast time, max
     # 0.8 m), a hedge on lateral moves the forecast does not show (a car cutting in)
     lateral_growth: float = 0.0
@@ -262,6 +264,8 @@ PRESETS: dict[str, dict[str, object]] = {
         "forecast_growth": 1.0,
         # a braking lead is not assumed to stop braking (val14 under LQR: CR 5.4 -> 4.3 %)
         "brake_growth": True,
+        # the plan checked as nuPlan's LQR tracker drives it (docs/mbappe.md design item 8)
+        "tracked_check": 4,
         "jerk_limit": 3.0,
         "yaw_accel_limit": 1.5,
         "headway_penalty": -0.5,

@@ -68,13 +68,14 @@ class Tree:
     def steering(self, node: int) -> float:
         return float(self.steerings[self.action[node] % NUM_STEER])
 
-    def extract(self, select: str, backup: str = "mean") -> np.ndarray:
+    def extract(self, select: str, backup: str = "mean", start: int = 0) -> np.ndarray:
         """The chosen path: from the root, the visited child of max Q (select='q', the paper) or
         of most visits (select='visits', ties by Q), down to a node without visited children.
         With backup=best every evaluated child carries a value (its segment and an estimate of
-        the rest), so select='q' follows the best value down to the frontier, visited or not."""
+        the rest), so select='q' follows the best value down to the frontier, visited or not.
+        ``start``: the path below that node instead of the root (``start`` itself excluded)."""
         path = []
-        node = 0
+        node = int(start)
         while True:
             kids = self.children(node)
             if kids.size == 0:

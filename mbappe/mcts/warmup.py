@@ -18,6 +18,7 @@ from mbappe.mcts.prior import prior_tables
 from mbappe.mcts.reference import path_table
 from mbappe.mcts.search import _centreline, extend_path
 from mbappe.mcts.tree import grow_tree
+from mbappe.planners.pdm.simulator import simulate_compiled
 from mbappe.types import VehicleParameters
 
 
@@ -55,6 +56,9 @@ def warm_up() -> None:
                          reference=reference if lane else None)
         fp, ip = tree.params
         extend_path(fp, ip, tree.state[0], 0.0, 0.0, 3, reference if lane else np.zeros((0, 4)))
+    # the tracked check's compiled LQR rollout (tracked_check)
+    poses = np.column_stack([np.arange(0.0, 4.1, 0.1) * 5.0, np.zeros(41), np.zeros(41)])[None]
+    simulate_compiled(np.array([0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 0.0]), poses, 2.8, 3)
     index = world.map_index
     _centreline(1.0, 0.0, 0.0, index.seg, world.seg_route, index.cell_start, index.cell_items,  # lane speeds
                 index.grid_x0, index.grid_y0, 4.0, index.grid_nx, index.grid_ny, 4.0)

@@ -408,6 +408,26 @@ def braking_shortfall(agents, ax, ay, ah, kind) -> np.ndarray:
     return out
 
 
+HEDGE_MIN_SPEED = 1.0  # m/s: slower vehicles keep their forecast only
+HEDGE_MIN_OFFSET = 0.5  # m: a constant-velocity future closer than this to the forecast adds nothing
+
+
+def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float) -> np.ndarray:
+    """(A,) which moving vehicles' constant-velocity futures leave their forecast's path by more
+    than ``HEDGE_MIN_OFFSET`` sideways (measured across the forecast's heading) within ``horizon``."""
+    upto = min(int(round(horizon / DT)) + 1, ax.shape[1])
+    v = agents.speed[:, -1].astype(float)
+    moving = (v > HEDGE_MIN_SPEED) & (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
+    if not moving.any():
+        return moving
+    t = DT * np.arange(upto)[None, :]
+    cx = ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1])
+    cy = ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1])
+    side = np.abs(-(cx - ax[:, :upto]) * np.sin(ah[:, :upto]) + (cy - ay[:, :upto]) * np.cos(ah[:, :upto]))
+    departs = np.max(np.nan_to_num(side), axis=1) > HEDGE_MIN_OFFSET
+    return moving & np.all(np.isfinite(side), axis=1) & departs
+
+
 def build_world(
     observation: Observation,
     prediction,
@@ -423,6 +443,7 @@ def build_world(
     ignore_followers: bool = False,
     forecast_growth: float = 0.0,
     brake_growth: bool = False,
+    hedge_horizon: float = 0.0,
 ) -> WorldModel:
     """The world model of one tick (see the module docstring). ``red_light_wall``: behind a stop
     signal, the junction lanes of the stopped links are walls (``lane``, the paper's reading), or
@@ -441,7 +462,13 @@ def build_world(
     rear stretched back to where holding that deceleration to a stop would leave it, when the
     forecast puts it further on: a lead that brakes is then not assumed to stop braking (the
     forecasts carry speed, not deceleration: on val14 an ego that eased off while its lead
-    stopped hard ran into it)."""
+    stopped hard ran into it).
+    ``hedge_horizon`` (s): a vehicle whose constant-velocity future (current speed and heading)
+    leaves its forecast's path by more than 0.5 m sideways within this horizon gets a second box
+    that follows the constant-velocity future up to the horizon (and the forecast after it): the
+    tree must then be safe under both, for the first seconds. A car already angling into the
+    ego's lane is kept where its heading takes it even when the forecast puts it back in its lane
+    (the cut-ins of val14's collisions), at the cost of yielding to some that do not come."""
     road_map = observation.road_map
     index = map_index(road_map, res, lane_speed)
     ego = observation.ego
@@ -541,6 +568,26 @@ def build_world(
         ax = ax + 0.5 * stretch * np.cos(ah)
         ay = ay + 0.5 * stretch * np.sin(ah)
         half_length = half_length + 0.5 * stretch
+    if hedge_horizon > 0 and len(ax):
+        hedge = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon)
+        if hedge.any():
+            hx, hy, hh = ax[hedge].copy(), ay[hedge].copy(), ah[hedge].copy()
+            upto = int(round(hedge_horizon / DT)) + 1
+            t = DT * np.arange(upto)[None, :]
+            v = agents.speed[hedge, -1].astype(float)[:, None]
+            hx[:, :upto] = ax[hedge, :1] + v * t * np.cos(ah[hedge, :1])
+            hy[:, :upto] = ay[hedge, :1] + v * t * np.sin(ah[hedge, :1])
+            hh[:, :upto] = ah[hedge, :1]
+            ax, ay, ah = np.vstack([ax, hx]), np.vstack([ay, hy]), np.vstack([ah, hh])
+            half_length = np.vstack([half_length, half_length[hedge]])
+            length, width = np.concatenate([length, length[hedge]]), np.concatenate([width, width[hedge]])
+            kind, static = np.concatenate([kind, kind[hedge]]), np.concatenate([static, static[hedge]])
+            current_valid = np.concatenate([current_valid, current_valid[hedge]])
+            ids = np.concatenate([np.asarray(agents.ids), np.asarray(agents.ids)[hedge]])
+        else:
+            ids = np.asarray(agents.ids)
+    else:
+        ids = np.asarray(agents.ids)
     half_diag = np.hypot(half_length, 0.5 * width[:, None])  # (A, 81)
     ego_reach = radius + 0.5 * math.hypot(vehicle.length, vehicle.width)
     # Keep the agents whose predicted path ever comes within the ego's reach.
@@ -562,7 +609,7 @@ def build_world(
         raster_x0=float(x0),
         raster_y0=float(y0),
         res=float(res),
-        agent_ids=np.asarray(agents.ids)[keep],
+        agent_ids=ids[keep],
         agent_kind=kind[keep],
         agent_x=np.ascontiguousarray(ax[keep]),
         agent_y=np.ascontiguousarray(ay[keep]),

@@ -18,8 +18,11 @@ import math
 import time
 
 import numpy as np
+import shapely
 
+from mbappe.control import centre_poses_to_rear_axle, ego_to_rear_axle_state
 from mbappe.errors import MbappeError
+from mbappe.geometry import box_corners, boxes_overlap
 from mbappe.mcts.actions import (
     ACCELERATIONS,
     NUM_STEER,
@@ -35,6 +38,7 @@ from mbappe.mcts.reference import ReferencePath, route_from_ego
 from mbappe.mcts.search import (
     CAUSE_COLLISION,
     CAUSE_COLLISION_STATIC,
+    CAUSE_OFFROAD,
     F_JERK_LIMIT,
     I_RAMP_STEPS,
     ST_ACHIEVED,
@@ -45,11 +49,19 @@ from mbappe.mcts.search import (
 )
 from mbappe.mcts.tree import PENALTY_STATIC, Tree, grow_tree
 from mbappe.mcts.world import WorldModel, build_world, reach_radius
+from mbappe.planners.pdm.simulator import simulate_compiled
 from mbappe.predictors.base import make_predictor
 from mbappe.predictors.ego_prior import ego_prior_action
 from mbappe.types import DT, PLAN_STEPS, Observation, PlannerContext, Trajectory
 
 EMERGENCY_JERK = 20.0  # m/s^3: an emergency stop reaches its deceleration in a few tenths of a second
+# tracked_check: how far ahead the LQR-tracked plans are checked, and what counts as off the road
+TRACKED_STEPS = 30  # 3 s: the tracker's error builds over its 1 s look-ahead; later the plan is redone
+TRACKED_OFFROAD_M = 0.3  # nuPlan's drivable-area compliance threshold
+# at a standstill the devkit's lateral LQR has no authority and a 3 s open-loop rollout of a
+# pull-away swings wide where the re-planned closed loop does not: it held queued egos at a stop
+TRACKED_MIN_SPEED = 0.5  # m/s
+STOPPED_EGO_SPEED = 0.05  # m/s: a stopped ego's overlaps are not its fault (as stopped_ego_speed)
 
 log = logging.getLogger(__name__)
 
@@ -156,6 +168,7 @@ class MbappePlanner:
             self.config.ignore_followers,
             self.config.forecast_growth,
             self.config.brake_growth,
+            self.config.hedge_horizon,
         )
         t2 = time.perf_counter()
         ego = observation.ego
@@ -194,6 +207,12 @@ class MbappePlanner:
             # picks by progress and drives on through what it hits. Brake as hard as the grid
             # allows and keep the lateral target, to end the danger (and any damage) soonest.
             tree.chosen, braking = self._hardest_brake(tree), True
+        tracked_switch = False
+        moving = ego.speed >= TRACKED_MIN_SPEED
+        if self.config.tracked_check > 0 and not braking and tree.chosen.size and moving:
+            better = self.tracked_choice(tree, observation, world)
+            if better is not None:
+                tree.chosen, tracked_switch = better, True
         t3 = time.perf_counter()
         if braking and self.config.emergency_decel > 0:
             trajectory = self.emergency_stop(tree, observation)
@@ -222,6 +241,7 @@ class MbappePlanner:
             agents=int(world.agent_x.shape[0]),
             widened=widened,
             emergency_brake=braking,
+            tracked_switch=tracked_switch,
         )
         self.last_tree, self.last_world, self.last_prediction = tree, world, prediction
         self.last_observation, self.last_timing = observation, timing
@@ -328,11 +348,81 @@ class MbappePlanner:
                                       tree.reference if tree.lane_offsets else np.zeros((0, 4)))
         return self._as_trajectory(observation, poses, controls)
 
-    def trajectory(self, tree: Tree, observation: Observation) -> Trajectory:
+    def tracked_choice(self, tree: Tree, observation: Observation, world: WorldModel) -> np.ndarray | None:
+        """A path whose plan, as nuPlan's LQR tracker would drive it from the measured state,
+        stays on the road and clear of the world's agents for TRACKED_STEPS, when the chosen one's
+        does not (None: keep the chosen path). The tree integrates its own tracking law, not the
+        devkit's (a 0.2 s actuator lag, a speed-only longitudinal loop of gain 10/11), so a plan a
+        few centimetres inside a turn's kerb, or braking at the last moment behind a stopping lead,
+        can be driven 0.3-0.5 m over the kerb or into the lead. Candidates (``tracked_check`` of
+        them, the chosen path first): in turn, the best root child of the next harder braking bin
+        and the next best one at the chosen acceleration, each with its best continuation and
+        only if that ends in no collision or off-road; the first clean one is taken."""
+        config = self.config
+        kids = tree.children(0)
+        if not (config.backup == "best" and config.select == "q"):
+            kids = kids[tree.visits[kids] > 0]
+        if kids.size < 2:
+            return None
+        first = int(tree.chosen[0])
+        chosen_bin = int(tree.action[first]) // NUM_STEER
+        by_value = kids[np.argsort(-tree.q[kids], kind="stable")]
+        bins = tree.action[by_value] // NUM_STEER
+        # alternatives of two kinds, taken in turn: harder braking (the best child of each lower
+        # acceleration bin, nearest first) and other lateral targets at the chosen acceleration
+        lower = sorted(set(bins[bins < chosen_bin].tolist()), reverse=True)
+        brake = [int(by_value[bins == b][0]) for b in lower]
+        same = [int(k) for k in by_value[bins == chosen_bin] if int(k) != first]
+        ordered = []
+        for i in range(max(len(brake), len(same))):
+            ordered += brake[i:i + 1] + same[i:i + 1]
+        candidates = [np.asarray(tree.chosen, dtype=np.int64)]
+        bad = (CAUSE_COLLISION, CAUSE_COLLISION_STATIC, CAUSE_OFFROAD)
+        for kid in ordered:
+            if len(candidates) >= config.tracked_check:
+                break
+            path = np.concatenate([[kid], tree.extract(config.select, config.backup, start=kid)])
+            if not np.isin(tree.cause[path], bad).any():
+                candidates.append(path.astype(np.int64))
+        if len(candidates) < 2:
+            return None
+        vehicle = observation.vehicle
+        plans = [self.trajectory(tree, observation, path) for path in candidates]
+        steps = TRACKED_STEPS
+        reference = np.stack([np.stack([p.x, p.y, p.heading], axis=-1)[: steps + 11] for p in plans])
+        states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
+                                   centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase, steps)
+        states = states[:, 1:]
+        heading = states[..., 2]
+        cx = states[..., 0] + vehicle.rear_axle_to_center * np.cos(heading)
+        cy = states[..., 1] + vehicle.rear_axle_to_center * np.sin(heading)
+        corners = box_corners(cx, cy, heading, vehicle.length, vehicle.width)  # (K, S, 4, 2)
+        area = observation.road_map.drivable_area
+        offroad = (_offroad_distance(area, corners) > TRACKED_OFFROAD_M).any(axis=1)
+        collides = np.zeros(len(candidates), dtype=bool)
+        if world.agent_x.shape[0]:
+            t = np.arange(1, steps + 1)
+            ax, ay = world.agent_x[:, t], world.agent_y[:, t]  # (A, S)
+            reach = 0.5 * math.hypot(vehicle.length, vehicle.width) + world.agent_radius[:, t]
+            near = np.hypot(cx[:, None, :] - ax[None], cy[:, None, :] - ay[None]) < reach[None]  # (K, A, S)
+            near &= (states[..., 3] > STOPPED_EGO_SPEED)[:, None, :]  # a stopped ego is not at fault
+            k, a, j = np.nonzero(near)
+            if k.size:
+                agent_heading = np.arctan2(world.agent_sin[a, t[j]], world.agent_cos[a, t[j]])
+                length, width = 2.0 * world.agent_half_length_t[a, t[j]], 2.0 * world.agent_half_width[a]
+                agents = box_corners(ax[a, j], ay[a, j], agent_heading, length, width)
+                hit = boxes_overlap(corners[k, j], agents)
+                np.logical_or.at(collides, k[hit], True)
+        clean = ~(offroad | collides)
+        if clean[0] or not clean.any():
+            return None
+        return candidates[int(np.argmax(clean))]
+
+    def trajectory(self, tree: Tree, observation: Observation, path: np.ndarray | None = None) -> Trajectory:
         """The chosen path's own integrated steps (as the tree simulated them), continued with its
         last action to 8 s (from the root with a = 0 and no steering, or the route centreline, when
-        nothing was chosen)."""
-        chosen = [int(n) for n in tree.chosen][: PLAN_STEPS // STEPS_PER_DECISION]
+        nothing was chosen). ``path``: these nodes instead of ``tree.chosen``."""
+        chosen = [int(n) for n in (tree.chosen if path is None else path)][: PLAN_STEPS // STEPS_PER_DECISION]
         poses = [tree.poses[n] for n in chosen]
         controls = [tree.controls[n] for n in chosen]
         remaining = PLAN_STEPS - STEPS_PER_DECISION * len(chosen)
@@ -365,6 +455,16 @@ class MbappePlanner:
             acceleration=np.concatenate([controls[:1, 1], controls[:, 1]]),
             steering=np.concatenate([controls[:1, 2], controls[:, 2]]),
         )
+
+
+def _offroad_distance(area, corners: np.ndarray) -> np.ndarray:
+    """(..., 4, 2) box corners -> (...) the largest distance of a corner outside ``area`` (0 inside)."""
+    flat = corners.reshape(-1, 2)
+    distance = np.zeros(len(flat))
+    outside = ~shapely.contains_xy(area, flat[:, 0], flat[:, 1])
+    if outside.any():
+        distance[outside] = shapely.distance(area, shapely.points(flat[outside]))
+    return distance.reshape(corners.shape[:-1]).max(axis=-1)
 
 
 def tree_depths(tree: Tree) -> dict[str, float]:
