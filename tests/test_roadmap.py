@@ -92,6 +92,15 @@ def test_on_road_is_drivable_and_five_metres_off_is_not(straight_net):
     assert road_map.is_drivable(points[:2].reshape(1, 2, 2).repeat(3, axis=0)).shape == (3, 2)
 
 
+def test_distance_outside_the_road_is_zero_on_it_and_exact_off_it(straight_net):
+    # The lane E0_0 covers y in [-3.2, 0] for x in [0, 300]: a point 3.4 above the centreline is
+    # 1.8 m off, one 5 m beyond the end 5 m off; leading shapes are kept.
+    road_map = RoadMap.load(straight_net)
+    points = np.array([[150.0, -1.6], [150.0, 1.8], [150.0, -6.6], [-5.0, -1.6]])
+    np.testing.assert_allclose(road_map.distance_outside(points), [0.0, 1.8, 3.4, 5.0], atol=1e-9)
+    assert road_map.distance_outside(points.reshape(2, 2, 2)).shape == (2, 2)
+
+
 def test_project_on_straight_road_is_exact(straight_net):
     road_map = RoadMap.load(straight_net)
     projection = road_map.project(np.array([[123.0, -0.6], [50.0, -2.1], [50.0, 20.0]]))

@@ -349,6 +349,17 @@ class RoadMap:
         inside = shapely.contains_xy(self.drivable_area, flat[:, 0], flat[:, 1])
         return inside.reshape(array.shape[:-1])
 
+    def distance_outside(self, points: np.ndarray) -> np.ndarray:
+        """(..., 2) -> (...) distance to the drivable area, 0 inside (exact; shapely only for the
+        points outside, which are few)."""
+        array = np.asarray(points, dtype=float)
+        flat = array.reshape(-1, 2)
+        distance = np.zeros(len(flat))
+        outside = np.flatnonzero(~shapely.contains_xy(self.drivable_area, flat[:, 0], flat[:, 1]))
+        if outside.size:
+            distance[outside] = shapely.distance(shapely.points(flat[outside]), self.drivable_area)
+        return distance.reshape(array.shape[:-1])
+
     def _lane_tree(self, car_only: bool):
         if car_only not in self._lane_trees:
             indices = np.flatnonzero(self._car_lane_mask) if car_only else np.arange(len(self.lane_ids))

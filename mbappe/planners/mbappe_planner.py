@@ -18,7 +18,6 @@ import math
 import time
 
 import numpy as np
-import shapely
 
 from mbappe.control import centre_poses_to_rear_axle, ego_to_rear_axle_state
 from mbappe.errors import MbappeError
@@ -397,8 +396,8 @@ class MbappePlanner:
         cx = states[..., 0] + vehicle.rear_axle_to_center * np.cos(heading)
         cy = states[..., 1] + vehicle.rear_axle_to_center * np.sin(heading)
         corners = box_corners(cx, cy, heading, vehicle.length, vehicle.width)  # (K, S, 4, 2)
-        area = observation.road_map.drivable_area
-        offroad = (_offroad_distance(area, corners) > TRACKED_OFFROAD_M).any(axis=1)
+        outside = observation.road_map.distance_outside(corners).max(axis=-1)  # (K, S): worst corner
+        offroad = (outside > TRACKED_OFFROAD_M).any(axis=1)
         collides = np.zeros(len(candidates), dtype=bool)
         if world.agent_x.shape[0]:
             t = np.arange(1, steps + 1)
@@ -455,16 +454,6 @@ class MbappePlanner:
             acceleration=np.concatenate([controls[:1, 1], controls[:, 1]]),
             steering=np.concatenate([controls[:1, 2], controls[:, 2]]),
         )
-
-
-def _offroad_distance(area, corners: np.ndarray) -> np.ndarray:
-    """(..., 4, 2) box corners -> (...) the largest distance of a corner outside ``area`` (0 inside)."""
-    flat = corners.reshape(-1, 2)
-    distance = np.zeros(len(flat))
-    outside = ~shapely.contains_xy(area, flat[:, 0], flat[:, 1])
-    if outside.any():
-        distance[outside] = shapely.distance(area, shapely.points(flat[outside]))
-    return distance.reshape(corners.shape[:-1]).max(axis=-1)
 
 
 def tree_depths(tree: Tree) -> dict[str, float]:

@@ -7,7 +7,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-import shapely
 
 from ._geometry import project_on_polyline
 from .lanes import LaneContext
@@ -35,14 +34,9 @@ class DrivableArea:
 
 
 def drivable_area_compliance(road_map, ego: EgoTrack, lanes: LaneContext) -> DrivableArea:
-    corners = lanes.corners.reshape(-1, 2)
-    inside = np.asarray(road_map.is_drivable(corners), dtype=bool)
-    distance = np.zeros(corners.shape[0])
-    if not inside.all():
-        # The ego centre's lane polygon lies inside the drivable area, so the distance to the
-        # drivable area is the smaller of nuPlan's two distances (own lane, nearest drivable polygon).
-        outside = np.flatnonzero(~inside)
-        distance[outside] = shapely.distance(shapely.points(corners[outside]), road_map.drivable_area)
+    # The ego centre's lane polygon lies inside the drivable area, so the distance to the
+    # drivable area is the smaller of nuPlan's two distances (own lane, nearest drivable polygon).
+    distance = road_map.distance_outside(lanes.corners.reshape(-1, 2))
     per_frame = distance.reshape(-1, 4).max(axis=1)
     failing = per_frame > DAC_TOLERANCE
     return DrivableArea(0.0 if failing.any() else 1.0, float(per_frame.max()), _first_time(ego, failing))
