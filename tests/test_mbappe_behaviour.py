@@ -423,7 +423,8 @@ def test_tracked_check_takes_another_root_choice_when_the_tracked_plan_hits_some
     obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 10.0), ("E0",))
     planner.plan(obs)
     tree, world = planner.last_tree, planner.last_world
-    assert planner.tracked_choice(tree, obs, world) is None
+    kept, plan = planner.tracked_choice(tree, obs, world)
+    assert kept is None and plan is not None
 
     def tracked(path):
         plan = planner.trajectory(tree, obs, path)
@@ -445,7 +446,7 @@ def test_tracked_check_takes_another_root_choice_when_the_tracked_plan_hits_some
     cone = x[20] + 0.5 * EGO_LENGTH + 0.2  # 0.05 m into the tracked front bumper at 2 s
     box["agent_x"][0, 20], box["agent_y"][0, 20] = cone, y[20]
     blocked = replace_fields(world, **box)
-    other = planner.tracked_choice(tree, obs, blocked)
+    other, _ = planner.tracked_choice(tree, obs, blocked)
     assert other is not None and int(other[0]) != int(tree.chosen[0])
     ox, _, _ = tracked(other)
     assert ox[20] + 0.5 * EGO_LENGTH < cone - 0.25  # slower: its tracked front is behind the cone

@@ -60,7 +60,6 @@ TRACKED_OFFROAD_M = 0.3  # nuPlan's drivable-area compliance threshold
 # at a standstill the devkit's lateral LQR has no authority and a 3 s open-loop rollout of a
 # pull-away swings wide where the re-planned closed loop does not: it held queued egos at a stop
 TRACKED_MIN_SPEED = 0.5  # m/s
-STOPPED_EGO_SPEED = 0.05  # m/s: a stopped ego's overlaps are not its fault (as stopped_ego_speed)
 
 log = logging.getLogger(__name__)
 
@@ -206,16 +205,16 @@ class MbappePlanner:
             # picks by progress and drives on through what it hits. Brake as hard as the grid
             # allows and keep the lateral target, to end the danger (and any damage) soonest.
             tree.chosen, braking = self._hardest_brake(tree), True
-        tracked_switch = False
+        tracked_switch, trajectory = False, None
         moving = ego.speed >= TRACKED_MIN_SPEED
         if self.config.tracked_check > 0 and not braking and tree.chosen.size and moving:
-            better = self.tracked_choice(tree, observation, world)
-            if better is not None:
-                tree.chosen, tracked_switch = better, True
+            path, trajectory = self.tracked_choice(tree, observation, world)
+            if path is not None:
+                tree.chosen, tracked_switch = path, True
         t3 = time.perf_counter()
         if braking and self.config.emergency_decel > 0:
             trajectory = self.emergency_stop(tree, observation)
-        else:
+        elif trajectory is None:
             trajectory = self.trajectory(tree, observation)
         if tree.chosen.size:
             first = int(tree.chosen[0])
@@ -347,10 +346,12 @@ class MbappePlanner:
                                       tree.reference if tree.lane_offsets else np.zeros((0, 4)))
         return self._as_trajectory(observation, poses, controls)
 
-    def tracked_choice(self, tree: Tree, observation: Observation, world: WorldModel) -> np.ndarray | None:
+    def tracked_choice(self, tree: Tree, observation: Observation, world: WorldModel
+                       ) -> tuple[np.ndarray | None, Trajectory | None]:
         """A path whose plan, as nuPlan's LQR tracker would drive it from the measured state,
         stays on the road and clear of the world's agents for TRACKED_STEPS, when the chosen one's
-        does not (None: keep the chosen path). The tree integrates its own tracking law, not the
+        does not, and the plan to execute (None, plan: keep the chosen path; None, None: nothing
+        was built). The tree integrates its own tracking law, not the
         devkit's (a 0.2 s actuator lag, a speed-only longitudinal loop of gain 10/11), so a plan a
         few centimetres inside a turn's kerb, or braking at the last moment behind a stopping lead,
         can be driven 0.3-0.5 m over the kerb or into the lead. Candidates (``tracked_check`` of
@@ -362,7 +363,7 @@ class MbappePlanner:
         if not (config.backup == "best" and config.select == "q"):
             kids = kids[tree.visits[kids] > 0]
         if kids.size < 2:
-            return None
+            return None, None
         first = int(tree.chosen[0])
         chosen_bin = int(tree.action[first]) // NUM_STEER
         by_value = kids[np.argsort(-tree.q[kids], kind="stable")]
@@ -384,7 +385,7 @@ class MbappePlanner:
             if not np.isin(tree.cause[path], bad).any():
                 candidates.append(path.astype(np.int64))
         if len(candidates) < 2:
-            return None
+            return None, None
         vehicle = observation.vehicle
         plans = [self.trajectory(tree, observation, path) for path in candidates]
         steps = TRACKED_STEPS
@@ -404,7 +405,8 @@ class MbappePlanner:
             ax, ay = world.agent_x[:, t], world.agent_y[:, t]  # (A, S)
             reach = 0.5 * math.hypot(vehicle.length, vehicle.width) + world.agent_radius[:, t]
             near = np.hypot(cx[:, None, :] - ax[None], cy[:, None, :] - ay[None]) < reach[None]  # (K, A, S)
-            near &= (states[..., 3] > STOPPED_EGO_SPEED)[:, None, :]  # a stopped ego is not at fault
+            # a stopped ego is not at fault (the tree's own rule, stopped_ego_speed)
+            near &= (states[..., 3] > config.stopped_ego_speed)[:, None, :]
             k, a, j = np.nonzero(near)
             if k.size:
                 agent_heading = np.arctan2(world.agent_sin[a, t[j]], world.agent_cos[a, t[j]])
@@ -414,8 +416,9 @@ class MbappePlanner:
                 np.logical_or.at(collides, k[hit], True)
         clean = ~(offroad | collides)
         if clean[0] or not clean.any():
-            return None
-        return candidates[int(np.argmax(clean))]
+            return None, plans[0]
+        best = int(np.argmax(clean))
+        return candidates[best], plans[best]
 
     def trajectory(self, tree: Tree, observation: Observation, path: np.ndarray | None = None) -> Trajectory:
         """The chosen path's own integrated steps (as the tree simulated them), continued with its
