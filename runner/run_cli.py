@@ -41,6 +41,8 @@ def register(subparsers) -> None:
 def add_selection_options(add) -> None:
     """Which scenarios run and how (shared by ``mbappe run`` and ``mbappe study``)."""
     add("--types", nargs="+", default=None, metavar="TYPE", help="only scenarios tagged with one of these")
+    add("--scenarios", nargs="+", default=None, metavar="ID",
+        help="only these scenario ids; @FILE reads ids from FILE, one per line (# comments)")
     add("--limit", type=int, default=None, metavar="N", help="the first N scenarios (after --types)")
     add("--per-type", type=int, default=None, metavar="N",
         help="a stratified subset: N scenarios of each type, drawn with --seed (before --limit)")
@@ -77,7 +79,33 @@ def stratified(scenarios, per_type: int, seed: int = 0):
     return [s for s in scenarios if s.scenario_id in keep]
 
 
-def select_scenarios(scenarios, types=None, limit=None, per_type=None, seed=0):
+def read_scenario_ids(items) -> list[str]:
+    """The ids of ``--scenarios``: each item an id or @FILE (one id per line, blank lines and
+    ``#`` comments skipped), so a run's failures can be run again from a list."""
+    ids: list[str] = []
+    for item in items:
+        if not item.startswith("@"):
+            ids.append(item)
+            continue
+        path = Path(item[1:])
+        try:
+            lines = path.read_text().splitlines()
+        except OSError as exc:
+            raise MbappeError(f"{path}: cannot read the scenario list ({exc.strerror})") from None
+        ids.extend(line.split("#", 1)[0].strip() for line in lines)
+    return [i for i in dict.fromkeys(ids) if i]
+
+
+def select_scenarios(scenarios, types=None, limit=None, per_type=None, seed=0, ids=None):
+    if ids is not None:
+        wanted = read_scenario_ids(ids)
+        known = {s.scenario_id for s in scenarios}
+        unknown = [i for i in wanted if i not in known]
+        if unknown:
+            more = f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""
+            raise MbappeError(f"unknown scenario '{unknown[0]}'{more} in --scenarios")
+        wanted_set = set(wanted)
+        scenarios = [s for s in scenarios if s.scenario_id in wanted_set]
     if types:
         from sumo_scenarios.schema import SCENARIO_TYPES
 
@@ -117,7 +145,7 @@ def handle(args: argparse.Namespace) -> int:
     # A bad name or option (a predictor, a checkpoint) fails here, once, before any process starts.
     preflight_planner(make_planner(args.planner, options))
     scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit,
-                                 args.per_type, args.seed)
+                                 args.per_type, args.seed, ids=args.scenarios)
     if not scenarios:
         raise MbappeError(f"no scenario of split '{args.split}' matches the selection")
     from sumo_scenarios.catalogue import verify_logs

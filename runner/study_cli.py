@@ -208,7 +208,7 @@ def handle(args: argparse.Namespace) -> int:
     from sumo_scenarios.catalogue import load_split, resolve_cache, verify_logs
 
     scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit,
-                                 args.per_type, args.seed)
+                                 args.per_type, args.seed, ids=args.scenarios)
     if not scenarios:
         raise MbappeError(f"no scenario of split '{args.split}' matches the selection")
     verify_logs(scenarios)

@@ -1,4 +1,4 @@
-"""mbappe run --per-type N: a seeded stratified subset."""
+"""mbappe run --per-type N (a seeded stratified subset) and --scenarios (an id list)."""
 
 from __future__ import annotations
 
@@ -33,3 +33,18 @@ def test_per_type_composes_with_types_and_limit_and_rejects_zero():
     assert len(select_scenarios(split, per_type=3, limit=4)) == 4
     with pytest.raises(MbappeError, match="--per-type"):
         stratified(split, 0)
+
+
+def test_scenarios_takes_ids_and_id_files_in_split_order_and_names_an_unknown_id(tmp_path):
+    split = fake_split()
+    listing = tmp_path / "failed.txt"
+    listing.write_text("# failures of a run\nstopping_with_lead03\n\nchanging_lane07  # cut-in\n")
+    picked = select_scenarios(split, ids=["high_magnitude_speed01", f"@{listing}", "changing_lane07"])
+    assert [s.scenario_id for s in picked] == [
+        "changing_lane07", "high_magnitude_speed01", "stopping_with_lead03"]
+    assert [s.scenario_id for s in select_scenarios(split, ids=[f"@{listing}"], types=["changing_lane"])] == [
+        "changing_lane07"]
+    with pytest.raises(MbappeError, match="unknown scenario 'nope' \\(and 1 more\\)"):
+        select_scenarios(split, ids=["changing_lane01", "nope", "nope2"])
+    with pytest.raises(MbappeError, match="missing.txt: cannot read"):
+        select_scenarios(split, ids=[f"@{tmp_path / 'missing.txt'}"])
