@@ -63,6 +63,55 @@ def _expected_scenarios(config: dict) -> tuple[int | None, list]:
     return None, []
 
 
+TABLE_SUFFIXES = (".csv", ".parquet")
+
+
+def table_spec(spec: str | Path) -> tuple[Path, list[str] | None] | None:
+    """``FILE`` or ``FILE:RUN,RUN`` when FILE is a saved table (a report's scenarios.csv, or a
+    parquet of rows with a ``run`` column), else None (a run folder)."""
+    text = str(spec)
+    for candidate, runs in ((text, None), *([tuple(text.rsplit(":", 1))] if ":" in text else [])):
+        path = Path(candidate)
+        if path.suffix in TABLE_SUFFIXES and not path.is_dir():
+            names = None if runs is None else [r for r in runs.split(",") if r]
+            return path, names
+    return None
+
+
+def load_table_runs(path: Path, names: list[str] | None = None) -> list[RunData]:
+    """The runs of a saved table (``mbappe report``'s scenarios.csv keeps every row of the runs
+    it was made from, with their ``run`` name), one RunData each, so published rows can be
+    reported beside new runs without running them again. ``names``: only these runs."""
+    if not path.is_file():
+        raise InputFileError(path, "no such file (a report's scenarios.csv, or a run folder)")
+    try:
+        table = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path, low_memory=False)
+    except Exception as exc:  # noqa: BLE001 - any reader failure is a bad file for the user
+        raise InputFileError(path, f"cannot be read as a table of rows ({exc})") from exc
+    missing = [c for c in ("run", "scenario_id", "status") if c not in table.columns]
+    if missing:
+        raise InputFileError(path, f"is not a table of result rows (no {', '.join(missing)} column)")
+    available = list(dict.fromkeys(table["run"].astype(str)))
+    unknown = [n for n in names or [] if n not in available]
+    if unknown:
+        raise InputFileError(path, f"has no run '{unknown[0]}' (runs: {', '.join(available)})")
+    runs = []
+    for name in names or available:
+        # the labels the report adds (made again from the rows)
+        rows = table[table["run"].astype(str) == name].drop(columns=["run", "config"], errors="ignore")
+        runs.append(RunData(Path(name), {}, rows.reset_index(drop=True), len(rows), f"{path.name}", []))
+    return runs
+
+
+def load_sources(specs) -> list[RunData]:
+    """Run folders and saved tables (``table_spec``), in the order given."""
+    runs: list[RunData] = []
+    for spec in specs:
+        table = table_spec(spec)
+        runs.extend(load_table_runs(*table) if table else [load_run(spec)])
+    return runs
+
+
 def load_run(run_dir: str | Path) -> RunData:
     path = Path(run_dir)
     if not path.is_dir():

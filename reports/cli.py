@@ -44,7 +44,7 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
     from . import aggregate, plots
 
     column = aggregate.check_by(by)
-    runs = [aggregate.load_run(d) for d in run_dirs]
+    runs = aggregate.load_sources(run_dirs)
     versions = aggregate.check_catalogue_versions(runs, allow_mixed)
     table = aggregate.combine_runs(runs)
     tracking = aggregate.tracking_table(table, by=column)
@@ -122,7 +122,11 @@ def _handle(args: argparse.Namespace) -> int:
         raise MbappeError("give at least one RUN_DIR")
     from mbappe.paths import writable_dir
 
-    out = Path(args.out) if args.out else Path(args.run_dirs[0]) / "report"
+    from . import aggregate
+
+    first = aggregate.table_spec(args.run_dirs[0])
+    default = (first[0].parent if first else Path(args.run_dirs[0])) / "report"
+    out = Path(args.out) if args.out else default
     writable_dir(out, "report", create=False)  # before any work; write_report creates it
     files = write_report(args.run_dirs, out, by=args.by, allow_mixed=args.allow_mixed)
     print((out / "report.md").read_text().split("## Every metric")[0].rstrip())
@@ -136,7 +140,9 @@ def register(subparsers) -> None:
         description="Aggregate run folders (results.parquet, or rows/*.json while a run is going) into "
                     "the paper's table (CR, DA, EP, Score x100) per planner configuration, overall and "
                     "per scenario type or map. Writes report.md, report.html, CSV files and PNG plots.")
-    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                        help="run folders, or a saved table of rows (a report's scenarios.csv) to report "
+                             "its runs again beside new ones: FILE.csv, or FILE.csv:RUN,RUN for some of them")
     parser.add_argument("--out", help="output folder (default: RUN_DIR/report of the first run)")
     parser.add_argument("--by", choices=("type", "map"), default="type",
                         help="break the table down by scenario type (default) or by map")

@@ -95,6 +95,28 @@ def test_report_command_writes_tables_and_plots(finished_run, running_run, tmp_p
     assert "Score" in capsys.readouterr().out
 
 
+def test_a_saved_table_reports_its_runs_again_beside_a_new_run(finished_run, running_run, tmp_path, capsys):
+    """The rows of a report's scenarios.csv are the runs it was made from: reported again (all of
+    them, or FILE:RUN for some) they give the same table, beside a run folder given with them."""
+    first = tmp_path / "first"
+    assert main(["report", str(finished_run), str(running_run), "--out", str(first)]) == 0
+    again = tmp_path / "again"
+    assert main(["report", str(first / "scenarios.csv"), "--out", str(again)]) == 0
+    pd.testing.assert_frame_equal(pd.read_csv(first / "summary.csv"), pd.read_csv(again / "summary.csv"))
+    pd.testing.assert_frame_equal(pd.read_csv(first / "scenarios.csv"), pd.read_csv(again / "scenarios.csv"),
+                                  check_like=True)  # the rows' own columns first, the report's after
+    mixed = tmp_path / "mixed"
+    assert main(["report", f"{first / 'scenarios.csv'}:run_idm", str(running_run), "--out", str(mixed)]) == 0
+    summary = pd.read_csv(mixed / "summary.csv").set_index("config")
+    assert summary.loc["idm [non-reactive, lqr]", "Score"] == pytest.approx(37.5)
+    assert summary.loc["constant_velocity [non-reactive, lqr]", "Score"] == pytest.approx(80.0)
+    capsys.readouterr()
+    assert main(["report", f"{first / 'scenarios.csv'}:run_pdm", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "scenarios.csv" in err and "no run 'run_pdm' (runs: run_idm, run_cv)" in err
+    assert not (tmp_path / "bad").exists()
+
+
 def test_report_by_map(finished_run, tmp_path):
     assert main(["report", str(finished_run), "--out", str(tmp_path / "r"), "--by", "map"]) == 0
     by_map = pd.read_csv(tmp_path / "r" / "by_map.csv")
