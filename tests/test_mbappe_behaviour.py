@@ -376,8 +376,8 @@ def test_a_pedestrian_walking_beside_on_the_sidewalk_does_not_stop_the_ego(junct
     road_map = RoadMap.load(junction_net)
     route = ("west_in", "east_out")
 
-    def run():
-        planner = planner_for(road_map, route)
+    def run(**options):
+        planner = planner_for(road_map, route, **options)
         obs = scenes.observation(road_map, (-38.0, -1.6, 0.0, 5.0), route,
                                  [AgentSpec("ped", -37.0, -3.9, 0.0, 1.4, kind=AgentKind.PEDESTRIAN)])
         observations, _ = scenes.closed_loop(planner, obs, ticks=20)
@@ -386,14 +386,16 @@ def test_a_pedestrian_walking_beside_on_the_sidewalk_does_not_stop_the_ego(junct
     speed, braking = run()
     assert speed > 5.0 and not braking
     monkeypatch.setattr(world, "boxes_overlap", lambda ego, agents: np.zeros(len(agents), dtype=bool))
-    speed, braking = run()
-    assert speed < 3.0 and braking  # the doomed tree falls back to the hardest brake
+    speed, _ = run()
+    assert speed == 0.0  # the doomed tree stops (the default's emergency stop, 6 m/s^2)
+    speed, braking = run(emergency_decel=0.0)
+    assert 0.0 < speed < 3.0 and braking  # without it, the grid's hardest brake, still braking
 
 
 def test_emergency_stop_brakes_harder_than_the_grid_when_every_branch_collides(straight_net):
     """A stopped car 12 m ahead of an ego at 15 m/s: no branch of the grid (at most -3 m/s^2)
     stops in time, even with the whole grid at the root. With emergency_decel=6 the plan is a
-    stop at 6 m/s^2, reached within 0.5 s; without it, the hardest bin of the grid."""
+    stop at 6 m/s^2 (the default), reached within 0.5 s; with 0, the hardest bin of the grid."""
     road_map = RoadMap.load(straight_net)
     obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 15.0), ("E0",),
                              [AgentSpec("car", 20.0 + 2.5 + 12.0 + 2.25, -1.6, 0.0, 0.0, length=4.5)])
@@ -402,7 +404,7 @@ def test_emergency_stop_brakes_harder_than_the_grid_when_every_branch_collides(s
     assert hard.last_timing["emergency_brake"]
     assert plan.acceleration[5] == pytest.approx(-6.0) and plan.acceleration.min() >= -6.0 - 1e-9
     assert np.all(np.diff(plan.speed) <= 1e-9) and plan.speed[-1] == 0.0
-    grid = planner_for(road_map, ("E0",))
+    grid = planner_for(road_map, ("E0",), emergency_decel=0.0)
     plan = grid.plan(obs)
     assert grid.last_timing["emergency_brake"] and plan.acceleration.min() >= -3.0 - 1e-9
 
@@ -450,3 +452,36 @@ def test_tracked_check_takes_another_root_choice_when_the_tracked_plan_hits_some
     assert other is not None and int(other[0]) != int(tree.chosen[0])
     ox, _, _ = tracked(other)
     assert ox[20] + 0.5 * EGO_LENGTH < cone - 0.25  # slower: its tracked front is behind the cone
+
+
+def test_road_lat_accel_holds_a_tight_open_road_curve_at_speed_and_junction_rows_keep_the_low_cap(tmp_path):
+    """A 25 m radius left curve between junctions (lane centre 26.6 m, 50 km/h road), entered at
+    10 m/s. With road_lat_accel=4 the tracking law may use 4 m/s^2 on the road's own lanes: the ego
+    takes the curve at over 9 m/s (3.0-3.8 m/s^2, as SUMO's drivers do) with every corner on the
+    road. With the speed-scheduled cap alone (about 1.7 m/s^2 at 9 m/s, meant for junction turns)
+    it must first slow to about 7 m/s, which under nuPlan's LQR lag is where the curvy maps'
+    egos went wide. The reference path marks junction rows so the low cap stays there."""
+    from mbappe.mcts.reference import ReferencePath
+    from sumo_scenarios.testnets import curve
+
+    net = curve(tmp_path, radius=25.0, lead_length=60.0, speed=13.89, name="tight_curve")
+    road_map = RoadMap.load(net)
+    route = ("approach", "arc", "exit")
+    speeds = {}
+    for road in (4.0, 0.0):
+        planner = planner_for(road_map, route, road_lat_accel=road)
+        obs = scenes.observation(road_map, (-30.0, -1.6, 0.0, 10.0), route)
+        observations, _ = scenes.closed_loop(planner, obs, ticks=80)
+        xs, ys, heads = (np.array([getattr(o.ego, k) for o in observations]) for k in ("x", "y", "heading"))
+        assert np.all(road_map.is_drivable(box_corners(xs, ys, heads).reshape(-1, 2)))
+        on_arc = (heads > np.radians(15)) & (heads < np.radians(75))
+        assert on_arc.any()
+        speeds[road] = min(o.ego.speed for o, arc in zip(observations, on_arc, strict=True) if arc)
+    assert speeds[4.0] > 9.0
+    assert speeds[0.0] < 8.0
+    reference = ReferencePath(road_map, route)
+    table = reference.window(-30.0, -1.6, 0.0, ahead=200.0)
+    lanes = road_map.lanes_at(table[:, :2])
+    internal = np.array([any(lane.startswith(":") for lane in found) for found in lanes])
+    assert internal.any() and (~internal).any()
+    assert np.array_equal(table[:, 4] > 0.5, internal)

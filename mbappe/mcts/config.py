@@ -67,6 +67,9 @@ class MctsConfig:
     # m/s^2 from 16 m/s up, linear in between (0: track_lat_accel at every speed)
     track_lat_accel_high: float = 0.0
     track_speed_floor: float = 2.0  # m/s, speed used in its gains below it
+    # m/s^2: the cap where the route runs on a road's own lanes (a curve between junctions), at any
+    # speed; junction turns keep the two above (0: the two above everywhere)
+    road_lat_accel: float = 0.0
     steer_rate_limit: float = 0.0  # rad/s, |d delta / dt| in the tree (0: none)
     ramp_steps: int = 0  # 0: actions held 10 steps (paper); k: ramped from the parent's in k steps
     max_accel: float = 3.0  # m/s^2, accelerations above are masked (the grid's top is 3)
@@ -174,6 +177,8 @@ class MctsConfig:
         choice("preset", self.preset, tuple(PRESETS))
         if self.ramp_steps < 0 or self.ramp_steps > 10 or self.recover_depth < 0:
             raise MbappeError("mbappe planner: ramp_steps must be in 0..10 and recover_depth >= 0")
+        if self.road_lat_accel < 0:
+            raise MbappeError("mbappe planner: road_lat_accel must be >= 0 (0: off)")
         if self.track_omega <= 0 or self.track_zeta <= 0 or self.track_lat_accel <= 0:
             raise MbappeError("mbappe planner: track_omega, track_zeta and track_lat_accel must be > 0")
         if self.max_accel < -3.0 or self.time_budget_ms < 0 or self.steer_rate_limit < 0:
@@ -278,6 +283,15 @@ PRESETS: dict[str, dict[str, object]] = {
         # curves at speed keep 4 (1.5 there made the ego go wide on the curvy maps)
         "track_lat_accel": 1.5,
         "track_lat_accel_high": 4.0,
+        # ... but that blend is a proxy for junction vs open road: on a road's own lanes (a 25 m
+        # curve between junctions on the curvy maps, taken at 10 m/s, 3.6 m/s^2, by SUMO's drivers)
+        # 1.5-2 m/s^2 left the tree unable to hold the curve at the speed it reached under LQR
+        # (docs/mbappe.md design item 9: val14 under LQR, DA 7 -> 5 with the two below)
+        "road_lat_accel": 4.0,
+        # vehicles angling out of their forecast also kept on their constant-velocity future (cut-ins)
+        "hedge_horizon": 2.0,
+        # a tree doomed even when widened stops at 6 m/s^2, not the grid's -3 (val14: CR 9 -> 6)
+        "emergency_decel": 6.0,
         "stopped_ego_speed": 0.05,
         "widen_when_doomed": True,
         "rear_collisions_ok": True,

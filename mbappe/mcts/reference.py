@@ -4,7 +4,9 @@ Built from ``RoadMap.route_centerline`` (the route's lanes, junction connectors 
 the route needs), resampled every ``SPACING`` m and extended straight past the route's end, with
 its heading and curvature smoothed so the tracking law sees no kinks where lanes join. Built once
 per scenario and again when the ego is more than ``replan_distance`` from it (as the IDM planner
-does); each tick the tree gets the window around the ego (``window``).
+does); each tick the tree gets the window around the ego (``window``). A fifth column marks the rows in a
+junction (on an internal lane), where the tracking law may keep a lower lateral-acceleration cap
+than on the road's own lanes (``road_lat_accel``).
 """
 
 from __future__ import annotations
@@ -39,6 +41,14 @@ def path_table(points: np.ndarray, spacing: float = SPACING) -> np.ndarray:
     heading = uniform_filter1d(heading, window, mode="nearest")
     curvature = uniform_filter1d(np.gradient(heading, spacing), window, mode="nearest")
     return np.column_stack([points, heading, curvature])
+
+
+def junction_rows(road_map, points: np.ndarray) -> np.ndarray:
+    """(P,) 1.0 where a point lies on a junction's internal lane, else 0.0 (off the map: 0)."""
+    if road_map is None or not len(points):
+        return np.zeros(len(points))
+    lanes = road_map.lanes_at(points)
+    return np.array([float(any(lane.startswith(":") for lane in found)) for found in lanes])
 
 
 def route_from_ego(road_map, route: tuple[str, ...], x: float, y: float,
@@ -83,7 +93,8 @@ class ReferencePath:
         direction = path[-1] - path[-2]
         direction /= max(float(np.hypot(*direction)), 1e-9)
         tail = path[-1] + np.arange(1, int(EXTENSION / SPACING) + 1)[:, None] * SPACING * direction
-        self.table = path_table(resample(np.vstack([path, tail])))
+        table = path_table(resample(np.vstack([path, tail])))
+        self.table = np.column_stack([table, junction_rows(self.road_map, table[:, :2])])
 
     def window(self, x: float, y: float, heading: float, ahead: float, behind: float = 10.0) -> np.ndarray:
         """(P, 4) rows of the path from ``behind`` m before the point nearest (x, y) to ``ahead`` m

@@ -82,12 +82,15 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_REAR_OK,  # 1: an agent running into the ego from behind is not its fault
     F_TRACK_LAT_ACCEL_HIGH,  # m/s^2, the tracking law's lateral-acceleration cap from 16 m/s up
     F_LATERAL_GROWTH,  # m/s^2: the ego's half width against moving agents grows by 0.5 g t^2 (capped)
-) = range(46)
-NUM_F = 46
+    F_ROAD_LAT_ACCEL,  # m/s^2, the cap where the path is on a road's own lanes, not a junction (0: off)
+) = range(47)
+NUM_F = 47
 LATERAL_GROWTH_MAX = 0.8  # m: the lateral_growth hedge never exceeds a quarter of a lane
 # The tracking law's lateral-acceleration cap rises linearly from F_TRACK_LAT_ACCEL at this speed
 # to F_TRACK_LAT_ACCEL_HIGH at that one (a human's budget in a junction turn, more on open roads).
 LAT_BUDGET_LOW_SPEED, LAT_BUDGET_HIGH_SPEED = 8.0, 16.0
+# Column of the reference path (after x, y, heading, curvature): 1 where it crosses a junction.
+REF_JUNCTION = 4
 # Indices into the int parameter vector.
 (
     I_SIMULATIONS,
@@ -206,8 +209,13 @@ def _centreline(x, y, heading, seg, seg_route, cell_start, cell_items, gx0, gy0,
 
 
 @njit(cache=True)
-def _lat_budget(fp, v):
-    """The tracking law's lateral-acceleration cap at speed v."""
+def _lat_budget(fp, v, ref, j):
+    """The tracking law's lateral-acceleration cap at speed v, at row j of the reference path:
+    F_ROAD_LAT_ACCEL on a road's own lanes when set (and the path says where junctions are),
+    else (and in junctions) from F_TRACK_LAT_ACCEL at low speed to F_TRACK_LAT_ACCEL_HIGH."""
+    if fp[F_ROAD_LAT_ACCEL] > 0.0 and ref.shape[1] > REF_JUNCTION and 0 <= j < ref.shape[0] \
+            and ref[j, REF_JUNCTION] < 0.5:
+        return fp[F_ROAD_LAT_ACCEL]
     low = fp[F_TRACK_LAT_ACCEL]
     high = fp[F_TRACK_LAT_ACCEL_HIGH]
     if high <= low:
@@ -381,7 +389,7 @@ def _integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_
             kappa = kappa_ff - k_heading * math.sin(dpsi) - k_offset * (e - target)
             kappa_max = math.tan(fp[F_MAX_STEER]) / wheelbase
             if v > 0.1:
-                kappa_max = min(kappa_max, _lat_budget(fp, v) / (v * v))
+                kappa_max = min(kappa_max, _lat_budget(fp, v, ref, j) / (v * v))
             kappa = min(max(kappa, -kappa_max), kappa_max)
             new_delta = math.atan(wheelbase * kappa)
             rate = steer_rate
@@ -477,10 +485,10 @@ def _tail_value(fp, ip, end, child_depth, speed_limit, ref, ag_x, ag_y, ag_c, ag
                     hi = min(ref.shape[0] - 1, idx + half)
                     if hi > lo:
                         kappa = abs(ref[hi, 2] - ref[lo, 2]) / ((hi - lo) * ref_ds)
-                        if v * v * kappa > 1.1 * _lat_budget(fp, v):
+                        if v * v * kappa > 1.1 * _lat_budget(fp, v, ref, idx):
                             v_ok = math.sqrt(fp[F_TRACK_LAT_ACCEL] / kappa)
                             for _ in range(4):  # the speed at which the curve fits the budget
-                                v_ok = math.sqrt(_lat_budget(fp, v_ok) / kappa)
+                                v_ok = math.sqrt(_lat_budget(fp, v_ok, ref, idx) / kappa)
                             if (v * v - v_ok * v_ok) / (2.0 * max(travel - 0.5 * v, 0.1)) > 3.0:
                                 return fp[F_OFFROAD_PENALTY]  # too fast to slow down for it in time
                             # it can slow down: progress at the curve's speed from here on

@@ -266,6 +266,7 @@ def pack_parameters(
     fp[S.F_TRACK_LAT_ACCEL] = config.track_lat_accel
     fp[S.F_TRACK_LAT_ACCEL_HIGH] = config.track_lat_accel_high or config.track_lat_accel
     fp[S.F_LATERAL_GROWTH] = config.lateral_growth
+    fp[S.F_ROAD_LAT_ACCEL] = config.road_lat_accel
     fp[S.F_TRACK_SPEED_FLOOR] = config.track_speed_floor
     fp[S.F_STEER_RATE] = config.steer_rate_limit
     fp[S.F_MAX_STEER] = math.pi / 4
