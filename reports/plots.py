@@ -43,7 +43,9 @@ def score_bars(table: pd.DataFrame, path: Path, by: str = "scenario_type") -> Pa
             "score"].to_numpy(float)) for g in groups])
         x = positions + (k - (len(configs) - 1) / 2) * width
         mean = stats[:, 0]
-        bars = ax.bar(x, np.nan_to_num(mean), width, label=config)
+        # past 10 configurations the default cycle repeats its colours: tab20 keeps them apart
+        palette = plt.get_cmap("tab10" if len(configs) <= 10 else "tab20")
+        bars = ax.bar(x, np.nan_to_num(mean), width, label=config, color=palette(k % palette.N))
         colour = bars.patches[0].get_facecolor() if bars.patches else None
         ok = np.isfinite(mean)
         ax.errorbar(x[ok], mean[ok], yerr=[mean[ok] - stats[ok, 1], stats[ok, 2] - mean[ok]], fmt="none",
