@@ -42,3 +42,14 @@ def t_junction_net(net_dir) -> str:
 def curve_net(net_dir) -> str:
     """``netfixtures.curve``: approach -> quarter-circle arc (radius 50, left) -> exit."""
     return netfixtures.curve(net_dir)
+
+
+@pytest.fixture(scope="session")
+def smoke_cache(tmp_path_factory):
+    """The smoke split built once per session in a temporary cache (~15 s): tests that run
+    scenarios need no cache of the machine's (a fresh CI machine has none)."""
+    from sumo_scenarios.build import build_split
+
+    cache = tmp_path_factory.mktemp("smoke_cache")
+    build_split("smoke", cache, jobs=2)
+    return cache

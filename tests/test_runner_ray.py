@@ -76,19 +76,11 @@ def test_faults_on_ray_give_the_local_rows_and_resume_reruns_only_missing_rows(r
     assert_same_runs(tmp_path / "local", tmp_path / "ray", ids)
 
 
-def _smoke(limit):
-    from mbappe.errors import MbappeError
+@pytest.mark.parametrize("limit", [3, pytest.param(None, marks=pytest.mark.slow)])
+def test_smoke_on_ray_equals_smoke_local(ray_session, smoke_cache, tmp_path, limit):
     from sumo_scenarios.catalogue import load_split
 
-    try:
-        return load_split("smoke")[:limit]
-    except MbappeError as exc:
-        pytest.skip(f"smoke split not built: {exc}")
-
-
-@pytest.mark.parametrize("limit", [3, pytest.param(None, marks=pytest.mark.slow)])
-def test_smoke_on_ray_equals_smoke_local(ray_session, tmp_path, limit):
-    scenarios = _smoke(limit)
+    scenarios = load_split("smoke", smoke_cache)[:limit]
     spec = BatchSpec("idm", {}, RunConfig())
     local = run_batch(scenarios, spec, tmp_path / "local", workers=2, progress=False)
     run_batch(scenarios, spec, tmp_path / "ray", workers=2, progress=False, backend="ray")

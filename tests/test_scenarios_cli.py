@@ -7,19 +7,11 @@ import json
 import os
 
 import netfixtures
-import pytest
 
 from runner.cli import main
 from sumo_scenarios.build import build_split
 from sumo_scenarios.catalogue import get_scenario, load_agents, load_log_window, load_split
 from sumo_scenarios.schema import HISTORY_STEPS, SCENARIO_STEPS, SCENARIO_TYPES
-
-
-@pytest.fixture(scope="session")
-def smoke_cache(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("smoke_cache")
-    build_split("smoke", cache, jobs=2)
-    return cache
 
 
 def test_smoke_has_one_scenario_of_each_type(smoke_cache):
