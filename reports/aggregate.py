@@ -99,7 +99,7 @@ def load_table_runs(path: Path, names: list[str] | None = None) -> list[RunData]
     for name in names or available:
         # the labels the report adds (made again from the rows)
         rows = table[table["run"].astype(str) == name].drop(columns=["run", "config"], errors="ignore")
-        runs.append(RunData(Path(name), {}, rows.reset_index(drop=True), len(rows), f"{path.name}", []))
+        runs.append(RunData(Path(name), {}, rows.reset_index(drop=True), len(rows), path.name, []))
     return runs
 
 

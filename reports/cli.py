@@ -143,7 +143,8 @@ def register(subparsers) -> None:
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
                         help="run folders, or a saved table of rows (a report's scenarios.csv) to report "
                              "its runs again beside new ones: FILE.csv, or FILE.csv:RUN,RUN for some of them")
-    parser.add_argument("--out", help="output folder (default: RUN_DIR/report of the first run)")
+    parser.add_argument("--out", help="output folder (default: RUN_DIR/report of the first run; for a "
+                                      "saved table, report/ beside it)")
     parser.add_argument("--by", choices=("type", "map"), default="type",
                         help="break the table down by scenario type (default) or by map")
     parser.add_argument("--allow-mixed", action="store_true",

@@ -290,7 +290,8 @@ PRESETS: dict[str, dict[str, object]] = {
         "road_lat_accel": 4.0,
         # vehicles angling out of their forecast also kept on their constant-velocity future (cut-ins)
         "hedge_horizon": 2.0,
-        # a tree doomed even when widened stops at 6 m/s^2, not the grid's -3 (val14: CR 9 -> 6)
+        # a tree doomed even when widened stops at 6 m/s^2, not the grid's -3 (val14, on top of the
+        # two above: CR 7 -> 6 under LQR, 9 -> 6 with perfect tracking)
         "emergency_decel": 6.0,
         "stopped_ego_speed": 0.05,
         "widen_when_doomed": True,

@@ -4,9 +4,9 @@ Built from ``RoadMap.route_centerline`` (the route's lanes, junction connectors 
 the route needs), resampled every ``SPACING`` m and extended straight past the route's end, with
 its heading and curvature smoothed so the tracking law sees no kinks where lanes join. Built once
 per scenario and again when the ego is more than ``replan_distance`` from it (as the IDM planner
-does); each tick the tree gets the window around the ego (``window``). A fifth column marks the rows in a
-junction (on an internal lane), where the tracking law may keep a lower lateral-acceleration cap
-than on the road's own lanes (``road_lat_accel``).
+does); each tick the tree gets the window around the ego (``window``). Rows are x, y, heading,
+curvature and a junction flag (1 on a junction's internal lane), where the tracking law keeps a
+lower lateral-acceleration cap than on the road's own lanes (``road_lat_accel``).
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ class ReferencePath:
         self.table = np.column_stack([table, junction_rows(self.road_map, table[:, :2])])
 
     def window(self, x: float, y: float, heading: float, ahead: float, behind: float = 10.0) -> np.ndarray:
-        """(P, 4) rows of the path from ``behind`` m before the point nearest (x, y) to ``ahead`` m
+        """(P, 5) rows of the path from ``behind`` m before the point nearest (x, y) to ``ahead`` m
         after it; the path is rebuilt first when (x, y) is more than ``replan_distance`` off it."""
         for attempt in range(2):
             if self.table is None:

@@ -50,7 +50,8 @@ class Tree:
     chosen: np.ndarray  # node ids of the extracted path (root excluded)
     steerings: np.ndarray = field(default_factory=lambda: STEERINGS)  # (13,) rad, the tick's steering grid
     lane_offsets: bool = False  # steering_grid=lane: ``steerings`` holds lateral offsets (m), not angles
-    reference: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (P, 4) x, y, heading, curvature
+    # (P, 5) x, y, heading, curvature, junction flag (reference.ReferencePath; 4 columns: no flag)
+    reference: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     search_ms: float = 0.0  # time spent in the compiled search
     params: tuple = ()  # (fp, ip) the search ran with (the output trajectory's tail reuses them)
 
@@ -133,7 +134,8 @@ def grow_tree(
     ``root_action``: (accel bin, steer bin) the tree constraint centres on (the previous tick's
     executed action, or the measured state). ``steerings``: the tick's 13 steering values (None:
     the paper's uniform ``STEERINGS``; with steering_grid=lane, lateral offsets in metres).
-    ``reference``: (P, 4) x, y, heading, curvature of the route centreline (steering_grid=lane).
+    ``reference``: (P, 5) x, y, heading, curvature, junction flag of the route centreline
+    (steering_grid=lane; without the fifth column the speed-scheduled cap holds everywhere).
     ``root_controls``: the ego's acceleration and steering now (where the ramps start).
     ``speed_cap``: cap on the progress normaliser (speed_cap=reference).
     ``root_offset``: the lateral-offset target the ramps start from (the previous tick's plan at
