@@ -9,7 +9,7 @@ Stored as ``<run_dir>/histories/<scenario_id>/`` with one Parquet file per table
   simulated: logged in non-reactive mode, SUMO-driven in reactive mode)
 - ``lights``: tick, from_lane, via_lane, to_lane, state (one row per signalised link and tick)
 - ``planner``: tick, plan_time_s (wall time of each ``plan`` call)
-- optional (written when not empty, read when present; ``runner/plan_record.py`` fills them):
+- optional (written when not empty, read when present; ``runner/loop/plan_record.py`` fills them):
   ``plans``: tick, t, x, y (the planned trajectory of each tick, every 0.5 s);
   ``predictions``: tick, id, t, x, y (the planner's forecast of the agents, planners that expose
   ``last_prediction``); ``tree``: tick, node, parent, visits, x, y (MBAPPE's visited branches,

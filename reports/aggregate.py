@@ -44,7 +44,7 @@ class RunData:
 
 
 def _run_settings(config: dict) -> dict:
-    """run.json keeps the configuration under 'config' (runner/batch.py); accept it flat too."""
+    """run.json keeps the configuration under 'config' (runner/batch/run.py); accept it flat too."""
     nested = config.get("config")
     return {**config, **nested} if isinstance(nested, dict) else config
 

@@ -7,7 +7,7 @@ score to the study's reference configuration (bootstrap of the per-scenario diff
 scenarios both ran), the number of scenarios, the failed ones, the wall time, and the paper's
 number for the matching row. Written as study.md, study.csv and study.parquet.
 
-This module knows nothing of the study definitions (runner/studies.py): it is given entries.
+This module knows nothing of the study definitions (runner/studies/definitions.py): it is given entries.
 """
 
 from __future__ import annotations

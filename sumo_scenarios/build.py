@@ -27,6 +27,7 @@ from sumo_scenarios.catalogue import (
 )
 from sumo_scenarios.maps import MAP_SPECS, build_map, checksums_ok, read_meta
 from sumo_scenarios.record import RECORDER_VERSION, log_dir, record_log
+from sumo_scenarios.sumo_inputs import IMPORT_DEMAND, copy_inputs, parse_sumocfg
 
 BOLOGNA_SUMOCFG = Path(os.environ.get(
     "MBAPPE_BOLOGNA_SUMOCFG",
@@ -103,8 +104,6 @@ def ensure_log(cache_dir: str, spec, progress=None) -> list:
             if not meta:
                 raise MbappeError(f"{folder}: imported map is missing (run mbappe scenarios import)")
             routes = [folder / f for f in meta["route_files"]]
-            from sumo_scenarios.imports import IMPORT_DEMAND
-
             record_log(cache, spec.log_id, spec.map_id, folder / "net.net.xml", spec.seed, spec.duration_s,
                        route_files=routes, additional_files=[folder / f for f in meta["additional_files"]],
                        demand=None if routes else IMPORT_DEMAND,
@@ -198,8 +197,6 @@ def build_split(split: str, cache_dir=None, jobs: int = 1, progress: bool = Fals
     cache = resolve_cache(cache_dir)
     specs = split_specs(split, cache)
     if any(isinstance(s, ImportLogSpec) for s in specs):
-        from sumo_scenarios.imports import copy_inputs, parse_sumocfg
-
         inputs = parse_sumocfg(BOLOGNA_SUMOCFG)
         inputs.name = BOLOGNA_NAME
         copy_inputs(inputs, cache)

@@ -2,7 +2,7 @@
 
 The logged drivers are the experts every planner is scored against, and nuPlan's LQR tracker
 follows them the way it follows human drivers only if they drive as humans do. Two pieces, used
-by the synthetic maps (``maps.build_map``) and by imports of real maps (``imports.copy_inputs``):
+by the synthetic maps (``maps.build_map``) and by imports of real maps (``sumo_inputs.copy_inputs``):
 
 - ``humanise_turn_speeds(net_file)``: every junction-internal lane that cars use gets the speed
   ``min(speed, sqrt(TURN_LATERAL_ACCEL * R))`` with ``R`` the radius at the tightest point of

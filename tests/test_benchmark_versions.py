@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 
 from reports import aggregate
 from reports.metrics import METRIC_NAMES, tracking_error
-from runner.cli import main
+from runner.cli.main import main
 from sumo_scenarios import catalogue, drivers
 
 

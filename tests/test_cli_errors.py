@@ -12,9 +12,9 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-from runner.cli import main
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.cli.main import main
 from sumo_scenarios.catalogue import scenarios_table, write_split
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171
 MAX_TICKS = "6"  # short scenarios: the behaviour under test is the harness's, not the planner's
@@ -75,7 +75,7 @@ def test_bad_predictor_options_stop_the_run_before_any_worker(cache, tmp_path, c
 
 def test_a_plugin_constructor_value_error_is_one_line(cache, tmp_path, capsys):
     out = tmp_path / "run"
-    argv = run(cache, out, "--planner", "runner.fault_planners:FaultPlanner", "--planner-opt", "fault=nope")
+    argv = run(cache, out, "--planner", "runner.faults.planners:FaultPlanner", "--planner-opt", "fault=nope")
     assert main(argv) == 2
     assert "unknown fault 'nope'" in one_error_line(capsys)
     assert not out.exists()
@@ -86,7 +86,7 @@ def test_a_plugin_constructor_value_error_is_one_line(cache, tmp_path, capsys):
 
 def test_run_exits_1_and_names_the_failed_scenarios(cache, tmp_path, capsys):
     out = tmp_path / "run"
-    argv = run(cache, out, "--planner", "runner.fault_planners:FaultPlanner", "--planner-opt", "fault=raise",
+    argv = run(cache, out, "--planner", "runner.faults.planners:FaultPlanner", "--planner-opt", "fault=raise",
                "--limit", "2")
     assert main(argv) == 1
     lines = capsys.readouterr().out.strip().splitlines()
@@ -107,9 +107,9 @@ def test_resume_keeps_the_start_record_and_refuses_another_code_version(cache, t
     assert row["catalogue_version"] == "unversioned" and len(row["options_hash"]) == 16
     (out / "rows" / "log0-ego-20.json").unlink()  # as if killed before this row was written
 
-    import runner.batch
+    import runner.batch.run
 
-    monkeypatch.setattr(runner.batch, "code_version", lambda: "edited0000000000")  # the code was edited
+    monkeypatch.setattr(runner.batch.run, "code_version", lambda: "edited0000000000")  # the code was edited
     capsys.readouterr()
     assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1", "--resume")) == 2
     line = one_error_line(capsys)
@@ -212,7 +212,7 @@ def test_retry_failed_reruns_only_the_failed_rows(cache, tmp_path, capsys):
     trigger = tmp_path / "transient"
     trigger.write_text("fail while this file exists")
     out = tmp_path / "run"
-    opts = ["--planner", "runner.fault_planners:FaultPlanner", "--planner-opt", "fault=log1-ego-20=kill",
+    opts = ["--planner", "runner.faults.planners:FaultPlanner", "--planner-opt", "fault=log1-ego-20=kill",
             "--planner-opt", f"when_file={trigger}"]
     assert main(run(cache, out, *opts)) == 1
     assert "log1-ego-20: WorkerDied" in capsys.readouterr().out
@@ -228,7 +228,7 @@ def test_retry_failed_reruns_only_the_failed_rows(cache, tmp_path, capsys):
 
 
 def test_a_locked_or_foreign_run_folder_is_refused(cache, tmp_path, capsys):
-    from runner.runfolder import RunLock
+    from runner.batch.runfolder import RunLock
 
     out = tmp_path / "run"
     out.mkdir()

@@ -302,7 +302,7 @@ def test_speed_only_tracking_floor_grows_a_tenth_of_a_metre_per_mps_of_speed_cha
     # for dv / a seconds) plus a fixed part from the acceleration's two steps (actuator lag and
     # the 1 s look-ahead). So 0 -> 12 m/s ends exactly 0.1 x 6 = 0.6 m further behind than
     # 0 -> 6 m/s at the same 1.5 m/s^2, and at 1.0 m/s^2 the fixed part is smaller.
-    from runner.bench_tracker import speed_only_tracking_error
+    from runner.bench.tracker import speed_only_tracking_error
 
     vehicle = VehicleParameters.from_box(4.6, 1.8)
     steady = speed_only_tracking_error(_expert_table(np.full(150, 10.0)), vehicle)

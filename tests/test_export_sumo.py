@@ -12,9 +12,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from runner.closed_loop import RunConfig, run_scenario
-from runner.export_sumo import export_sumo
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.export.sumo import export_sumo
+from runner.loop.closed_loop import RunConfig, run_scenario
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171
 

@@ -8,8 +8,8 @@ import pytest
 from mbappe.map.roadmap import RoadMap
 from mbappe.planners.idm import IDMPlanner, idm_rollout, project_on_path
 from mbappe.types import AgentKind
-from runner.closed_loop import RunConfig, run_scenario
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.loop.closed_loop import RunConfig, run_scenario
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171
 IDM = dict(min_gap=1.0, headway=1.5, accel_max=1.0, decel_max=3.0, exponent=4.0)

@@ -1,13 +1,13 @@
 """What the closed loop stores for the viewer: plans every tick, the planner's forecasts, and
-MBAPPE's visited tree with MBAPPE_RECORD_TREE=1 (runner/plan_record.py)."""
+MBAPPE's visited tree with MBAPPE_RECORD_TREE=1 (runner/loop/plan_record.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from mbappe.history import SimulationHistory
-from runner.closed_loop import RunConfig, run_scenario
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.loop.closed_loop import RunConfig, run_scenario
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171
 

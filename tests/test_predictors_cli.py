@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 from mbappe.predictors.logs import LogSource, LogTracks
 from mbappe.predictors.synthetic import write_synthetic_log
 from mbappe.predictors.train import is_held_out
-from runner.cli import main
+from runner.cli.main import main
 from sumo_scenarios.catalogue import scenarios_table
 from sumo_scenarios.schema import Scenario
 

@@ -10,7 +10,7 @@ import pytest
 
 from reports import aggregate
 from reports.metrics import METRIC_NAMES
-from runner.cli import main
+from runner.cli.main import main
 
 
 def row(scenario_id, scenario_type, planner, score=1.0, status="ok", **metrics):
@@ -50,7 +50,7 @@ def running_run(tmp_path):
     # being written: the runner writes a temporary name, then renames (a truncated s2.json would be
     # a damaged row, which the report names as an error)
     (path / "rows" / ".s2.json.tmp123").write_text('{"scenario_id": "s2", "trunc')
-    # runner/batch.py keeps the configuration under "config".
+    # runner/batch/run.py keeps the configuration under "config".
     (path / "run.json").write_text(json.dumps({"config": {"planner": "constant_velocity",
                                                           "scenario_ids": ["s1", "s2", "s3"]}, "seed": 0}))
     return path

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from runner.cli import main
+from runner.cli.main import main
 
 
 def test_bench_metrics_json(capsys):

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import pytest
 
 from mbappe.errors import MbappeError
-from runner.run_cli import select_scenarios, stratified
+from runner.batch.selection import select_scenarios, stratified
 
 
 def fake_split():

@@ -1,4 +1,4 @@
-"""Run-folder guards (runner/runfolder.py), mbappe compare, and the soak's fault plan."""
+"""Run-folder guards (runner/batch/runfolder.py), mbappe compare, and the soak's fault plan."""
 
 from __future__ import annotations
 
@@ -10,13 +10,13 @@ import time
 import pytest
 
 from mbappe.errors import MbappeError
-from runner.runfolder import RunLock, code_version, options_hash, scan_rows
+from runner.batch.runfolder import RunLock, code_version, options_hash, scan_rows
 
 
 def test_a_new_driver_waits_for_workers_of_a_killed_one(tmp_path):
     # a worker of a killed driver still finishing its scenario holds the shared lock for 1.5 s
     worker = subprocess.Popen([sys.executable, "-c",
-                               "import time; from runner.runfolder import hold_worker_lock; "
+                               "import time; from runner.batch.runfolder import hold_worker_lock; "
                                f"hold_worker_lock({str(tmp_path)!r}); print('held', flush=True); "
                                "time.sleep(1.5)"],
                               stdout=subprocess.PIPE, text=True)
@@ -55,7 +55,7 @@ def test_scan_rows_separates_corrupt_rows(tmp_path):
 
 
 def test_compare_finds_a_changed_row(tmp_path, capsys):
-    from runner.cli import main
+    from runner.cli.main import main
 
     for name, score in (("a", 0.5), ("b", 0.5), ("c", 0.25)):
         (tmp_path / name / "rows").mkdir(parents=True)
@@ -68,7 +68,7 @@ def test_compare_finds_a_changed_row(tmp_path, capsys):
 
 
 def test_the_soak_plans_a_tenth_of_faults_and_reads_each_cause(tmp_path, monkeypatch):
-    import runner.soak as soak
+    import runner.faults.soak as soak
     from sumo_scenarios.schema import Scenario
 
     base = [Scenario(scenario_id=f"s{i}", scenario_type="hand_made", types=("hand_made",), map_id="m",

@@ -10,9 +10,10 @@ import pyarrow as pa
 import pytest
 
 from mbappe.errors import MbappeError
-from runner.batch import TIMING_COLUMNS, BatchSpec, run_batch
-from runner.closed_loop import RunConfig
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.batch.run import run_batch
+from runner.batch.spec import TIMING_COLUMNS, BatchSpec
+from runner.loop.closed_loop import RunConfig
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171
 
@@ -32,7 +33,7 @@ def scenarios(straight_net, tmp_path_factory):
 def test_faults_become_failed_rows_and_the_batch_goes_on(scenarios, tmp_path):
     faults = ["none", "raise", "nan", "shape", "slow", "kill", "segv", "sumo"]
     mapping = ";".join(f"{s.scenario_id}={f}" for s, f in zip(scenarios, faults, strict=True))
-    spec = BatchSpec("runner.fault_planners:FaultPlanner", {"fault": mapping, "sleep_s": 1.0},
+    spec = BatchSpec("runner.faults.planners:FaultPlanner", {"fault": mapping, "sleep_s": 1.0},
                      RunConfig(max_ticks=12, planner_timeout=0.4), metrics=False)
     results = run_batch(scenarios, spec, tmp_path, workers=2, progress=False)
     by_fault = dict(zip(faults, results.sort_values("scenario_id").itertuples(), strict=True))
@@ -91,7 +92,7 @@ def test_same_seed_gives_identical_result_files(scenarios, tmp_path):
 
 
 def test_cli_runs_a_split(scenarios, tmp_path):
-    from runner.cli import main
+    from runner.cli.main import main
     from sumo_scenarios.catalogue import scenarios_table, write_split
 
     cache = scenarios[0].cache_dir

@@ -1,4 +1,4 @@
-"""The closed loop on libsumo with hand-made scenarios (runner.synthetic) on the test nets."""
+"""The closed loop on libsumo with hand-made scenarios (sumo_scenarios.synthetic) on the test nets."""
 
 from __future__ import annotations
 
@@ -9,8 +9,14 @@ from mbappe.errors import MbappeError
 from mbappe.planners.constant_velocity import ConstantVelocityPlanner
 from mbappe.planners.log_replay import LogReplayPlanner
 from mbappe.types import DT, AgentKind, Trajectory
-from runner.closed_loop import PlannerFailure, PlannerTimeout, RunConfig, collect_observations, run_scenario
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.loop.closed_loop import (
+    PlannerFailure,
+    PlannerTimeout,
+    RunConfig,
+    collect_observations,
+    run_scenario,
+)
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171  # 20 history steps + 150 ticks + the final sample
 LANE_Y = -1.6  # centreline of E0_0 on the straight net
@@ -133,7 +139,7 @@ def test_collect_observations_on_the_expert(follow_scenario):
 def test_observation_radius_drops_far_agents(follow_scenario):
     history_far = collect_observations(follow_scenario, ticks=[0])[0]
     assert history_far.agents.num_agents == 1
-    from runner.closed_loop import ClosedLoop
+    from runner.loop.closed_loop import ClosedLoop
 
     loop = ClosedLoop(follow_scenario, RunConfig(radius=10.0))
     try:

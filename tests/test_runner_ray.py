@@ -10,9 +10,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from runner.batch import TIMING_COLUMNS, BatchSpec, run_batch
-from runner.closed_loop import RunConfig
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.batch.run import run_batch
+from runner.batch.spec import TIMING_COLUMNS, BatchSpec
+from runner.loop.closed_loop import RunConfig
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 ray = pytest.importorskip("ray")
 
@@ -23,7 +24,7 @@ HISTORY_TABLES = ("ego", "agents", "lights", "expert")  # planner.parquet holds 
 
 @pytest.fixture(scope="module")
 def ray_session():
-    """One local Ray instance for the module (run_on_ray reuses a running one)."""
+    """One local Ray instance for the module (RayTasks.run reuses a running one)."""
     ray.init(num_cpus=2, include_dashboard=False, logging_level="warning", log_to_driver=False)
     yield
     ray.shutdown()
@@ -56,7 +57,7 @@ def assert_same_runs(a, b, ids):
 def test_faults_on_ray_give_the_local_rows_and_resume_reruns_only_missing_rows(ray_session, scenarios,
                                                                                tmp_path):
     mapping = ";".join(f"{s.scenario_id}={f}" for s, f in zip(scenarios, FAULTS, strict=True))
-    spec = BatchSpec("runner.fault_planners:FaultPlanner", {"fault": mapping, "sleep_s": 1.0},
+    spec = BatchSpec("runner.faults.planners:FaultPlanner", {"fault": mapping, "sleep_s": 1.0},
                      RunConfig(max_ticks=12, planner_timeout=0.4), metrics=False)
     run_batch(scenarios, spec, tmp_path / "local", workers=2, progress=False)
     run_batch(scenarios, spec, tmp_path / "ray", workers=2, progress=False, backend="ray")
@@ -90,7 +91,7 @@ def test_smoke_on_ray_equals_smoke_local(ray_session, smoke_cache, tmp_path, lim
 
 def test_an_unreachable_address_is_one_line_before_anything_is_written():
     from mbappe.errors import MbappeError
-    from runner.ray_backend import _check_reachable
+    from runner.batch.backends.ray_tasks import _check_reachable
 
     with pytest.raises(MbappeError, match="cannot reach Ray at 127.0.0.1:1"):
         _check_reachable("127.0.0.1:1")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runner.closed_loop import RunConfig, run_scenario
+from runner.loop.closed_loop import RunConfig, run_scenario
 
 pytestmark = pytest.mark.slow
 

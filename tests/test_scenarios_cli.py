@@ -8,7 +8,7 @@ import os
 
 import netfixtures
 
-from runner.cli import main
+from runner.cli.main import main
 from sumo_scenarios.build import build_split
 from sumo_scenarios.catalogue import get_scenario, load_agents, load_log_window, load_split
 from sumo_scenarios.schema import HISTORY_STEPS, SCENARIO_STEPS, SCENARIO_TYPES

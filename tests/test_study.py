@@ -11,10 +11,10 @@ import pytest
 
 from mbappe.mcts.config import PRESETS, MctsConfig
 from mbappe.planning import BUILTIN_PLANNERS
-from runner import studies
-from runner.cli import main
-from runner.studies import STUDIES, PaperRow, Study, StudyConfig, check_config
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.cli.main import main
+from runner.studies import definitions as studies
+from runner.studies.definitions import STUDIES, PaperRow, Study, StudyConfig, check_config
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171
 ALL_CONFIGS = [(study.name, config) for study in STUDIES.values() for config in study.configs]

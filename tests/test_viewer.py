@@ -15,8 +15,8 @@ import pytest
 
 from reports.viewer import build_site
 from reports.viewer.browser import chromium_binary, screenshot, selftest
-from runner.closed_loop import RunConfig, run_scenario
-from runner.synthetic import track_from_speeds, write_scenario
+from runner.loop.closed_loop import RunConfig, run_scenario
+from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171
 PLANNERS = ("log_replay", "constant_velocity")

@@ -2,7 +2,7 @@
 
 numba's ``cache=True`` keeps the machine code on disk, but every new process still pays 1 to 2 s
 to load and link it at the first call. A batch run starts one process per scenario from a
-forkserver: warming the forkserver once (``runner.worker_warmup``) lets every worker inherit the
+forkserver: warming the forkserver once (``runner.batch.warmup``) lets every worker inherit the
 loaded code instead of paying for it 280 times. It goes through ``grow_tree`` so that it follows
 whatever the search's signature is.
 """

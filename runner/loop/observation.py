@@ -21,7 +21,7 @@ from mbappe.types import (
     TrafficLights,
     VehicleParameters,
 )
-from runner.sim import AgentFrame
+from runner.loop.sim import AgentFrame
 
 DEFAULT_RADIUS = 100.0  # m
 

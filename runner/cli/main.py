@@ -17,22 +17,22 @@ from mbappe.errors import MbappeError
 # (module, attribute): top-level commands, in the order --help lists them.
 COMMANDS = [
     ("sumo_scenarios.cli", "register"),  # mbappe scenarios build|list|show|import
-    ("runner.run_cli", "register"),  # mbappe run
+    ("runner.cli.run", "register"),  # mbappe run
     ("reports.cli", "register"),  # mbappe report
-    ("runner.explain_cli", "register"),  # mbappe explain
-    ("runner.compare_cli", "register"),  # mbappe compare
-    ("runner.view_cli", "register"),  # mbappe view
-    ("runner.export_cli", "register"),  # mbappe export sumo
-    ("runner.predictor_cli", "register"),  # mbappe predictor train|eval
-    ("runner.study_cli", "register"),  # mbappe study NAME (paper comparison, ablations)
+    ("runner.cli.explain", "register"),  # mbappe explain
+    ("runner.cli.compare", "register"),  # mbappe compare
+    ("runner.cli.view", "register"),  # mbappe view
+    ("runner.cli.export", "register"),  # mbappe export sumo
+    ("runner.cli.predictor", "register"),  # mbappe predictor train|eval
+    ("runner.cli.study", "register"),  # mbappe study NAME (paper comparison, ablations)
 ]
 # Benchmarks: ``mbappe bench NAME``; each module adds its own sub-command under ``bench``.
 BENCHMARKS = [
-    ("runner.bench_harness", "register"),  # mbappe bench harness
-    ("runner.bench_planner", "register"),  # mbappe bench planner
+    ("runner.bench.harness", "register"),  # mbappe bench harness
+    ("runner.bench.planner", "register"),  # mbappe bench planner
     ("reports.bench", "register"),  # mbappe bench metrics
-    ("runner.bench_predictor", "register"),  # mbappe bench predictor
-    ("runner.bench_tracker", "register"),  # mbappe bench tracker
+    ("runner.bench.predictor", "register"),  # mbappe bench predictor
+    ("runner.bench.tracker", "register"),  # mbappe bench tracker
 ]
 
 

@@ -1,4 +1,4 @@
-"""``mbappe study NAME``: a named set of planner configurations (runner/studies.py) run on one
+"""``mbappe study NAME``: a named set of planner configurations (runner/studies/definitions.py) run on one
 split, one ``mbappe run`` folder per configuration inside the study folder, and one report
 (reports/study.py: study.md, study.csv, study.parquet) with bootstrap intervals beside the
 paper's numbers.
@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from mbappe.errors import MbappeError
-from runner.run_cli import add_run_limits, add_selection_options
+from runner.cli.run import add_run_limits, add_selection_options
 
 # What makes two invocations the same study (checked by --resume): the scenario selection and the
 # run settings every configuration shares (and the --mbappe-opt options, recorded only when given).
@@ -26,7 +26,7 @@ SETTING_KEYS = ("split", "types", "limit", "per_type", "seed", "agents", "contro
 
 
 def register(subparsers) -> None:
-    from runner.studies import STUDIES
+    from runner.studies.definitions import STUDIES
 
     parser = subparsers.add_parser(
         "study", help="run a named set of configurations (paper comparison, ablations) and report them",
@@ -143,14 +143,14 @@ def _read_json(path: Path) -> dict:
 
 
 def _write_json(path: Path, payload: dict) -> None:
-    from runner.batch import write_json_atomic
+    from runner.batch.spec import write_json_atomic
 
     write_json_atomic(path, payload)
 
 
 def _finished(run_dir: Path, ids: list[str]) -> bool:
     """A configuration is done when its run.json asked for these scenarios and each has a row."""
-    from runner.batch import finished_ids
+    from runner.batch.run import finished_ids
 
     run_json = run_dir / "run.json"
     if not run_json.exists():
@@ -168,7 +168,7 @@ def report_only(study, args) -> int:
             raise MbappeError(f"{out} holds study '{recorded.get('study')}', not '{study.name}'")
         settings = recorded.get("settings", _settings(args))
         # the report describes the rows as they ran: the study's recorded --mbappe-opt, not this call's
-        from runner.studies import get_study
+        from runner.studies.definitions import get_study
 
         study = get_study(study.name).with_mbappe_options(settings.get("mbappe_options") or {})
     else:  # run folders gathered by hand: the command line says what they are
@@ -183,7 +183,7 @@ def handle(args: argparse.Namespace) -> int:
     """Exit codes as ``mbappe run``: 0 every scenario of every configuration ok, 1 some failed,
     2 a user error (unknown study or configuration, a planner that is not registered or refuses
     its options, a bad selection, a folder of another study...), before anything runs."""
-    from runner.studies import check_config, get_study
+    from runner.studies.definitions import check_config, get_study
 
     study = get_study(args.name).with_mbappe_options(_mbappe_options(args))
     configs = study.select(args.only)
@@ -201,10 +201,11 @@ def handle(args: argparse.Namespace) -> int:
         check_config(config)
 
     from mbappe.paths import writable_dir
-    from runner.batch import BatchSpec, run_batch
-    from runner.closed_loop import RunConfig
-    from runner.run_cli import select_scenarios
-    from runner.runfolder import RunLock
+    from runner.batch.run import run_batch
+    from runner.batch.runfolder import RunLock
+    from runner.batch.selection import select_scenarios
+    from runner.batch.spec import BatchSpec
+    from runner.loop.closed_loop import RunConfig
     from sumo_scenarios.catalogue import load_split, resolve_cache, verify_logs
 
     scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit,
@@ -288,7 +289,7 @@ def handle(args: argparse.Namespace) -> int:
 
 
 def _failed_rows(run_dir: Path) -> int:
-    from runner.batch import gather
+    from runner.batch.run import gather
 
     rows = gather(run_dir)
     return int((rows["status"] != "ok").sum()) if len(rows) else 0

@@ -5,7 +5,7 @@ with k = 10 / 11, so under a steady acceleration a the ego runs 0.1 |a| behind o
 reference speed and every speed change dv leaves about 0.1 dv of position offset, whatever the
 acceleration (tests/test_control.py pins the arithmetic). This command replays each expert's
 logged speed profile, and only that, through ``LQRController`` on a straight road (no curvature,
-no lateral error, the ego started as ``runner.closed_loop`` starts it), so what it prints is a
+no lateral error, the ego started as ``runner.loop.closed_loop`` starts it), so what it prints is a
 floor under the log-replay tracking error of ``mbappe run --planner log_replay --controller lqr``:
 no map geometry or kinematic fix can bring the measured error below it.
 """
@@ -71,8 +71,8 @@ def register(subparsers) -> None:
 def _main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from runner.logdata import load_scenario_log
-    from runner.run_cli import select_scenarios
+    from runner.batch.selection import select_scenarios
+    from runner.loop.logdata import load_scenario_log
     from sumo_scenarios.catalogue import load_split
 
     scenarios = select_scenarios(load_split(args.split, args.cache_dir), limit=args.limit,

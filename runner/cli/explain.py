@@ -59,7 +59,7 @@ def handle(args: argparse.Namespace) -> int:
     planner = MbappePlanner(**options)
     if args.hand_built is not None:
         from mbappe.mcts import scenes
-        from runner.bench_planner import BOLOGNA_NET, hand_built_observations
+        from runner.bench.planner import BOLOGNA_NET, hand_built_observations
 
         first = hand_built_observations(str(BOLOGNA_NET), 1, 30, args.hand_built)[0]
         planner.initialize(scenes.context(first.road_map, first.route_edges, first.vehicle, args.seed))
@@ -73,7 +73,7 @@ def handle(args: argparse.Namespace) -> int:
     scenario = get_scenario(args.scenario, cache_dir=args.cache_dir)
     if args.replay:
         from mbappe.mcts import scenes
-        from runner.closed_loop import collect_observations
+        from runner.loop.closed_loop import collect_observations
 
         observations = collect_observations(scenario, ticks=range(args.tick + 1), agents_mode=args.agents)
         first = observations[0]
@@ -81,7 +81,7 @@ def handle(args: argparse.Namespace) -> int:
         for obs in observations:
             planner.plan(obs)
     else:
-        from runner.closed_loop import RunConfig, run_scenario
+        from runner.loop.closed_loop import RunConfig, run_scenario
 
         config = RunConfig(
             agents=args.agents,

@@ -1,7 +1,7 @@
 """``mbappe bench planner``: time the MBAPPE planner per tick (median, p95, where the time goes).
 
 Observations come from a split's scenarios (``--split val14``: the expert's own drive replayed
-by ``runner.closed_loop.collect_observations``) or, without a split, from hand-built scenes on
+by ``runner.loop.closed_loop.collect_observations``) or, without a split, from hand-built scenes on
 the Bologna (Andrea Costa) network: the ego on a car lane with ``--agents`` vehicles and
 pedestrians around it. The process is pinned to one core; the numba warm-up (first call: loading
 or compiling the cached search) is reported apart and left out of the per-tick figures.
@@ -131,7 +131,7 @@ def hand_built_observations(net: str, count: int, agents: int, seed: int):
 def split_observations(split: str, count: int, cache_dir=None, per_scenario: int = 10):
     """``count`` observations: ``per_scenario`` ticks spread over 0..149 of scenarios taken at an
     even stride through the split (so every scenario type is sampled)."""
-    from runner.closed_loop import collect_observations
+    from runner.loop.closed_loop import collect_observations
     from sumo_scenarios.catalogue import load_split
 
     scenarios = load_split(split, cache_dir=cache_dir)

@@ -29,7 +29,7 @@ OPTION_KEYS = ("planner", "planner_options", "agents", "controller", "seed", "pl
 @lru_cache(maxsize=1)
 def code_version() -> str:
     """sha256 (16 hex) over the relative path and bytes of every .py file of the packages."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     digest = hashlib.sha256()
     for package in PACKAGES:
         for path in sorted((root / package).rglob("*.py")):

@@ -1,11 +1,11 @@
-"""Soak test of the batch runner: ``python -m runner.soak --scenarios 1000 --backend both``.
+"""Soak test of the batch runner: ``python -m runner.faults.soak --scenarios 1000 --backend both``.
 
 Runs N scenarios (a built split repeated: copy k of scenario S is ``S~k~FAULT``, the same log and
 window under another id) with an injected fault in about ``--fault-rate`` of them (raise, nan,
 shape, timeout, SIGKILL, SIGSEGV, SUMO killed; ``SoakPlanner`` reads the fault from the id),
 on each back end:
 
-1. the *interrupted* run: the driver (``python -m runner.soak drive``, one ``run_batch``) is
+1. the *interrupted* run: the driver (``python -m runner.faults.soak drive``, one ``run_batch``) is
    SIGKILLed once when about half of the rows exist, then resumed (``resume=True``);
 2. the *uninterrupted* run of the same scenarios into another folder;
 
@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 from mbappe.types import Observation, PlannerContext, Trajectory
-from runner.fault_planners import FaultPlanner
+from runner.faults.planners import FaultPlanner
 
 SOAK_FAULTS = ("raise", "nan", "shape", "slow", "kill", "segv", "sumo")
 # the error text each injected fault must leave in its row
@@ -40,7 +40,7 @@ CAUSES = {"raise": "planner raised", "nan": "non-finite", "shape": "has shape", 
 
 
 def _rss_kb() -> int:
-    from runner.ray_backend import rss_kb
+    from runner.batch.worker import rss_kb
 
     return rss_kb()
 
@@ -100,17 +100,17 @@ def soak_scenarios(split: str, count: int, fault_rate: float, cache_dir=None):
 
 
 def _spec(args, log_dir: Path):
-    from runner.batch import BatchSpec
-    from runner.closed_loop import RunConfig
+    from runner.batch.spec import BatchSpec
+    from runner.loop.closed_loop import RunConfig
 
-    return BatchSpec("runner.soak:SoakPlanner", {"log_dir": str(log_dir), "sleep_s": 1.0},
+    return BatchSpec("runner.faults.soak:SoakPlanner", {"log_dir": str(log_dir), "sleep_s": 1.0},
                      RunConfig(max_ticks=args.max_ticks, planner_timeout=0.5, seed=args.seed),
                      metrics=not args.no_metrics)
 
 
 def drive(args) -> int:
     """One run_batch over the soak scenarios (the process the soak kills)."""
-    from runner.batch import run_batch
+    from runner.batch.run import run_batch
 
     scenarios = soak_scenarios(args.split, args.scenarios, args.fault_rate, args.cache_dir)
     out = Path(args.out)
@@ -120,7 +120,7 @@ def drive(args) -> int:
 
 
 def _driver_cmd(args, out: Path, backend: str, resume: bool) -> list[str]:
-    cmd = [sys.executable, "-m", "runner.soak", "drive", "--out", str(out), "--backend", backend,
+    cmd = [sys.executable, "-m", "runner.faults.soak", "drive", "--out", str(out), "--backend", backend,
            "--scenarios", str(args.scenarios), "--split", args.split, "--workers", str(args.workers),
            "--fault-rate", str(args.fault_rate), "--seed", str(args.seed)]
     if args.max_ticks:
@@ -135,7 +135,7 @@ def _driver_cmd(args, out: Path, backend: str, resume: bool) -> list[str]:
 def _run_driver(cmd, kill_at_rows: int | None, rows_dir: Path, samples: list, code: Path | None) -> dict:
     """Run a driver (from the ``code`` snapshot when given); SIGKILL it once ``kill_at_rows`` rows
     exist. Samples the driver's RSS."""
-    from runner.ray_backend import rss_kb
+    from runner.batch.worker import rss_kb
 
     started = time.perf_counter()
     env = dict(os.environ)
@@ -201,8 +201,8 @@ def _cause(error: str) -> str:
 
 
 def check(args, backend: str, interrupted: Path, reference: Path, kill: dict, timing: dict) -> dict:
-    from runner.batch import gather
-    from runner.compare_cli import compare_runs
+    from runner.batch.compare import compare_runs
+    from runner.batch.run import gather
 
     rows = gather(interrupted)
     injected = rows["scenario_id"].str.rsplit("~", n=1).str[-1]
@@ -264,9 +264,9 @@ def _snapshot(folder: Path) -> Path:
     during a long soak change neither the code under it nor its code_version (resume checks it)."""
     import shutil
 
-    from runner.runfolder import PACKAGES
+    from runner.batch.runfolder import PACKAGES
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     for package in PACKAGES:
         shutil.copytree(root / package, folder / package, ignore=shutil.ignore_patterns("__pycache__"))
     return folder
@@ -313,8 +313,8 @@ def soak(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m runner.soak", description=__doc__.split("\n\n")[0],
-                                     allow_abbrev=False)
+    parser = argparse.ArgumentParser(prog="python -m runner.faults.soak",
+                                     description=__doc__.split("\n\n")[0], allow_abbrev=False)
     parser.add_argument("command", nargs="?", choices=["soak", "drive"], default="soak")
     parser.add_argument("--out", required=True, help="empty folder for the runs")
     parser.add_argument("--scenarios", type=int, default=1000, metavar="N")

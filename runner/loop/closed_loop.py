@@ -26,10 +26,10 @@ from mbappe.history import AGENT_COLUMNS, EGO_COLUMNS, LIGHT_COLUMNS, PLANNER_CO
 from mbappe.map.roadmap import RoadMap
 from mbappe.planning import Planner, make_planner
 from mbappe.types import DT, EgoState, Observation, PlannerContext, Trajectory
-from runner.logdata import ScenarioLog, load_scenario_log
-from runner.observation import DEFAULT_RADIUS, ObservationBuilder
-from runner.plan_record import PlanRecorder
-from runner.sim import AGENT_MODES, AgentFrame, SumoError, SumoSession
+from runner.loop.logdata import ScenarioLog, load_scenario_log
+from runner.loop.observation import DEFAULT_RADIUS, ObservationBuilder
+from runner.loop.plan_record import PlanRecorder
+from runner.loop.sim import AGENT_MODES, AgentFrame, SumoError, SumoSession
 from sumo_scenarios.schema import Scenario
 
 
@@ -236,7 +236,7 @@ def run_scenario(scenario: Scenario, planner: Planner | str, config: RunConfig |
                  log_data: ScenarioLog | None = None, road_map: RoadMap | None = None) -> SimulationHistory:
     """Simulate ``scenario`` in closed loop with ``planner`` (an instance or a planner name, built
     with ``config.planner_options``). Raises ``PlannerFailure`` (planner error, invalid output,
-    timeout), ``runner.sim.SumoError`` or ``MbappeError`` (bad input); SUMO is always closed."""
+    timeout), ``runner.loop.sim.SumoError`` or ``MbappeError`` (bad input); SUMO is always closed."""
     config = config or RunConfig()
     seed_everything(config.seed)
     if isinstance(planner, str):

@@ -1,8 +1,8 @@
 """The Ray back end of ``mbappe run --backend ray [--address ADDR]`` (``pip install 'mbappe-sumo[cluster]'``).
 
 One Ray task per scenario. Inside the task the scenario still runs in a child process, exactly
-as on the local back end (``runner.batch._worker``: forkserver child, one libsumo simulation per
-process), so a planner or SUMO that segfaults or is killed kills only that child: the task
+as on the local back end (``runner.batch.worker``: forkserver child, one libsumo simulation
+per process), so a planner or SUMO that segfaults or is killed kills only that child: the task
 itself returns the same ``WorkerDied`` row the local back end writes, and the Ray worker goes on
 to its next task. The task returns the row file's bytes and the history files' bytes; the driver
 writes them into the run folder (so cluster nodes need no shared run folder, only the scenario
@@ -21,10 +21,13 @@ import shutil
 import socket
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from mbappe.errors import MbappeError
+from runner.batch.spec import base_row, json_safe, row_path, write_failed_row
+from runner.batch.worker import finish_child, process_context, rss_kb, start_child
 
 
 def check_ray() -> None:
@@ -35,43 +38,24 @@ def check_ray() -> None:
                           "(or: pip install ray)") from None
 
 
-def rss_kb(pid: int | str = "self") -> int:
-    """Resident set size of a process from /proc (0 where /proc is not there)."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
-
-
 def scenario_task(scenario, spec) -> dict[str, Any]:
     """Run one scenario in a child process (as the local back end does) into a temporary folder;
     return its row file and history files as bytes."""
-    from runner import batch
-
     rss_before = rss_kb()
     with tempfile.TemporaryDirectory(prefix="mbappe-ray-") as tmp:
-        process = batch._context().Process(target=batch._worker, args=(scenario, spec, tmp),
-                                           name=f"mbappe-{scenario.scenario_id}")
         try:
-            process.start()
-            process.join()
-            died = None if (Path(tmp) / "rows" / f"{scenario.scenario_id}.json").exists() else \
-                batch._death_message(process.exitcode)
+            process = start_child(process_context(), scenario, spec, Path(tmp))
+            if process is not None:
+                finish_child(process, scenario, spec, Path(tmp))
         except Exception as exc:  # no child (fork failed): a failed row, as on the local back end
-            died = f"WorkerDied: could not start the worker process: {type(exc).__name__}: {exc}"
-        row_path = Path(tmp) / "rows" / f"{scenario.scenario_id}.json"
-        if died is not None:
-            row = batch._base_row(scenario, spec)
-            row["error"] = died
-            batch.write_json_atomic(row_path, row)
+            write_failed_row(Path(tmp), scenario, spec,
+                             f"WorkerDied: could not start the worker process: {type(exc).__name__}: {exc}")
         history = Path(tmp) / "histories" / scenario.scenario_id
         files = {p.name: p.read_bytes() for p in sorted(history.iterdir()) if p.is_file()} \
             if history.is_dir() else {}
-        return {"row": row_path.read_bytes(), "history": files, "node": socket.gethostname(),
-                "pid": os.getpid(), "rss_kb_before": rss_before, "rss_kb_after": rss_kb()}
+        return {"row": row_path(Path(tmp), scenario.scenario_id).read_bytes(), "history": files,
+                "node": socket.gethostname(), "pid": os.getpid(), "rss_kb_before": rss_before,
+                "rss_kb_after": rss_kb()}
 
 
 def _write_result(out: Path, scenario_id: str, result: dict[str, Any]) -> None:
@@ -114,7 +98,7 @@ def _check_reachable(address: str) -> None:
 
 def connect(address: str | None, workers: int) -> bool:
     """Start Ray on this machine (``workers`` CPUs) or join ``address``; True when this call
-    started or joined it (then ``run_on_ray`` shuts it down at the end). MbappeError when Ray is
+    started or joined it (then ``RayTasks.run`` shuts it down at the end). MbappeError when Ray is
     missing or the cluster cannot be reached."""
     check_ray()
     import ray
@@ -134,48 +118,53 @@ def connect(address: str | None, workers: int) -> bool:
     return True
 
 
-def run_on_ray(todo, spec, out: Path, workers: int, bar, address: str | None = None) -> None:
-    """Run ``todo`` as Ray tasks, ``workers`` in flight at a time, writing each result as it comes.
-    Without ``address``, Ray is started on this machine with ``workers`` CPUs."""
-    import ray
+class RayTasks:
+    """One Ray task per scenario, ``workers`` in flight at a time; each result is written into the
+    run folder as it comes. Without ``address``, Ray is started on this machine with ``workers``
+    CPUs (and shut down at the end)."""
 
-    from runner import batch
+    name = "ray"
 
-    started_here = connect(address, workers)
-    # max_retries=0: a lost task (its node died) becomes a failed row, which --retry-failed reruns;
-    # Ray retrying on its own could run a scenario twice.
-    task = ray.remote(num_cpus=1, max_retries=0)(scenario_task)
-    queue = list(todo)
-    pending: dict[Any, Any] = {}
-    log = out / "ray_tasks.jsonl"
-    try:
-        while queue or pending:
-            while queue and len(pending) < workers:
-                scenario = queue.pop(0)
-                pending[task.remote(scenario, spec)] = scenario
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-            for ref in ready:
-                scenario = pending.pop(ref)
-                try:
-                    result = ray.get(ref)
-                except Exception as exc:  # noqa: BLE001 - the task itself was lost (node or Ray died)
-                    row = batch._base_row(scenario, spec)
-                    row["error"] = (f"WorkerDied: the Ray task was lost: {type(exc).__name__}: "
-                                    f"{_first_line(exc)}")
-                    result = {"row": json.dumps(batch._json_safe(row), indent=1).encode(), "history": {},
-                              "node": "", "pid": 0, "rss_kb_before": 0, "rss_kb_after": 0}
-                _write_result(out, scenario.scenario_id, result)
-                with open(log, "a") as f:
-                    f.write(json.dumps({"scenario_id": scenario.scenario_id, "node": result["node"],
-                                        "pid": result["pid"], "rss_kb_before": result["rss_kb_before"],
-                                        "rss_kb_after": result["rss_kb_after"],
-                                        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
-                            + "\n")
-                bar.update(1)
-    except KeyboardInterrupt:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        raise
-    finally:
-        if started_here:
-            ray.shutdown()
+    def __init__(self, workers: int = 1, address: str | None = None):
+        self.workers = workers
+        self.address = address
+
+    def run(self, todo, spec, out: Path) -> Iterator[str]:
+        import ray
+
+        started_here = connect(self.address, self.workers)
+        # max_retries=0: a lost task (its node died) becomes a failed row, which --retry-failed
+        # reruns; Ray retrying on its own could run a scenario twice.
+        task = ray.remote(num_cpus=1, max_retries=0)(scenario_task)
+        queue = list(todo)
+        pending: dict[Any, Any] = {}
+        log = out / "ray_tasks.jsonl"
+        try:
+            while queue or pending:
+                while queue and len(pending) < self.workers:
+                    scenario = queue.pop(0)
+                    pending[task.remote(scenario, spec)] = scenario
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+                for ref in ready:
+                    scenario = pending.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except Exception as exc:  # noqa: BLE001 - the task itself was lost (node or Ray died)
+                        row = base_row(scenario, spec)
+                        row["error"] = (f"WorkerDied: the Ray task was lost: {type(exc).__name__}: "
+                                        f"{_first_line(exc)}")
+                        result = {"row": json.dumps(json_safe(row), indent=1).encode(), "history": {},
+                                  "node": "", "pid": 0, "rss_kb_before": 0, "rss_kb_after": 0}
+                    _write_result(out, scenario.scenario_id, result)
+                    with open(log, "a") as f:
+                        f.write(json.dumps({"scenario_id": scenario.scenario_id, "node": result["node"],
+                                            "pid": result["pid"], "rss_kb_before": result["rss_kb_before"],
+                                            "rss_kb_after": result["rss_kb_after"],
+                                            "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                                          time.gmtime())}) + "\n")
+                    yield scenario.scenario_id
+        finally:  # interrupted: cancel what is still in flight
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            if started_here:
+                ray.shutdown()

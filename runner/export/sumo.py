@@ -5,7 +5,7 @@ Written to ``--out``:
 - ``replay.fcd.xml``: every tick of the ego (vehicle ``ego``) and of the agents as they were
   driven in the run, as SUMO floating-car data (front-bumper position, navigational angle;
   pedestrians as persons at their centre);
-- ``replay.py``: the exact replay (``runner/sumo_replay_script.py``): TraCI puts every object
+- ``replay.py``: the exact replay (``runner/export/replay_script.py``): TraCI puts every object
   where the run had it each tick (moveToXY keepRoute=2, as the closed loop does), sets the
   lights, tracks the ego in sumo-gui; ``python replay.py --nogui --check`` compares positions;
 - ``types.add.xml``: a vehicle type per object size (the ego red and drawn as an emergency car
@@ -184,7 +184,7 @@ def export_sumo(run_dir: str | Path, scenario_id: str, out: str | Path) -> dict[
 </configuration>
 """
     (out / "replay.sumocfg").write_text(config)
-    shutil.copyfile(Path(__file__).with_name("sumo_replay_script.py"), out / "replay.py")
+    shutil.copyfile(Path(__file__).with_name("replay_script.py"), out / "replay.py")
     return {"config": out / "replay.sumocfg", "net": out / net_name, "fcd": out / "replay.fcd.xml",
             "types": out / "types.add.xml", "lights": out / "lights.add.xml", "gui": out / "gui.xml",
             "script": out / "replay.py"}

@@ -36,7 +36,7 @@ import pandas as pd
 
 from mbappe.errors import MbappeError
 from mbappe.types import DT, AgentKind, EgoState, heading_to_sumo_angle, sumo_angle_to_heading
-from runner.logdata import ScenarioLog
+from runner.loop.logdata import ScenarioLog
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""Imported once by the batch's forkserver (``runner.batch.PRELOAD``), so that every scenario's
+"""Imported once by the batch's forkserver (``runner.batch.worker.PRELOAD``), so that every scenario's
 worker is forked warm: torch imported (3.4 s per process otherwise, for the learned predictor)
 and the compiled MCTS search loaded (1 to 2 s per process otherwise). Measured in docs/runner.md.
 

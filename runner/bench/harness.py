@@ -65,7 +65,7 @@ def time_ticks(scenario, agents: str = "non-reactive", controller: str = "lqr") 
     """Run log replay on ``scenario`` with a timer around every stage of every tick."""
     from mbappe.control import make_controller
     from mbappe.planners.log_replay import LogReplayPlanner
-    from runner.closed_loop import ClosedLoop, RunConfig
+    from runner.loop.closed_loop import ClosedLoop, RunConfig
 
     started = time.perf_counter()
     loop = ClosedLoop(scenario, RunConfig(agents=agents, controller=controller))
@@ -115,8 +115,9 @@ def time_ticks(scenario, agents: str = "non-reactive", controller: str = "lqr") 
 
 
 def time_split_run(scenarios, workers: int, out: str | None) -> dict:
-    from runner.batch import BatchSpec, run_batch
-    from runner.closed_loop import RunConfig
+    from runner.batch.run import run_batch
+    from runner.batch.spec import BatchSpec
+    from runner.loop.closed_loop import RunConfig
 
     with tempfile.TemporaryDirectory(prefix="mbappe-bench-") as tmp:
         folder = Path(out) if out else Path(tmp) / "run"

@@ -1,5 +1,5 @@
 """A planner that misbehaves on purpose, to exercise the harness's fault handling:
-``mbappe run --planner runner.fault_planners:FaultPlanner --planner-opt fault=raise ...``.
+``mbappe run --planner runner.faults.planners:FaultPlanner --planner-opt fault=raise ...``.
 
 It drives at constant velocity until ``at_tick``, then shows its fault:
 - ``raise``: raises RuntimeError; ``nan``: returns NaN poses; ``shape``: arrays of different lengths;

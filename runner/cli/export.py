@@ -1,5 +1,5 @@
 """``mbappe export sumo RUN_DIR SCENARIO_ID --out DIR``: a SUMO configuration that replays a
-closed-loop run in sumo-gui (``runner/export_sumo.py``)."""
+closed-loop run in sumo-gui (``runner/export/sumo.py``)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def register(subparsers) -> None:
 
 
 def handle_sumo(args: argparse.Namespace) -> int:
-    from runner.export_sumo import export_sumo
+    from runner.export.sumo import export_sumo
 
     files = export_sumo(args.run_dir, args.scenario_id, args.out)
     print(json.dumps({k: str(v) for k, v in files.items()}))

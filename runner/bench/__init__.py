@@ -1,0 +1,3 @@
+"""``mbappe bench NAME``: commands that print speed figures (``harness``, ``planner``,
+``predictor``, ``tracker``; ``metrics`` lives in ``reports.bench``). docs/benchmarks.md records
+them."""

@@ -1,0 +1,36 @@
+"""``mbappe compare RUN_A RUN_B``: are two run folders the same result (``runner.batch.compare``)?
+Exit 0 when they are, 1 when not (each difference printed)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def handle(args: argparse.Namespace) -> int:
+    from runner.batch.compare import compare_runs, load_rows
+
+    a, b = args.run_a, args.run_b
+    problems = compare_runs(a, b, tuple(args.ignore), common_only=args.common)
+    ids_a, ids_b = (set(load_rows(x)[0]["scenario_id"]) for x in (a, b))
+    rows = len(ids_a & ids_b) if args.common else len(ids_a)
+    print(json.dumps({"a": str(a), "b": str(b), "rows": rows, "differences": len(problems),
+                      "identical_except_timing": not problems}))
+    for line in problems[:50]:
+        print(line)
+    return 1 if problems else 0
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "compare", help="two run folders: same rows (timing columns aside) and same histories?",
+        description="Compare two run folders: every row equal except the timing columns, and the "
+                    "ego/agents/lights/expert histories byte-identical. Either side may be one run of "
+                    "a saved table (a report's scenarios.csv:RUN): rows only. Exit 0 same, 1 different.")
+    parser.add_argument("run_a", metavar="RUN_A")
+    parser.add_argument("run_b", metavar="RUN_B")
+    parser.add_argument("--ignore", nargs="*", default=[], metavar="COLUMN",
+                        help="more columns to ignore (e.g. code_version)")
+    parser.add_argument("--common", action="store_true",
+                        help="compare only the scenarios both hold (a subset run again against a whole run)")
+    parser.set_defaults(func=handle)
