@@ -1,11 +1,13 @@
 """Every option of the MBAPPE tree (defaults = the paper), validated once.
 
 ``MctsConfig.from_options(**kwargs)`` takes what ``mbappe run --planner-opt key=value`` gives.
+Each field's one-line help is its ``metadata["help"]`` (``option_help()``); the options table of
+docs/mbappe.md is generated from them and the presets (``python -m mbappe.mcts.options_doc``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 from mbappe.errors import MbappeError
 
@@ -26,92 +28,133 @@ ROOT_CENTRES = ("previous", "measured")
 PRESETS_NAMES = ("default", "paper", "reference")
 
 
+def _option(default, help_text: str):
+    """A field with its one-line help (``metadata["help"]``): ``python -m mbappe.mcts.options_doc``
+    prints the options table of docs/mbappe.md from these."""
+    return field(default=default, metadata={"help": help_text})
+
+
 @dataclass(frozen=True)
 class MctsConfig:
-    prior: str = "both"  # P_h + P_l (paper); learned | crafted | none (uniform) for the ablations
-    constraints: str = "both"  # tree and node continuity constraints; tree | node | none
-    select: str = "q"  # extraction: max Q (paper) | most visits (reference code)
-    simulations: int = 256
-    horizon: float = 8.0  # s, at most horizon / 1 s decision levels
-    c_puct: float = 2.0
-    prior_sigma2: float = 100.0  # Gaussian variance in grid-index units
-    learned_prior_time: float = 1.0  # T: P_l for children at t <= T (the root's children)
-    prior_kernel: str = "gaussian"  # reference code: laplace, exp(-|i - c| / 100) per axis
-    crafted_centre: str = "paper"  # paper: a = 0; reference: a = +1 m/s^2 below the speed cap
-    greedy_first: bool = False  # reference code: argmax-prior first descent, stop if it reaches 8 s
-    constraint_bins: str = "paper"  # paper: +-3 accel / +-1 steer bins; reference: +-2 node, +-5 root
-    collision_margins: bool = False  # reference code: vehicles +0.7 m / +0.3 m, pedestrians +0.5, static +0.2
-    terminal: str = "collision,offroad,offroute"  # failures that end a branch ('' = none)
-    lateral_accel_limit: float = 10.0  # m/s^2, steering mask v^2 tan(delta) / L >= limit
-    raster_resolution: float = 0.5  # m per pixel of the drivable / route raster
-    # progress normaliser: RoadMap.speed_limit (legal: on a junction lane the max of the lanes in
-    # and out) | lane: SUMO's own lane speed (the turn speed on junction lanes)
-    speed_limit: str = "legal"
-    centreline: str = "route"  # nearest centreline among the route's lanes first | all (any car lane)
-    route_junctions: bool = True  # the junction areas the route crosses count as route (nuPlan roadblocks)
-    backup: str = "mean"  # paper (MuZero): Q = mean return | max: reward + best visited child
-    # off the drivable area: the box centre (reference code; the paper is silent) | any box corner
-    drivable_check: str = "centre"
-    drivable_margin: float = 0.0  # m a corner may stick out with drivable_check=corners
-    # the 13 steering angles: uniform in [-pi/4, pi/4] (paper) | curvature: recomputed each tick,
-    # atan(L kappa_j), kappa_j uniform in +-min(1 / L, steering_lat_accel / max(v, floor)^2)
-    steering_grid: str = "uniform"
-    steering_lat_accel: float = 4.0  # m/s^2, curvature grid: lateral acceleration of the outer bins
-    steering_speed_floor: float = 3.0  # m/s, curvature grid: speed below which the grid stops widening
-    # --- beyond the paper (docs/mbappe.md, "The default and why"); field defaults = the paper ---
+    """The tree's options; each field's help is in its metadata (``option_help()``)."""
+
+    prior: str = _option("both", "P_h + P_l (paper); `learned` (P_l at t <= T, uniform after), "
+                                 "`crafted` (P_h), `none` (uniform) for the ablations")
+    constraints: str = _option("both", "tree and node continuity constraints (paper); `tree`, `node`, `none`")
+    select: str = _option("q", "extraction: `q` max Q (paper) | `visits` most visits (reference code, "
+                               "ties by Q)")
+    simulations: int = _option(256, "simulations per tick (>= 1)")
+    horizon: float = _option(8.0, "s of tree depth, 1..8: at most horizon / 1 s decision levels "
+                                  "(the output trajectory is always 8 s)")
+    c_puct: float = _option(2.0, "PUCT's exploration weight (>= 0)")
+    prior_sigma2: float = _option(100.0, "the priors' Gaussian variance in grid-index units")
+    learned_prior_time: float = _option(1.0, "T, s: P_l for children at t <= T (the root's children)")
+    prior_kernel: str = _option("gaussian", "`gaussian` (paper) | `laplace` (reference code: "
+                                            "exp(-|i - c| / 100) per axis)")
+    crafted_centre: str = _option("paper", "P_h's centre: `paper` a = 0 | `reference` a = +1 m/s^2 "
+                                           "below the speed cap")
+    greedy_first: bool = _option(False, "reference code: argmax-prior first descent; if it reaches 8 s "
+                                        "without failure the search stops there")
+    constraint_bins: str = _option("paper", "window half-widths per decision: `paper` +-3 accel / +-1 steer "
+                                            "bins | `reference` +-2 bins at nodes, +-4 at the root")
+    collision_margins: bool = _option(False, "reference code: vehicles +0.7 m length / +0.3 m width, "
+                                             "pedestrians +0.5 m, static objects +0.2 m")
+    terminal: str = _option("collision,offroad,offroute",
+                            "failures that end a branch (comma list; '' = none)")
+    lateral_accel_limit: float = _option(10.0, "m/s^2, steering mask: v^2 tan(delta) / L >= limit is masked")
+    raster_resolution: float = _option(0.5, "m per pixel of the drivable / route raster")
+    speed_limit: str = _option("legal", "progress normaliser: `legal` RoadMap.speed_limit (on a junction "
+                                        "lane the max of the lanes in and out) | `lane` SUMO's own lane "
+                                        "speed (the turn speed on junction lanes)")
+    centreline: str = _option("route", "`route`: nearest centreline among the route's lanes first | "
+                                       "`all`: any car lane")
+    route_junctions: bool = _option(True, "the junction areas the route crosses count as route (nuPlan's "
+                                          "roadblocks); false: only the route's lanes and joining "
+                                          "internal lanes")
+    backup: str = _option("mean", "`mean`: Q = mean return (paper, MuZero) | `max`: reward + best visited "
+                                  "child | `best`: best value with the look-ahead tail (design item 3)")
+    drivable_check: str = _option("centre", "off the drivable area: `centre` the box centre (reference code; "
+                                            "the paper is silent) | `corners` any box corner (nuPlan's test)")
+    drivable_margin: float = _option(0.0, "m a corner may stick out with drivable_check=corners (the box "
+                                          "shrunk by it; negative: grown)")
+    steering_grid: str = _option("uniform", "the 13 steering bins: `uniform` angles in [-pi/4, pi/4] (paper) "
+                                            "| `curvature` recomputed each tick, atan(L kappa_j), kappa_j "
+                                            "uniform in +-min(1 / L, steering_lat_accel / max(v, floor)^2) "
+                                            "| `lane` lateral offsets from the route centreline "
+                                            "(design item 1)")
+    steering_lat_accel: float = _option(4.0, "m/s^2, curvature grid: lateral acceleration of the outer bins")
+    steering_speed_floor: float = _option(3.0, "m/s, curvature grid: speed below which the grid stops "
+                                               "widening")
+    # --- beyond the paper (docs/mbappe.md, "Beyond the paper"); field defaults = the paper ---
     # steering_grid=lane: the 13 steering bins are lateral offsets from the route centreline
     # (LANE_OFFSETS), reached by a path-tracking law inside each decision
-    track_omega: float = 1.0  # rad/s, natural frequency of the tracking law's lateral response
-    track_zeta: float = 0.9  # its damping
-    track_lat_accel: float = 4.0  # m/s^2, its curvature cap at the current speed (up to 8 m/s)
-    # m/s^2 from 16 m/s up, linear in between (0: track_lat_accel at every speed)
-    track_lat_accel_high: float = 0.0
-    track_speed_floor: float = 2.0  # m/s, speed used in its gains below it
-    # m/s^2: the cap where the route runs on a road's own lanes (a curve between junctions), at any
-    # speed; junction turns keep the two above (0: the two above everywhere)
-    road_lat_accel: float = 0.0
-    steer_rate_limit: float = 0.0  # rad/s, |d delta / dt| in the tree (0: none)
-    ramp_steps: int = 0  # 0: actions held 10 steps (paper); k: ramped from the parent's in k steps
-    max_accel: float = 3.0  # m/s^2, accelerations above are masked (the grid's top is 3)
-    speed_penalty: float = 0.0  # reward per unit of relative excess over the speed limit
-    speed_cap: str = "none"  # progress normaliser cap: reference = min(limit, 13.4, agents + 1)
-    tail_weight: float = 1.0  # backup=best: weight of the progress carried to the horizon
-    recover_depth: int = 0  # 0: an off-route root never ends branches; d: back by decision d
-    root_centre: str = "previous"  # tree constraint centre: previous tick's action | measured ego state
+    track_omega: float = _option(1.0, "rad/s, natural frequency of the tracking law's lateral response")
+    track_zeta: float = _option(0.9, "the tracking law's damping")
+    track_lat_accel: float = _option(4.0, "m/s^2, the tracking law's curvature cap at the current speed "
+                                          "(up to 8 m/s)")
+    track_lat_accel_high: float = _option(0.0, "m/s^2, the cap from 16 m/s up, linear in between "
+                                               "(0: track_lat_accel at every speed)")
+    track_speed_floor: float = _option(2.0, "m/s, speed used in the tracking law's gains below it")
+    road_lat_accel: float = _option(0.0, "m/s^2: the cap where the route runs on a road's own lanes (a curve "
+                                         "between junctions), at any speed; junction turns keep the two "
+                                         "above (0: the two above everywhere)")
+    steer_rate_limit: float = _option(0.0, "rad/s, |d delta / dt| in the tree (0: none)")
+    ramp_steps: int = _option(0, "0: actions held 10 steps (paper); k: ramped from the parent's in k steps")
+    max_accel: float = _option(3.0, "m/s^2, accelerations above are masked (the grid's top is 3)")
+    speed_penalty: float = _option(0.0, "reward per unit of relative excess over the speed limit")
+    speed_cap: str = _option("none", "progress normaliser cap: `reference` = min(limit, 13.4, agents + 1)")
+    tail_weight: float = _option(1.0, "backup=best: weight of the progress carried to the horizon")
+    recover_depth: int = _option(0, "0: an off-route root never ends branches; d: segments judged by where "
+                                    "they end, a branch still off at decision d ends")
+    root_centre: str = _option("previous", "tree constraint centre: `previous` tick's action | `measured` "
+                                           "ego state (reference code)")
     # window half-widths in bins (-1: from constraint_bins)
-    node_accel_bins: int = -1
-    node_steer_bins: int = -1
-    root_accel_bins: int = -1
-    root_steer_bins: int = -1
-    time_budget_ms: float = 0.0  # stop searching once this much time is spent (0: run every simulation)
-    red_light_wall: str = "lane"  # walls behind a stop signal: its junction lanes | the whole junction
-    pedestrian_margin: float = 0.0  # m added to pedestrians' box length and width in the world model
-    ignore_followers: bool = False  # leave the vehicles following the ego in its lane out of the world
-    forecast_growth: float = 0.0  # m/s^2: moving agents' boxes stretched forward by 0.5 g t^2 (max 8 m)
-    brake_growth: bool = False  # braking vehicles' boxes stretched back to where they would stop
-    tracked_check: int = 0  # root choices whose plans are LQR-tracked and checked (0: off)
-    hedge_horizon: float = 0.0  # s: vehicles also kept on their constant-velocity future this long (0: off)
-    # m/s^2: against moving agents the ego's half width grows by 0.5 g t^2 (t: forecast time, max
-    # 0.8 m), a hedge on lateral moves the forecast does not show (a car cutting in)
-    lateral_growth: float = 0.0
-    jerk_limit: float = 0.0  # m/s^3, the acceleration moves towards the action's at this rate (0: off)
-    yaw_accel_limit: float = 0.0  # rad/s^2, steering rate capped at this yaw acceleration (lane mode)
-    headway_time: float = 1.0  # s, the gap kept ahead: min gap + v x this (with headway_penalty)
-    headway_min_gap: float = 2.0  # m
-    headway_penalty: float = 0.0  # reward of a segment that enters that gap behind an agent (0: off)
-    ttc_penalty: float = 0.0  # reward of a segment on course to meet an agent within 0.9 s (0: off)
-    tail_turn_speed: bool = False  # the tail meets curves too sharp for the speed (must slow down first)
-    # m/s: collisions are not counted while the ego is at or below this speed, as nuPlan does not
-    # count them against it (its stopped-ego class); -1: every overlap counts (the paper)
-    stopped_ego_speed: float = -1.0
-    # an agent running into the ego from behind (centre behind the ego's, in line) is not counted
-    rear_collisions_ok: bool = False
-    # search again without the tree constraint's root window when every branch it allows collides
-    widen_when_doomed: bool = False
-    # m/s^2: when even the widened search collides, stop at this deceleration (0: the grid's
-    # hardest bin, -3 m/s^2, at the tree's comfort ramp)
-    emergency_decel: float = 0.0
-    preset: str = "paper"  # which preset the other fields started from (for the record)
+    node_accel_bins: int = _option(-1, "node window half-width, acceleration bins (-1: from constraint_bins)")
+    node_steer_bins: int = _option(-1, "node window half-width, steering bins (-1: from constraint_bins)")
+    root_accel_bins: int = _option(-1, "root window half-width, acceleration bins (-1: from constraint_bins)")
+    root_steer_bins: int = _option(-1, "root window half-width, steering bins (-1: from constraint_bins)")
+    time_budget_ms: float = _option(0.0, "stop searching once this much time is spent, in chunks of 16 "
+                                         "simulations (0: run every simulation; not bit-reproducible)")
+    red_light_wall: str = _option("lane", "walls behind a stop signal: `lane` its junction lanes | "
+                                          "`junction` the whole junction")
+    pedestrian_margin: float = _option(0.0, "m added to pedestrians' box length and width in the world model")
+    ignore_followers: bool = _option(False, "leave the vehicles following the ego in its lane out of the "
+                                            "world")
+    forecast_growth: float = _option(0.0, "m/s^2: moving agents' boxes stretched forward by 0.5 g t^2 "
+                                          "(max 8 m)")
+    brake_growth: bool = _option(False, "braking vehicles' boxes stretched back to where they would stop "
+                                        "(below -1.5 m/s^2 over their last 0.2 s; at most 10 m)")
+    tracked_check: int = _option(0, "root choices whose plans are LQR-tracked from the measured state for "
+                                    "3 s and checked; the first clean one is executed (0: off; design "
+                                    "item 8)")
+    hedge_horizon: float = _option(0.0, "s: vehicles angling off their forecast also kept on their "
+                                        "constant-velocity future this long (0: off)")
+    lateral_growth: float = _option(0.0, "m/s^2: against moving agents the ego's half width grows by "
+                                         "0.5 g t^2 (t: forecast time, max 0.8 m), a hedge on lateral moves "
+                                         "the forecast does not show (a car cutting in)")
+    jerk_limit: float = _option(0.0, "m/s^3, the acceleration moves towards the action's at this rate "
+                                     "(0: off)")
+    yaw_accel_limit: float = _option(0.0, "rad/s^2, steering rate capped at this yaw acceleration "
+                                          "(lane mode)")
+    headway_time: float = _option(1.0, "s, the gap kept ahead: min gap + v x this (with headway_penalty)")
+    headway_min_gap: float = _option(2.0, "m, the headway gap's constant part")
+    headway_penalty: float = _option(0.0, "reward of a segment that enters that gap behind an agent (0: off)")
+    ttc_penalty: float = _option(0.0, "reward of a segment on course to meet an agent within 0.9 s (0: off)")
+    tail_turn_speed: bool = _option(False, "the tail meets curves too sharp for the speed (must slow down "
+                                           "first)")
+    stopped_ego_speed: float = _option(-1.0, "m/s: collisions are not counted while the ego is at or below "
+                                             "this speed (nor the headway penalty), as nuPlan does not count "
+                                             "them against it (its stopped-ego class); -1: every overlap "
+                                             "counts (the paper)")
+    rear_collisions_ok: bool = _option(False, "an agent running into the ego from behind (centre behind the "
+                                              "ego's, in line) is not counted")
+    widen_when_doomed: bool = _option(False, "search again without the tree constraint's root window when "
+                                             "every branch it allows collides")
+    emergency_decel: float = _option(0.0, "m/s^2: when even the widened search collides, stop at this "
+                                          "deceleration (0: the grid's hardest bin, -3 m/s^2, at the tree's "
+                                          "comfort ramp)")
+    preset: str = _option("paper", "which preset the other fields started from (for the record): "
+                                   "`default`, `paper`, `reference`")
 
     @classmethod
     def from_options(cls, **options) -> MctsConfig:
@@ -298,3 +341,8 @@ PRESETS: dict[str, dict[str, object]] = {
         "rear_collisions_ok": True,
     },
 }
+
+
+def option_help() -> dict[str, str]:
+    """Every MctsConfig field's one-line help, in field order."""
+    return {f.name: f.metadata.get("help", "") for f in fields(MctsConfig)}
