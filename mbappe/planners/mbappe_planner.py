@@ -73,6 +73,18 @@ def default_predictor_name() -> str:
 
 FALLBACK_PREDICTOR = "constant_velocity"
 
+# The planner's own options (MbappePlanner's keyword arguments; every other --planner-opt is a
+# field of MctsConfig): their one-line help, for the options table of docs/mbappe.md
+# (python -m mbappe.mcts.options_doc).
+PLANNER_OPTION_HELP = {
+    "predictor": "any predictor name (`constant_velocity`, `lane_following`, `oracle`, `learned`, a dotted "
+                 "path); unset: `learned` (the paper's MBAPPE is Urban Driver + MCTS), which falls back to "
+                 "`constant_velocity` with a warning while no checkpoint has been trained (an explicit "
+                 "`predictor=learned` fails instead)",
+    "predictor_checkpoint": "checkpoint file of the learned predictor (predictor=learned only)",
+    "seed": "kept for the record: the search draws no random numbers",
+}
+
 
 class MbappePlanner:
     name = "mbappe"
