@@ -37,21 +37,27 @@ def load_rows(source: str | Path) -> tuple[pd.DataFrame, Path | None]:
     return gather(folder), folder
 
 
-def _same(va: pd.Series, vb: pd.Series) -> pd.Series:
-    """Cell by cell equality that survives a CSV round trip: numbers compared as floats, the rest
-    as text, missing equal to missing (an empty text is missing)."""
+def _same(va: pd.Series, vb: pd.Series, rtol: float = 0.0, atol: float = 0.0) -> pd.Series:
+    """Cell by cell equality that survives a CSV round trip: numbers compared as floats (equal,
+    or within ``atol + rtol * max(|a|, |b|)``), the rest as text, missing equal to missing (an empty text
+    is missing)."""
     na, nb = pd.to_numeric(va, errors="coerce"), pd.to_numeric(vb, errors="coerce")
     numeric = (na.notna() | va.isna()) & (nb.notna() | vb.isna())
     if numeric.all():
-        return (na == nb) | (na.isna() & nb.isna())
+        close = (na - nb).abs() <= atol + rtol * pd.concat([na.abs(), nb.abs()], axis=1).max(axis=1)
+        return (na == nb) | close | (na.isna() & nb.isna())
     ta = va.astype(object).where(va.notna(), "").astype(str)
     tb = vb.astype(object).where(vb.notna(), "").astype(str)
     return ta == tb
 
 
-def compare_runs(a, b, ignore: tuple[str, ...] = (), common_only: bool = False) -> list[str]:
+def compare_runs(a, b, ignore: tuple[str, ...] = (), common_only: bool = False, rtol: float = 0.0,
+                 atol: float = 0.0) -> list[str]:
     """The differences between two runs (empty when they agree). ``common_only``: compare the
-    scenarios both hold (a subset run again against the whole published run)."""
+    scenarios both hold (a subset run again against the whole published run). ``rtol``, ``atol``:
+    numbers may differ by ``atol + rtol * max(|a|, |b|)`` (0, 0: exactly equal; the last digits of
+    a metric, and the noise of a signal near zero, move with the numpy / scipy / shapely versions,
+    not with the code)."""
     ra, folder_a = load_rows(a)
     rb, folder_b = load_rows(b)
     skip = set(TIMING_COLUMNS) | set(ignore)
@@ -70,7 +76,7 @@ def compare_runs(a, b, ignore: tuple[str, ...] = (), common_only: bool = False) 
             problems.append(f"column {column}: only in {a if column in ra.columns else b}")
             continue
         va, vb = ra[column], rb[column]
-        same = _same(va, vb)
+        same = _same(va, vb, rtol, atol)
         for scenario_id in same.index[~same.to_numpy(bool)]:
             left, right = (v.item() if hasattr(v, "item") else v for v in (va[scenario_id], vb[scenario_id]))
             problems.append(f"{scenario_id} {column}: {left!r} != {right!r}")

@@ -11,7 +11,8 @@ def handle(args: argparse.Namespace) -> int:
     from runner.batch.compare import compare_runs, load_rows
 
     a, b = args.run_a, args.run_b
-    problems = compare_runs(a, b, tuple(args.ignore), common_only=args.common)
+    problems = compare_runs(a, b, tuple(args.ignore), common_only=args.common,
+                            rtol=args.rtol, atol=args.atol)
     ids_a, ids_b = (set(load_rows(x)[0]["scenario_id"]) for x in (a, b))
     rows = len(ids_a & ids_b) if args.common else len(ids_a)
     print(json.dumps({"a": str(a), "b": str(b), "rows": rows, "differences": len(problems),
@@ -33,4 +34,10 @@ def register(subparsers) -> None:
                         help="more columns to ignore (e.g. code_version)")
     parser.add_argument("--common", action="store_true",
                         help="compare only the scenarios both hold (a subset run again against a whole run)")
+    parser.add_argument("--rtol", type=float, default=0.0, metavar="R",
+                        help="numbers equal within R relative (default 0: exact; e.g. 1e-9 against rows "
+                             "published with other numpy/shapely versions)")
+    parser.add_argument("--atol", type=float, default=0.0, metavar="A",
+                        help="numbers equal within A absolute as well (default 0; e.g. 1e-6 for signals "
+                             "that are numerical noise around zero)")
     parser.set_defaults(func=handle)
