@@ -33,7 +33,7 @@ LIGHT_COLUMNS = ["tick", "from_lane", "via_lane", "to_lane", "state"]
 PLANNER_COLUMNS = ["tick", "plan_time_s"]
 PLAN_COLUMNS = ["tick", "t", "x", "y"]
 PREDICTION_COLUMNS = ["tick", "id", "t", "x", "y"]
-TREE_COLUMNS = ["tick", "node", "parent", "visits", "x", "y"]
+TREE_COLUMNS = ["tick", "node", "parent", "visits", "x", "y", "q", "mx", "my"]  # q, mx, my: since issue 26
 
 TABLES = ("ego", "expert", "agents", "lights", "planner")
 OPTIONAL_TABLES = {"plans": PLAN_COLUMNS, "predictions": PREDICTION_COLUMNS, "tree": TREE_COLUMNS}

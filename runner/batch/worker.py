@@ -67,6 +67,12 @@ def run_one(scenario: Scenario, spec: BatchSpec, out_dir: str) -> dict[str, Any]
     except Exception as exc:
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}".splitlines()[0][:2000],
                    ticks=int(getattr(exc, "ticks_done", 0)))
+        partial = getattr(exc, "partial_history", None)  # the ticks before a planner failure
+        if partial is not None:
+            try:
+                partial.save(out / "histories" / scenario.scenario_id)
+            except Exception:  # noqa: BLE001 - the row reports the failure either way
+                pass
     row["wall_s"] = time.perf_counter() - started
     write_json_atomic(row_path(out, scenario.scenario_id), row)
     return row

@@ -34,6 +34,8 @@ def register(subparsers) -> None:
         help="Ray cluster address (default: start Ray on this machine)")
     add("--planner-opt", action="append", default=[], metavar="KEY=VALUE",
         help="planner constructor option (repeatable)")
+    add("--record-tree", action="store_true",
+        help="store MBAPPE's tree of every tick for mbappe view (large; same as MBAPPE_RECORD_TREE=1)")
     add_run_limits(add)
     parser.set_defaults(func=handle)
 
@@ -93,7 +95,8 @@ def handle(args: argparse.Namespace) -> int:
 
     verify_logs(scenarios)  # a damaged cached log stops the run here (workers check again on read)
     run = RunConfig(agents=args.agents, controller=args.controller, seed=args.seed,
-                    planner_timeout=args.planner_timeout, max_ticks=args.max_ticks)
+                    planner_timeout=args.planner_timeout, max_ticks=args.max_ticks,
+                    record_tree=args.record_tree)
     safe_planner = args.planner.replace(":", ".").replace("/", "_")
     out = Path(args.out) if args.out else Path("runs") / (
         f"{safe_planner}-{args.split}-{args.agents}-{args.controller}-s{args.seed}")

@@ -42,6 +42,7 @@ class RunConfig:
     max_ticks: int | None = None  # stop after this many planner calls (partial runs)
     radius: float = DEFAULT_RADIUS  # m, agents in the observation
     planner_options: dict[str, Any] = field(default_factory=dict)
+    record_tree: bool = False  # MBAPPE's tree per tick for the viewer (or MBAPPE_RECORD_TREE=1)
 
     def __post_init__(self):
         if self.agents not in AGENT_MODES:
@@ -244,7 +245,7 @@ def run_scenario(scenario: Scenario, planner: Planner | str, config: RunConfig |
     loop = ClosedLoop(scenario, config, log_data=log_data, road_map=road_map)
     controller = make_controller(config.controller, loop.vehicle)
     plan_times: list[float] = []
-    recorder = PlanRecorder()  # plans (and predictions, trees) for the run viewer
+    recorder = PlanRecorder(config.record_tree)  # plans (and predictions, trees) for the run viewer
     try:
         try:
             planner.initialize(loop.planner_context(config.planner_options))
@@ -275,6 +276,13 @@ def run_scenario(scenario: Scenario, planner: Planner | str, config: RunConfig |
             "planner": getattr(planner, "name", type(planner).__name__), "ticks": loop.tick}))
     except Exception as exc:
         exc.ticks_done = loop.tick  # how far the scenario got (the batch row's ``ticks``)
+        if isinstance(exc, PlannerFailure) and loop.tick > 0:
+            try:  # the ticks before the failure, for the viewer (runner/batch/worker.py saves it)
+                exc.partial_history = recorder.attach(loop.history(plan_times, {
+                    "controller": config.controller, "seed": config.seed, "partial": True,
+                    "planner": getattr(planner, "name", type(planner).__name__), "ticks": loop.tick}))
+            except Exception:  # noqa: BLE001 - the failure itself is what the row reports
+                pass
         raise
     finally:
         loop.close()

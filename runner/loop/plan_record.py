@@ -5,8 +5,10 @@ to the ``SimulationHistory`` (``plans``, ``predictions``, ``tree``; see ``mbappe
 - predictions: when the planner exposes ``last_prediction`` (``mbappe.predictors.Prediction``,
   rows following ``observation.agents``), the forecast of the agents within 60 m of the ego at
   1, 2 and 3 s;
-- tree: only with ``MBAPPE_RECORD_TREE=1`` in the environment (trees are large), the visited
-  nodes of ``last_tree`` (MBAPPE): node, parent, visits and the node's end pose (box centre).
+- tree: only with ``mbappe run --record-tree`` (``RunConfig.record_tree``) or ``MBAPPE_RECORD_TREE=1``
+  in the environment (trees are large), the visited nodes of ``last_tree`` (MBAPPE): node, parent,
+  visits, the node's end pose (box centre x, y), its value Q (``q``) and its segment's middle pose
+  (``mx``, ``my``: the viewer draws each branch through it).
 
 Everything is float32 and sampled so that a 15 s scenario adds tens of kB, not MB. The recorder
 never raises: a planner without these attributes simply records the plan only.
@@ -29,9 +31,8 @@ TREE_ENV = "MBAPPE_RECORD_TREE"
 
 class PlanRecorder:
     def __init__(self, record_tree: bool | None = None):
-        if record_tree is None:
-            record_tree = os.environ.get(TREE_ENV, "") not in ("", "0")
-        self.record_tree = record_tree
+        # the environment variable still turns it on (runs made before --record-tree existed)
+        self.record_tree = bool(record_tree) or os.environ.get(TREE_ENV, "") not in ("", "0")
         # per table, a list of column tuples (numpy arrays); DataFrames are built once, in attach
         self._plans: list[tuple] = []
         self._predictions: list[tuple] = []
@@ -78,13 +79,17 @@ class PlanRecorder:
         nodes = np.flatnonzero(tree.visits > 0)
         nodes = nodes[nodes > 0]
         end = tree.poses[nodes, -1, :2]
+        middle = tree.poses[nodes, tree.poses.shape[1] // 2, :2]
         root = tree.root_center
         self._tree.append((np.full(len(nodes) + 1, tick, dtype=np.int32),
                            np.concatenate([[0], nodes]).astype(np.int32),
                            np.concatenate([[-1], tree.parent[nodes]]).astype(np.int32),
                            np.concatenate([[tree.visits[0]], tree.visits[nodes]]).astype(np.int32),
                            np.concatenate([[root[0]], end[:, 0]]).astype(np.float32),
-                           np.concatenate([[root[1]], end[:, 1]]).astype(np.float32)))
+                           np.concatenate([[root[1]], end[:, 1]]).astype(np.float32),
+                           np.concatenate([[tree.q[0]], tree.q[nodes]]).astype(np.float32),
+                           np.concatenate([[root[0]], middle[:, 0]]).astype(np.float32),
+                           np.concatenate([[root[1]], middle[:, 1]]).astype(np.float32)))
 
     def attach(self, history):
         """Put the recorded tables on ``history`` (returned for chaining)."""
