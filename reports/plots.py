@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from .aggregate import SHORT_NAMES
+from .colours import config_colours
 from .metrics import METRIC_NAMES
 
 
@@ -29,6 +30,7 @@ def score_bars(table: pd.DataFrame, path: Path, by: str = "scenario_type") -> Pa
 
     plt = _pyplot()
     configs = sorted(table["config"].unique())
+    colours = config_colours(configs)
     groups = sorted(table[by].astype(str).unique()) + ["(all)"]
     fig, ax = plt.subplots(figsize=(min(16.0, max(8.0, 0.3 * len(groups) * max(1, len(configs)) + 2)), 6.0))
     width = 0.8 / max(1, len(configs))
@@ -43,9 +45,8 @@ def score_bars(table: pd.DataFrame, path: Path, by: str = "scenario_type") -> Pa
             "score"].to_numpy(float)) for g in groups])
         x = positions + (k - (len(configs) - 1) / 2) * width
         mean = stats[:, 0]
-        # past 10 configurations the default cycle repeats its colours: tab20 keeps them apart
-        palette = plt.get_cmap("tab10" if len(configs) <= 10 else "tab20")
-        bars = ax.bar(x, np.nan_to_num(mean), width, label=config, color=palette(k % palette.N))
+        # one colour per configuration, the run viewer's (reports/colours.py)
+        bars = ax.bar(x, np.nan_to_num(mean), width, label=config, color=colours[config])
         colour = bars.patches[0].get_facecolor() if bars.patches else None
         ok = np.isfinite(mean)
         ax.errorbar(x[ok], mean[ok], yerr=[mean[ok] - stats[ok, 1], stats[ok, 2] - mean[ok]], fmt="none",
@@ -83,6 +84,7 @@ def first_failures(table: pd.DataFrame, path: Path) -> Path:
     (seconds since the scenario start), one colour per configuration; the count on the right."""
     plt = _pyplot()
     configs = sorted(table["config"].unique())
+    colours = config_colours(configs)
     names = list(FIRST_FAILURE_COLUMNS)
     fig, ax = plt.subplots(figsize=(10.0, 1.0 + 0.7 * len(names)))
     band = 0.7 / max(1, len(configs))
@@ -94,7 +96,7 @@ def first_failures(table: pd.DataFrame, path: Path) -> Path:
             times = pd.to_numeric(mine.get(name, pd.Series(dtype=float)), errors="coerce").dropna().to_numpy()
             end = max(end, float(times.max()) if times.size else 0.0)
             y = i + (k - (len(configs) - 1) / 2) * band + rng.uniform(-band / 3, band / 3, times.size)
-            ax.scatter(times, y, s=10, color=f"C{k}", alpha=0.7, label=config if i == 0 else None)
+            ax.scatter(times, y, s=10, color=colours[config], alpha=0.7, label=config if i == 0 else None)
     for i, name in enumerate(names):
         label = ", ".join(
             str(int(pd.to_numeric(table.loc[table["config"] == c, name], errors="coerce").notna().sum()))
@@ -126,7 +128,7 @@ def metric_distributions(table: pd.DataFrame, path: Path) -> Path:
     configs = sorted(table["config"].unique())
     for ax, name in zip(axes.ravel()[:len(names)], names, strict=True):
         data = [table.loc[table["config"] == c, name].dropna().to_numpy() for c in configs]
-        ax.hist(data, bins=bins, label=configs)
+        ax.hist(data, bins=bins, label=configs, color=[config_colours(configs)[c] for c in configs])
         ax.set_title(f"{SHORT_NAMES.get(name, 'Score')}: {name}", fontsize=8)
         ax.set_xlim(0, 1)
         ax.tick_params(labelsize=7)

@@ -191,3 +191,35 @@ def evaluate(history, road_map=None) -> dict[str, float | str]:
     return evaluate_arrays(history.ego, history.expert, history.agents, road_map, history.route_edges,
                            history.ego_length, history.ego_width, agents_mode=history.agents_mode,
                            dt=history.dt)
+
+
+def failure_details(history, road_map=None) -> dict:
+    """Where and with whom the metrics fail, for the run viewer (``mbappe view``), computed as
+    ``evaluate`` computes them: ``collisions`` (every collision: other party's id, frame, class,
+    at fault), ``ttc`` (the first frame under the bound and the object it is measured to) and
+    ``comfort`` (every stretch of frames a signal is out of bounds,
+    ``reports.metrics.comfort.failure_episodes``)."""
+    from .collisions import time_to_collision_with_agents
+    from .comfort import failure_episodes
+
+    if road_map is None:
+        from mbappe.map.roadmap import RoadMap
+
+        road_map = RoadMap.load(history.net_file)
+    ego_t = ego_track(history.ego, history.ego_length, history.ego_width, history.dt)
+    out: dict = {"collisions": [], "ttc": None, "comfort": failure_episodes(ego_t)}
+    if ego_t.num_frames < 2:
+        return out
+    tracks = agent_tracks(history.agents, ego_t.tick)
+    lanes = assign_lanes(road_map, ego_t)
+    nc = no_ego_at_fault_collisions(ego_t, tracks, lanes)
+    ttc, party = time_to_collision_with_agents(ego_t, tracks, lanes, nc)
+    out["collisions"] = [{"id": e["id"], "frame": e["frame"], "class": e["class"], "at_fault": e["at_fault"]}
+                         for e in nc.events]
+    failing = np.flatnonzero(ttc <= TTC_BOUND)
+    if failing.size:
+        frame = int(failing[0])
+        out["ttc"] = {"frame": frame, "ttc_s": float(ttc[frame]),
+                      "id": str(tracks.ids[party[frame]]) if party[frame] >= 0 else None}
+    return out
+

@@ -117,8 +117,16 @@ def no_ego_at_fault_collisions(ego: EgoTrack, agents: AgentTracks, lanes: LaneCo
 def time_to_collision(ego: EgoTrack, agents: AgentTracks, lanes: LaneContext,
                       collisions: CollisionResult) -> np.ndarray:
     """(F,) TTC per frame in s: 0 at an at-fault collision frame, inf where nothing is hit in 2.9 s."""
+    return time_to_collision_with_agents(ego, agents, lanes, collisions)[0]
+
+
+def time_to_collision_with_agents(ego: EgoTrack, agents: AgentTracks, lanes: LaneContext,
+                                  collisions: CollisionResult) -> tuple[np.ndarray, np.ndarray]:
+    """(TTC per frame, the index in ``agents`` of the object it is measured to, -1 where none;
+    at an at-fault collision frame the object first touched there)."""
     num_frames = ego.num_frames
     ttc = np.full(num_frames, np.inf)
+    party = np.full(num_frames, -1, dtype=np.int64)
     frames = np.arange(num_frames)
     # Objects leave the analysis from their first contact frame on (nuPlan excludes collided tracks).
     first = collisions.first_contact[:, None]
@@ -151,5 +159,13 @@ def time_to_collision(ego: EgoTrack, agents: AgentTracks, lanes: LaneContext,
         any_hit = hit.any(axis=1)
         first_hit = np.where(any_hit, steps[0, np.argmax(hit, axis=1)], np.inf)
         np.minimum.at(ttc, f_idx, first_hit)
+        order = np.lexsort((first_hit, f_idx))  # per frame, the pair that hits first
+        lead = order[np.concatenate([[True], f_idx[order][1:] != f_idx[order][:-1]])]
+        lead = lead[np.isfinite(first_hit[lead])]
+        party[f_idx[lead]] = a_idx[lead]
     ttc[collisions.at_fault_frames] = 0.0
-    return ttc
+    for event in collisions.events:
+        if event["at_fault"]:
+            party[event["frame"]] = int(np.flatnonzero(agents.ids == event["id"])[0]) if (
+                agents.ids == event["id"]).any() else -1
+    return ttc, party

@@ -73,9 +73,9 @@ class Comfort:
     first_failure_s: float
 
 
-def ego_is_comfortable(ego: EgoTrack) -> Comfort:
-    sig = comfort_signals(ego)
-    failing_by_signal = {
+def failing_frames(sig: ComfortSignals) -> dict[str, np.ndarray]:
+    """{signal: (F,) bool}: the frames where each signal is outside its bound (the metric's rule)."""
+    return {
         "lon_accel": (sig.lon_accel <= LON_ACCEL_BOUNDS[0]) | (sig.lon_accel >= LON_ACCEL_BOUNDS[1]),
         "lat_accel": np.abs(sig.lat_accel) >= MAX_ABS_LAT_ACCEL,
         "lon_jerk": np.abs(sig.lon_jerk) >= MAX_ABS_LON_JERK,
@@ -83,6 +83,39 @@ def ego_is_comfortable(ego: EgoTrack) -> Comfort:
         "yaw_rate": np.abs(sig.yaw_rate) >= MAX_ABS_YAW_RATE,
         "yaw_accel": np.abs(sig.yaw_accel) >= MAX_ABS_YAW_ACCEL,
     }
+
+
+# frames from each end where a signal's filter window runs past the data (scipy's 'interp' edge)
+EDGE_FRAMES = {"lon_accel": ACCEL_WINDOW // 2, "lat_accel": ACCEL_WINDOW // 2 + YAW_WINDOW // 2,
+               "lon_jerk": ACCEL_WINDOW // 2 + JERK_WINDOW // 2, "jerk": ACCEL_WINDOW // 2 + JERK_WINDOW // 2,
+               "yaw_rate": YAW_WINDOW // 2, "yaw_accel": YAW_WINDOW // 2}
+
+
+def failure_episodes(ego: EgoTrack, sig: ComfortSignals | None = None) -> list[dict]:
+    """Every stretch of frames where one signal is outside its bound, in time order: signal, first
+    and last frame, time (s), the peak value, and ``edge``: the stretch lies within the filter's
+    half window of the first or last frame (an edge effect of the smoothing more than a manoeuvre;
+    the metric counts it all the same)."""
+    sig = sig or comfort_signals(ego)
+    out = []
+    for name, mask in failing_frames(sig).items():
+        values = getattr(sig, name)
+        padded = np.concatenate([[False], mask, [False]])
+        starts = np.flatnonzero(padded[1:] & ~padded[:-1])
+        ends = np.flatnonzero(~padded[1:] & padded[:-1]) - 1
+        edge = EDGE_FRAMES[name]
+        for first, last in zip(starts.tolist(), ends.tolist(), strict=True):
+            stretch = values[first:last + 1]
+            peak = float(stretch[int(np.argmax(np.abs(stretch)))])
+            out.append({"signal": name, "frame": int(first), "last": int(last),
+                        "time_s": float(ego.time[first]), "peak": peak,
+                        "edge": bool(last < edge or first >= len(mask) - edge)})
+    return sorted(out, key=lambda e: (e["frame"], e["signal"]))
+
+
+def ego_is_comfortable(ego: EgoTrack) -> Comfort:
+    sig = comfort_signals(ego)
+    failing_by_signal = failing_frames(sig)
     failing = np.zeros(ego.num_frames, dtype=bool)
     for mask in failing_by_signal.values():
         failing |= mask
