@@ -39,9 +39,33 @@ def _metres(frame: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
+def _replay_links(frame: pd.DataFrame, out: Path, viewer: Path | None) -> pd.DataFrame:
+    """``scenario_id`` as a markdown link to its page of the run viewer site ``viewer`` (``mbappe
+    view --out``), relative to the report folder; unchanged where the site has no such page."""
+    if viewer is None or frame.empty or "scenario_id" not in frame:
+        return frame
+    import os
+
+    from .viewer import _safe_name
+
+    def link(scenario_id):
+        page = Path(viewer) / "scenarios" / f"{_safe_name(str(scenario_id))}.html"
+        if not page.exists():
+            return scenario_id
+        return f"[{scenario_id}]({Path(os.path.relpath(page.resolve(), out.resolve())).as_posix()})"
+
+    frame = frame.copy()
+    frame["scenario_id"] = frame["scenario_id"].map(link)
+    return frame
+
+
 def write_report(run_dirs: list[str], out: Path, by: str = "type",
-                 allow_mixed: bool = False) -> dict[str, Path]:
+                 allow_mixed: bool = False, viewer: Path | None = None) -> dict[str, Path]:
+    """``viewer``: a run viewer site (``mbappe view --out DIR``): each scenario row links to its replay."""
+    import os
+
     from . import aggregate, plots
+    from .html import markdown_to_html
 
     column = aggregate.check_by(by)
     runs = aggregate.load_sources(run_dirs)
@@ -72,6 +96,8 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
         pivot.insert(0, "n", table.groupby([column, "config"]).size().groupby(level=0).max())
     singles = not grouped.empty and int(grouped["n"].max()) == 1
 
+    index_link = (Path(os.path.relpath(Path(viewer).resolve() / "index.html", out.resolve())).as_posix()
+                  if viewer is not None else "")
     paper_columns = ["config", "n", "ok", "failed", "CR", "DA", "EP", "Score"]
     detail_columns = ["config", "NC", "DAC", "DDC", "EMP", "TTC", "SLC", "C"]
     sections = [
@@ -82,6 +108,9 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
         f"Score: {' / '.join(score_names) or 'n/a'} (nuPlan closed-loop score, x100). CR: share of "
         "scenarios with an at-fault collision; DA: share failing drivable-area compliance; EP: mean "
         "progress ratio along the expert route. Failed scenarios count 0 in every metric.\n",
+        *([f"Replays: [the run viewer]({index_link})"
+           " (each scenario id below opens its replay, every configuration side by side).\n"]
+          if viewer is not None else []),
         "## Runs\n", _markdown(counts),
         "## Overall\n", _markdown(overall[paper_columns] if not overall.empty else overall),
         "## Every metric (mean x100)\n", _markdown(overall[detail_columns] if not overall.empty else overall),
@@ -95,25 +124,16 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
            "mean and max of the scenario maxima, share of scenarios that ever exceed 1 m, and the largest "
            "distance to the expert's path (cross-track).\n", _markdown(_metres(tracking))]
           if not tracking.empty else []),
-        f"## Failed scenarios ({len(failed)})\n", _markdown(failed),
-        f"## Scenarios below 1 ({len(imperfect)})\n", _markdown(imperfect),
+        f"## Failed scenarios ({len(failed)})\n", _markdown(_replay_links(failed, out, viewer)),
+        f"## Scenarios below 1 ({len(imperfect)})\n", _markdown(_replay_links(imperfect, out, viewer)),
     ]
     if "score_plot" in files:
         sections += ["## Plots\n", f"![score per {by}]({files['score_plot'].name})\n",
                      f"![metric distributions]({files['metrics_plot'].name})\n",
                      f"![time of first failure]({files['failures_plot'].name})\n"]
     files["markdown"].write_text("\n".join(sections))
-    html_parts = ["<html><head><meta charset='utf-8'><title>Closed-loop report</title></head><body>",
-                  "<h1>Closed-loop report</h1>", "<h2>Runs</h2>", counts.to_html(index=False),
-                  "<h2>Overall</h2>", overall.to_html(index=False, float_format="%.1f"),
-                  f"<h2>Score per {by}</h2>", pivot.to_html(float_format="%.1f"),
-                  f"<h2>Per {by}</h2>", grouped.to_html(index=False, float_format="%.1f"),
-                  "<h2>Failed scenarios</h2>", failed.to_html(index=False),
-                  "<h2>Scenarios below 1</h2>", imperfect.to_html(index=False, float_format="%.1f")]
-    if "score_plot" in files:
-        html_parts += [f"<img src='{files[k].name}'>"
-                       for k in ("score_plot", "metrics_plot", "failures_plot")]
-    files["html"].write_text("\n".join(html_parts + ["</body></html>"]))
+    # report.html: the same sections as report.md (header and caveats included), styled
+    files["html"].write_text(markdown_to_html(files["markdown"].read_text()))
     return files
 
 
@@ -128,7 +148,10 @@ def _handle(args: argparse.Namespace) -> int:
     default = (first[0].parent if first else Path(args.run_dirs[0])) / "report"
     out = Path(args.out) if args.out else default
     writable_dir(out, "report", create=False)  # before any work; write_report creates it
-    files = write_report(args.run_dirs, out, by=args.by, allow_mixed=args.allow_mixed)
+    if args.viewer and not Path(args.viewer, "index.html").exists():
+        raise MbappeError(f"--viewer {args.viewer}: no run viewer site there (mbappe view RUN... --out DIR)")
+    files = write_report(args.run_dirs, out, by=args.by, allow_mixed=args.allow_mixed,
+                         viewer=Path(args.viewer) if args.viewer else None)
     print((out / "report.md").read_text().split("## Every metric")[0].rstrip())
     print(f"\nwritten: {', '.join(str(p) for p in files.values())}")
     return 0
@@ -150,4 +173,7 @@ def register(subparsers) -> None:
     parser.add_argument("--allow-mixed", action="store_true",
                         help="report runs made on different catalogue versions together (each config "
                              "is then labelled with its version); refused by default")
+    parser.add_argument("--viewer", metavar="DIR",
+                        help="a run viewer site of these runs (mbappe view RUN... --out DIR): each scenario "
+                             "row of the report links to its replay")
     parser.set_defaults(func=_handle)
