@@ -77,3 +77,22 @@ def test_export_names_a_missing_history(run_dir, tmp_path):
     out, _, _ = run_dir
     with pytest.raises(MbappeError, match="no stored history"):
         export_sumo(out, "nope", tmp_path)
+
+
+def test_replay_script_sets_the_window_size_and_takes_screenshots_on_request(tmp_path):
+    """replay.py --window WxH sizes sumo-gui's window (it opened at 550 x 370 before), --screenshot
+    DIR asks for one PNG every --every ticks; both are refused where they cannot work."""
+    from runner.export import replay_script
+
+    args = replay_script.parser().parse_args(["--window", "1600x1000", "--screenshot", str(tmp_path)])
+    command = replay_script.sumo_command(args, "net.net.xml")
+    assert command[0] == "sumo-gui"
+    assert command[command.index("--window-size") + 1] == "1600,1000"
+    assert args.screenshot == str(tmp_path) and args.every == 10
+    default = replay_script.sumo_command(replay_script.parser().parse_args([]), "net.net.xml")
+    assert default[default.index("--window-size") + 1] == "1280,900"
+    assert "--window-size" not in replay_script.sumo_command(
+        replay_script.parser().parse_args(["--nogui"]), "net.net.xml")
+    with pytest.raises(SystemExit):
+        replay_script.parser().parse_args(["--window", "big"])
+    assert replay_script.main(["--nogui", "--screenshot", str(tmp_path)]) == 2

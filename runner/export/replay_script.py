@@ -3,6 +3,7 @@
 
     python replay.py            # sumo-gui, the ego (red, 'ego') tracked; close the window to end
     python replay.py --nogui --check   # sumo without gui: compare every position with the export
+    python replay.py --window 1600x1000 --screenshot shots/ --every 10 --quit   # PNGs of the run
 
 Every tick each object of ``replay.fcd.xml`` is put exactly where the run had it (TraCI
 ``moveToXY`` with keepRoute=2, as the closed loop does), vehicles are added when they appear and
@@ -49,7 +50,33 @@ def state_at(phases, tick):
     return phases[-1][2]
 
 
-def main(argv=None):
+def window_size(text):
+    """'1600x1000' -> (1600, 1000)."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--window wants WIDTHxHEIGHT in pixels, e.g. 1600x1000, not {text!r}") from None
+    if width < 100 or height < 100:
+        raise argparse.ArgumentTypeError(f"--window {text}: at least 100x100")
+    return width, height
+
+
+def sumo_command(args, net):
+    """The sumo / sumo-gui command line of ``args`` (parsed by ``parser()``)."""
+    binary = args.binary or ("sumo" if args.nogui else "sumo-gui")
+    command = [binary, "-n", os.path.join(HERE, net),
+               "-a", os.path.join(HERE, "types.add.xml") + "," + os.path.join(HERE, "lights.add.xml"),
+               "--begin", "0", "--step-length", "0.1", "--collision.action", "none",
+               "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true"]
+    if not args.nogui:
+        command += ["--gui-settings-file", os.path.join(HERE, "gui.xml"), "--start", "true",
+                    "--quit-on-end", "true" if args.quit else "false",
+                    "--window-size", f"{args.window[0]},{args.window[1]}", "--window-pos", "0,0"]
+    return command
+
+
+def parser():
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--nogui", action="store_true", help="run sumo instead of sumo-gui")
@@ -61,18 +88,30 @@ def main(argv=None):
     parser.add_argument("--binary", help="the sumo / sumo-gui binary (default: from PATH)")
     parser.add_argument("--quit", action="store_true",
                         help="close sumo-gui at the end (by default its window stays open until closed)")
-    args = parser.parse_args(argv)
+    parser.add_argument("--window", type=window_size, default=(1280, 900), metavar="WxH",
+                        help="sumo-gui's window size in pixels (default 1280x900)")
+    parser.add_argument("--screenshot", metavar="DIR",
+                        help="save sumo-gui's view as DIR/tick_NNNN.png every --every ticks")
+    parser.add_argument("--every", type=int, default=10, metavar="N",
+                        help="ticks between screenshots (default 10: one a second)")
+    parser.add_argument("--zoom", type=float, default=800.0, help="sumo-gui zoom on the ego (default 800)")
+    return parser
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
+    if args.screenshot and args.nogui:
+        print("--screenshot needs sumo-gui (leave out --nogui)", file=sys.stderr)
+        return 2
+    if args.every < 1:
+        print("--every must be at least 1", file=sys.stderr)
+        return 2
     import traci
 
     net = "net.net.xml.gz" if os.path.exists(os.path.join(HERE, "net.net.xml.gz")) else "net.net.xml"
-    binary = args.binary or ("sumo" if args.nogui else "sumo-gui")
-    command = [binary, "-n", os.path.join(HERE, net),
-               "-a", os.path.join(HERE, "types.add.xml") + "," + os.path.join(HERE, "lights.add.xml"),
-               "--begin", "0", "--step-length", "0.1", "--collision.action", "none",
-               "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true"]
-    if not args.nogui:
-        command += ["--gui-settings-file", os.path.join(HERE, "gui.xml"), "--start", "true",
-                    "--quit-on-end", "true" if args.quit else "false"]
+    command = sumo_command(args, net)
+    if args.screenshot:
+        os.makedirs(args.screenshot, exist_ok=True)
     frames = load_frames(os.path.join(HERE, "replay.fcd.xml"))
     lights = load_lights(os.path.join(HERE, "lights.add.xml"))
     dump = open(args.dump, "w") if args.dump else None  # noqa: SIM115 - closed in finally
@@ -108,7 +147,7 @@ def main(argv=None):
                     present.add(oid)
                     if oid == "ego" and not args.nogui:
                         traci.gui.trackVehicle("View #0", "ego")
-                        traci.gui.setZoom("View #0", 800)
+                        traci.gui.setZoom("View #0", args.zoom)
                 traci.vehicle.moveToXY(oid, "", -1, x, y, angle, keepRoute=2)
                 traci.vehicle.setSpeed(oid, speed)
             for oid in present - seen:
@@ -120,6 +159,9 @@ def main(argv=None):
             present &= seen
             for tls, phases in lights.items():
                 traci.trafficlight.setRedYellowGreenState(tls, state_at(phases, tick))
+            if args.screenshot and tick % args.every == 0:  # written by sumo-gui at the next step
+                png = os.path.abspath(os.path.join(args.screenshot, f"tick_{tick:04d}.png"))
+                traci.gui.screenshot("View #0", png, args.window[0], args.window[1])
             traci.simulationStep()
             if dump is not None:
                 for oid in sorted(present):
