@@ -20,6 +20,7 @@ from sumo_scenarios.synthetic import track_from_speeds, write_scenario
 
 STEPS = 171
 PLANNERS = ("log_replay", "constant_velocity")
+FAULT, FAULT_TICK = "runner.faults.planners:FaultPlanner", 40
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +59,18 @@ def runs(junction_net, straight_net, tmp_path_factory):
         pd.DataFrame(rows).to_parquet(out / "results.parquet")
         (out / "run.json").write_text(json.dumps({"config": {"planner": planner}}))
         dirs.append(str(out))
+    # a third planner that raises at tick 40, run as a batch worker runs it (the partial history)
+    from runner.batch.spec import BatchSpec
+    from runner.batch.worker import run_one
+
+    out = root / "fault"
+    spec = BatchSpec(FAULT, {"fault": "raise", "at_tick": FAULT_TICK}, RunConfig(controller="perfect"))
+    rows = [run_one(scenario, spec, str(out)) for scenario in (junction, follow)]
+    for row in rows:  # the other two runs above record no catalogue version: the same here
+        row.pop("catalogue_version", None)
+    pd.DataFrame(rows).to_parquet(out / "results.parquet")
+    (out / "run.json").write_text(json.dumps({"config": {"planner": FAULT}}))
+    dirs.append(str(out))
     return dirs, [junction.scenario_id, follow.scenario_id]
 
 
@@ -81,16 +94,19 @@ def test_site_pages_are_small_and_complete(site):
     text = (out / "index.html").read_text()
     index = json.loads(re.search(r"window\.INDEX = (.*);</script>", text).group(1))
     assert sorted(r["id"] for r in index["rows"]) == sorted(ids)  # one row per scenario
-    assert len(index["configs"]) == 2
+    assert len(index["configs"]) == 3
     for row in index["rows"]:
         page = out / row["href"]
-        assert page.stat().st_size < 1_000_000  # a 15 s scenario, 2 planners: well under 1 MB
+        assert page.stat().st_size < 1_000_000  # a 15 s scenario, 3 planners: well under 1 MB
         data = _page_data(page)
         assert data["frames"] == 151
-        assert [len(r["ego"]["x"]) for r in data["runs"]] == [151, 151]
-        assert all(r["plans"] and len(r["plans"]) == 150 for r in data["runs"])  # a plan per planned tick
+        ok = [r for r in data["runs"] if r["status"] == "ok"]
+        assert [len(r["ego"]["x"]) for r in ok] == [151, 151]
+        assert all(r["plans"] and len(r["plans"]) == 150 for r in ok)  # a plan per planned tick
         assert data["geo"]["lanes"]
-        assert len(data["shared"]) <= 2  # the same non-reactive agents and lights are stored once
+        # the same non-reactive agents and lights are stored once (the failed run's 41 ticks of
+        # agents are a table of their own)
+        assert len(data["shared"]) <= 3
 
 
 needs_chromium = pytest.mark.skipif(
@@ -112,8 +128,9 @@ def test_viewer_draws_in_chromium(site, tmp_path):
         assert check["ok"], check
         assert check["errors"] == []
         assert check["frames"] == check["drawn"] == 151
-        assert check["ticks"] == [151, 151]  # frame count = ticks of each run's history
-        assert check["panels"] == 2  # the two planners side by side
+        # frame count = ticks of each run's history; the failed run: the ticks before its failure
+        assert sorted(check["ticks"]) == [FAULT_TICK + 1, 151, 151]
+        assert check["panels"] == 3  # the three planners side by side
         assert min(check["nonblank"]) > 0.02, check  # the canvases are not blank
     shots = Path(os.environ.get("MBAPPE_VIEWER_SCREENSHOTS", tmp_path))
     shots.mkdir(parents=True, exist_ok=True)
@@ -147,3 +164,275 @@ def test_the_browser_check_catches_a_broken_replay(site, tmp_path, breakage):
         assert check["ok"] and min(check["nonblank"]) < 0.02  # what the nonblank assertion catches
     else:
         assert not check["ok"] and check["errors"], check
+
+
+# --- issue 26: the viewer a planning researcher reaches for first -----------------------------
+
+def _scenario_page(out: Path, scenario_id: str) -> Path:
+    return out / "scenarios" / f"{scenario_id}.html"
+
+
+@needs_chromium
+def test_arrow_keys_on_the_focused_slider_step_one_tick(site):
+    """A focused range input moves itself on an arrow key (its default action, firing 'input')
+    and the page's handler stepped again: two ticks per press."""
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    with Browser(size=(1280, 900)) as b:
+        b.open(_scenario_page(out, ids[0]), "t=20")
+        b.eval("document.getElementById('scrub').focus()")
+        b.key("ArrowRight")
+        assert b.eval("VIEWER.tick") == 21
+        b.key("ArrowRight")
+        b.key("ArrowLeft")
+        b.key("ArrowLeft")
+        b.key("ArrowLeft")
+        assert b.eval("VIEWER.tick") == 19
+        b.eval("document.body.focus(); document.activeElement.blur()")  # and with nothing focused
+        b.key("ArrowRight")
+        assert b.eval("VIEWER.tick") == 20
+
+
+@needs_chromium
+def test_the_address_names_the_moment(site):
+    """Seeking rewrites #t= (replaceState), editing #t= seeks (ticks, or seconds: 5.5s, 7.5), and
+    #...&play=K plays from t to K then pauses (what a headless screenshot uses)."""
+    import time
+
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    with Browser(size=(1280, 900)) as b:
+        page = _scenario_page(out, ids[0])
+        b.open(page, "t=30&z=6")
+        assert b.eval("VIEWER.tick") == 30
+        entries = b.eval("history.length")
+        b.eval("VIEWER.seek(42)")
+        assert "t=42" in b.eval("location.hash") and "z=6" in b.eval("location.hash")
+        b.eval("VIEWER.seek(43)")
+        assert b.eval("history.length") == entries  # replaceState: no entry per seek
+        for text, tick in (("t=5.5s", 55), ("t=7", 7), ("t=7.5", 75), ("t=12s", 120)):
+            b.eval(f"location.hash = '#{text}'")
+            time.sleep(0.2)
+            assert b.eval("VIEWER.tick") == tick, text
+        b.open(page, "t=10&play=25&rate=4")
+        deadline = time.monotonic() + 20
+        while b.eval("VIEWER.playing") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert b.eval("VIEWER.tick") == 25 and not b.eval("VIEWER.playing")
+        assert "t=25" in b.eval("location.hash")
+
+
+def test_one_colour_rule_for_viewer_and_report(site, monkeypatch, tmp_path):
+    """The viewer coloured by command-line order, the report alphabetically: one colour named two
+    planners. Now both use reports.colours: a colour per label, whatever the order; the log
+    replay brown, never the expert's green."""
+    from reports import plots
+    from reports.colours import EXPERT, LOG_REPLAY, config_colours
+
+    out, _, ids = site
+    labels = ["mbappe [non-reactive, lqr]", "idm [non-reactive, lqr]", "log_replay [non-reactive, lqr]",
+              "x.y:Z [non-reactive, lqr]"]
+    assert config_colours(labels) == config_colours(labels[::-1])
+    colours = config_colours(labels)
+    assert len(set(colours.values())) == len(labels) and EXPERT not in colours.values()
+    assert colours["log_replay [non-reactive, lqr]"] == LOG_REPLAY != EXPERT
+    data = _page_data(_scenario_page(out, ids[0]))
+    page_colours = {r["label"]: r["colour"] for r in data["runs"]}
+    assert page_colours == config_colours(page_colours)
+    assert data["expert_colour"] == EXPERT
+    # the report's bars: the same colour per configuration
+    from reports import aggregate
+
+    table = aggregate.combine_runs([aggregate.load_run(d) for d in site_dirs(site)])
+    drawn = {}
+    real_bar = None
+
+    def bar(self, x, height, width, label=None, color=None, **kw):
+        drawn[label] = color
+        return real_bar(self, x, height, width, label=label, color=color, **kw)
+
+    import matplotlib.axes
+
+    real_bar = matplotlib.axes.Axes.bar
+    monkeypatch.setattr(matplotlib.axes.Axes, "bar", bar)
+    plots.score_bars(table, tmp_path / "bars.png")
+    assert drawn == page_colours
+
+
+def site_dirs(site):
+    out, _, _ = site
+    text = (out / "index.html").read_text()
+    return json.loads(re.search(r"window\.INDEX = (.*);</script>", text).group(1))["runs"]
+
+
+@needs_chromium
+def test_three_panels_side_by_side_in_a_1280_window_and_a_narrow_index(site):
+    """Panels were 620 px each: in 1280 px two stacked and there were never more than two. The
+    index was 1672 px wide with three planners and its abbreviations had no explanation."""
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    with Browser(size=(1280, 900)) as b:
+        b.open(_scenario_page(out, ids[0]), "t=60")
+        panels = b.eval("VIEWER.panels()")
+        assert len(panels) == 3
+        assert len({round(p["top"]) for p in panels}) == 1  # one row
+        assert max(p["left"] + p["width"] for p in panels) <= 1280
+        assert b.eval("document.documentElement.scrollWidth") <= 1280
+        b.open(out / "index.html")
+        assert b.eval("document.documentElement.scrollWidth") <= 1280
+        titles = b.eval("Array.prototype.map.call(document.querySelectorAll('th'), function (t) {"
+                        " return [t.textContent, t.title]; })")
+        for text, title in titles:
+            if text in ("NC", "DAC", "DDC", "EMP", "EP", "TTC", "SLC", "C", "CR", "DA", "Score"):
+                assert title.startswith(text + ":"), (text, title)
+
+
+def test_failed_run_shows_its_partial_history(site):
+    """A planner failing at tick 40 left no history ('no history stored'): the worker now saves
+    the ticks before the failure and the page draws them."""
+    from mbappe.history import SimulationHistory
+
+    out, _, ids = site
+    fault_dir = Path(site_dirs(site)[2])
+    history = SimulationHistory.load(fault_dir / "histories" / ids[0])
+    assert len(history.ego) == FAULT_TICK + 1 and history.extra["partial"]
+    run = [r for r in _page_data(_scenario_page(out, ids[0]))["runs"] if r["status"] != "ok"][0]
+    assert len(run["ego"]["x"]) == FAULT_TICK + 1 and run["partial"]
+    assert run["ticks"] == FAULT_TICK
+
+
+def test_comfort_failures_are_marked_where_the_metric_fails():
+    """Comfort markers sat at t = 0 (the filter's edge) while a lateral -7 m/s^2 at 3 s had none:
+    every stretch out of bounds is a marker now, those at the filter's edge flagged."""
+    from reports.metrics.comfort import failure_episodes
+    from reports.metrics.tracks import ego_track
+
+    n, dt = 151, 0.1
+    t = np.arange(n) * dt
+    speed = np.full(n, 10.0)
+    yaw_rate = np.where((t >= 3.0) & (t < 3.6), -0.7, 0.0)  # -7 m/s^2 lateral for 0.6 s at 3 s
+    heading = np.cumsum(yaw_rate) * dt
+    x = np.cumsum(speed * np.cos(heading)) * dt
+    y = np.cumsum(speed * np.sin(heading)) * dt
+    accel = np.zeros(n)
+    accel[:3] = [3.0, 1.5, 0.5]  # a start transient: out of bounds at the first frames only
+    ego = pd.DataFrame({"tick": np.arange(n), "x": x, "y": y, "heading": heading, "speed": speed,
+                        "acceleration": accel})
+    episodes = failure_episodes(ego_track(ego, 4.6, 1.9, dt))
+    lateral = [e for e in episodes if e["signal"] == "lat_accel"]
+    assert lateral and 2.7 <= lateral[0]["time_s"] <= 3.3 and not lateral[0]["edge"]
+    assert lateral[0]["peak"] < -6.0
+    at_start = [e for e in episodes if e["frame"] == 0]
+    assert at_start and all(e["edge"] for e in at_start)
+
+
+def test_tree_is_recorded_with_values_by_flag_and_variable(monkeypatch):
+    """mbappe run --record-tree (RunConfig.record_tree) records MBAPPE's tree with its values Q and
+    the middle pose of each branch; MBAPPE_RECORD_TREE=1 still works."""
+    from types import SimpleNamespace
+
+    from runner.cli.main import build_parser
+    from runner.loop.plan_record import TREE_ENV, PlanRecorder
+
+    args = build_parser().parse_args(["run", "--planner", "mbappe", "--split", "smoke", "--record-tree"])
+    assert args.record_tree
+    monkeypatch.delenv(TREE_ENV, raising=False)
+    assert not PlanRecorder().record_tree and PlanRecorder(True).record_tree
+    monkeypatch.setenv(TREE_ENV, "1")
+    assert PlanRecorder().record_tree
+    poses = np.zeros((3, 10, 3))
+    poses[1, :, 0] = np.linspace(0.5, 5.0, 10)
+    poses[2, :, 0] = np.linspace(5.5, 10.0, 10)
+    poses[2, :, 1] = np.linspace(0.1, 2.0, 10)
+    tree = SimpleNamespace(num_nodes=3, visits=np.array([9, 5, 3]), parent=np.array([-1, 0, 1]),
+                           q=np.array([0.2, 0.5, 0.8]), poses=poses, root_center=np.array([0.0, 0.0, 0.0]))
+    recorder = PlanRecorder(True)
+    recorder._tree_rows(7, SimpleNamespace(last_tree=tree))
+    history = recorder.attach(SimpleNamespace())
+    frame = history.tree
+    assert list(frame["q"]) == pytest.approx([0.2, 0.5, 0.8])
+    assert frame["mx"].iloc[2] == pytest.approx(poses[2, 5, 0])
+
+
+@needs_chromium
+def test_the_tree_layer_is_readable(site, tmp_path):
+    """Turning the tree on changed 200-600 pixels, all one purple: branches are now coloured by
+    value (viridis, like mbappe explain) and wider by visits. A two-level tree at each tick of a
+    copy of one run: the layer changes thousands of pixels, in several colours."""
+    from mbappe.history import SimulationHistory
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    source = Path(site_dirs(site)[1])
+    copy = tmp_path / "cv"
+    shutil.copytree(source, copy)
+    history = SimulationHistory.load(copy / "histories" / ids[1])
+    rows = []
+    for _, ego in history.ego.iterrows():
+        tick = int(ego["tick"])
+        x0, y0, h0 = ego["x"], ego["y"], ego["heading"]
+        rows.append((tick, 0, -1, 200, x0, y0, 0.5, x0, y0))
+        for k in range(1, 6):  # five first segments of 10 m, five children each (as MBAPPE's actions)
+            a = h0 + (k - 3) * 0.12
+            x1, y1 = x0 + 10 * np.cos(a), y0 + 10 * np.sin(a)
+            rows.append((tick, k, 0, 40 // k, x1, y1, k / 5, x0 + 5 * np.cos(a), y0 + 5 * np.sin(a)))
+            for j in range(5):
+                b2 = a + (j - 2) * 0.1
+                rows.append((tick, 10 * k + j, k, 2 + j, x1 + 10 * np.cos(b2), y1 + 10 * np.sin(b2),
+                             (k + j / 5) / 6, x1 + 5 * np.cos(b2), y1 + 5 * np.sin(b2)))
+    history.tree = pd.DataFrame(rows, columns=["tick", "node", "parent", "visits", "x", "y", "q", "mx", "my"])
+    history.save(copy / "histories" / ids[1])
+    site2 = tmp_path / "site"
+    build_site([str(copy)], site2, scenarios=[ids[1]])
+    with Browser(size=(1280, 900)) as b:
+        b.open(_scenario_page(site2, ids[1]), "t=60")
+        on = np.array(b.eval("VIEWER.pixels(0)"))
+        b.eval("VIEWER.layer('tree', false)")
+        off = np.array(b.eval("VIEWER.pixels(0)"))
+    on, off = on.reshape(-1, 4), off.reshape(-1, 4)
+    changed = (on != off).any(axis=1)
+    assert changed.sum() >= 2500, changed.sum()  # (was 200-600 on MBAPPE's trees)
+    bins = {tuple(p // 64) for p in on[changed][:, :3]}  # coarse colour bins of the drawn pixels
+    assert len(bins) >= 5, bins
+
+
+@needs_chromium
+def test_the_other_party_of_a_collision_is_marked(site):
+    """NC and TTC failures named nobody: the object hit (or measured to) is outlined and listed."""
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    found = 0
+    for scenario_id in ids:
+        data = _page_data(_scenario_page(out, scenario_id))
+        for run in data["runs"]:
+            why = run.get("why") or {}
+            hit = [c for c in why.get("collisions", []) if c["at_fault"]]
+            hit = hit or ([why["ttc"]] if why.get("ttc") else [])
+            if not hit:
+                continue
+            found += 1
+            with Browser(size=(1280, 900)) as b:
+                b.open(_scenario_page(out, scenario_id), f"t={hit[0]['frame']}")
+                assert b.eval("VIEWER.parties()") >= 1
+                assert hit[0]["id"] in b.eval("document.getElementById('panels').textContent")
+    assert found, "the fixtures have a collision or TTC failure (constant velocity behind a braking lead)"
+
+
+def test_report_html_is_styled_keeps_the_header_and_links_replays(site, runs, tmp_path):
+    """report.html was unstyled, dropped report.md's header and caveats and linked no replay."""
+    from reports.cli import write_report
+
+    out, _, ids = site
+    dirs, _ = runs
+    files = write_report(dirs, tmp_path / "report", viewer=out)
+    text = files["html"].read_text()
+    assert "<style>" in text and "Catalogue version" in text and "Failed scenarios count 0" in text
+    assert "each per-type number is a single scenario" in text and "class='caveat'" in text
+    for scenario_id in ids:
+        assert f"scenarios/{scenario_id}.html" in text
+    assert "index.html" in text
+    assert f"scenarios/{ids[0]}.html" in files["markdown"].read_text()

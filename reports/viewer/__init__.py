@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from reports.colours import config_colours
+
 from .data import FAILURE_KEYS, METRIC_KEYS, scenario_page_data, to_script_json
 
 HERE = Path(__file__).parent
@@ -43,8 +45,8 @@ def _value(value):
 
 
 def _write_page(task) -> tuple[str, int]:
-    scenario_id, runs, path, with_tree = task
-    page = scenario_page_data(scenario_id, runs, with_tree=with_tree)
+    scenario_id, runs, path, with_tree, colours = task
+    page = scenario_page_data(scenario_id, runs, with_tree=with_tree, colours=colours)
     html = (_template("scenario.html").replace("__TITLE__", f"{scenario_id} ({page['type']})")
             .replace("__DATA__", to_script_json(page)))
     Path(path).write_text(html)
@@ -69,6 +71,7 @@ def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: b
         table = table[table["scenario_id"].astype(str).isin(set(scenarios))]
     paths = {run.path.name: run.path for run in runs}
     configs = list(dict.fromkeys(table["config"])) if len(table) else []
+    colours = config_colours(configs)  # the report's plots use the same rule
     tasks, rows = [], []
     for scenario_id, group in table.groupby("scenario_id", sort=True):
         scenario_id = str(scenario_id)
@@ -95,7 +98,7 @@ def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: b
         href = f"scenarios/{_safe_name(scenario_id)}.html"
         rows.append({"id": scenario_id, "type": str(first.get("scenario_type", "?")),
                      "map": str(first.get("map", "?")), "href": href, "cells": cells})
-        tasks.append((scenario_id, page_runs, str(out / href), with_tree))
+        tasks.append((scenario_id, page_runs, str(out / href), with_tree, colours))
     sizes: dict[str, int] = {}
     if jobs > 1 and len(tasks) > 1:
         import multiprocessing as mp
@@ -109,7 +112,7 @@ def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: b
             scenario_id, size = _write_page(task)
             sizes[scenario_id] = size
     summary = aggregate.paper_table(table) if len(table) else pd.DataFrame()
-    index = {"configs": configs, "rows": rows, "runs": [str(Path(d)) for d in run_dirs],
+    index = {"configs": configs, "colours": colours, "rows": rows, "runs": [str(Path(d)) for d in run_dirs],
              "summary": [{k: (_value(v) if not isinstance(v, str) else v) for k, v in r.items()}
                          for r in summary.to_dict("records")],
              "generated": time.strftime("%Y-%m-%d %H:%M:%S")}

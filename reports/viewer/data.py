@@ -263,21 +263,53 @@ def _per_tick_polylines(table: pd.DataFrame, ticks, origin, group_id: str | None
 
 
 def _tree(table: pd.DataFrame, ticks, origin):
+    """{tick index: [parents, x, y, visits, q, mx, my]} of the nodes with >= TREE_MIN_VISITS
+    visits (and the root); q in hundredths (None when the run stored no values: older runs),
+    mx, my the segment's middle pose (None for older runs: the viewer draws straight lines)."""
     if table is None or table.empty:
         return None
     index = {int(t): i for i, t in enumerate(ticks)}
+    has_q = "q" in table.columns and table["q"].notna().any()
+    has_mid = "mx" in table.columns and table["mx"].notna().any()
     out = {}
     for tick, group in table[table["tick"].isin(index.keys())].groupby("tick", sort=True):
         keep = group[(group["visits"] >= TREE_MIN_VISITS) | (group["parent"] < 0)]
         position = {int(n): i for i, n in enumerate(keep["node"])}
         parents = [position.get(int(p), -1) for p in keep["parent"]]
+        q = np.round(keep["q"].to_numpy(float) * 100).astype(np.int64).tolist() if has_q else None
+        mid = ([_dm(keep["mx"] - origin[0]).tolist(), _dm(keep["my"] - origin[1]).tolist()] if has_mid
+               else [None, None])
         out[index[int(tick)]] = [parents, _dm(keep["x"] - origin[0]).tolist(),
-                                 _dm(keep["y"] - origin[1]).tolist(), keep["visits"].astype(int).tolist()]
+                                 _dm(keep["y"] - origin[1]).tolist(), keep["visits"].astype(int).tolist(),
+                                 q, *mid]
     return out
 
 
-def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = True) -> dict:
-    """``runs``: [{"label", "run", "row" (dict), "history_dir" (Path or None)}] of one scenario."""
+def _failure_details(history: SimulationHistory, road_map, ticks) -> dict:
+    """Where the metrics fail and with whom (``reports.metrics.failure_details``), frames as
+    indices of the page's ticks."""
+    from reports.metrics import failure_details
+
+    details = failure_details(history, road_map)
+    ego_ticks = history.ego.sort_values("tick")["tick"].to_numpy(np.int64)
+
+    def col(frame):
+        return int(np.searchsorted(ticks, ego_ticks[min(int(frame), len(ego_ticks) - 1)]))
+
+    out = {"collisions": [{**c, "frame": col(c["frame"])} for c in details["collisions"]],
+           "ttc": {**details["ttc"], "frame": col(details["ttc"]["frame"])} if details["ttc"] else None,
+           "comfort": [{"signal": e["signal"], "frame": col(e["frame"]), "last": col(e["last"]),
+                        "peak": round(e["peak"], 2), "edge": e["edge"]} for e in details["comfort"]]}
+    return out
+
+
+def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = True,
+                       colours: dict[str, str] | None = None) -> dict:
+    """``runs``: [{"label", "run", "row" (dict), "history_dir" (Path or None)}] of one scenario;
+    ``colours``: {label: colour} (default: ``reports.colours.config_colours`` of these labels)."""
+    from reports.colours import EXPERT, config_colours
+
+    colours = colours or config_colours(run["label"] for run in runs)
     histories = []
     for run in runs:
         directory = run.get("history_dir")
@@ -288,7 +320,8 @@ def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = Tru
     base = next((h for h in histories if h is not None), None)
     row0 = runs[0]["row"] if runs else {}
     page: dict = {"id": scenario_id, "type": str(row0.get("scenario_type", "?")),
-                  "map": str(row0.get("map", "?")), "dt": 0.1, "runs": [], "shared": {}}
+                  "map": str(row0.get("map", "?")), "dt": 0.1, "runs": [], "shared": {},
+                  "expert_colour": EXPERT}
     if base is None:
         page.update(frames=0, origin=[0, 0], geo={"lanes": [], "junctions": []}, expert=None, lights=None)
     else:
@@ -315,7 +348,8 @@ def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = Tru
 
     for run, history in zip(runs, histories, strict=True):
         row = run["row"]
-        entry = {"label": run["label"], "run": run["run"], "status": str(row.get("status", "ok")),
+        entry = {"label": run["label"], "colour": colours.get(run["label"], "#1f77b4"), "run": run["run"],
+                 "status": str(row.get("status", "ok")), "ticks": _finite(row.get("ticks")),
                  "error": str(row.get("error", "") or ""), "score": _finite(row.get("score")),
                  "metrics": {short: _finite(row.get(name)) for name, short in METRIC_KEYS.items()},
                  "failures": {short: _finite(row.get(key)) for short, key in FAILURE_KEYS.items()},
@@ -336,6 +370,12 @@ def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = Tru
             entry["plans"] = _per_tick_polylines(history.plans, ticks, origin)
             entry["pred"] = _per_tick_polylines(history.predictions, ticks, origin, group_id="id")
             entry["tree"] = _tree(history.tree, ticks, origin) if with_tree else None
+            entry["partial"] = bool(history.extra.get("partial", False))
+            try:
+                entry["why"] = _failure_details(history, crop.road_map, ticks) if len(ego) >= 2 else None
+            except Exception as exc:  # noqa: BLE001 - a page without markers beats no page
+                entry["why"] = None
+                entry["why_error"] = f"{type(exc).__name__}: {exc}"
         page["runs"].append(entry)
     return page
 

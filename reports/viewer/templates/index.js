@@ -3,18 +3,34 @@
 (function () {
   var D = window.INDEX;
   var METRICS = ["NC", "DAC", "DDC", "EMP", "EP", "TTC", "SLC", "C"];
+  var TITLES = {  // what each abbreviation means (a header's hover text)
+    NC: "NC: no ego at-fault collisions (multiplier: 0 with an at-fault collision with a vehicle or a VRU, 0.5 with one object)",
+    DAC: "DAC: drivable area compliance (multiplier: 0 when the ego leaves the drivable area)",
+    DDC: "DDC: driving direction compliance (multiplier: 0 beyond 6 m against the traffic, 0.5 beyond 2 m)",
+    EMP: "EMP: ego is making progress (multiplier: 0 below 20 % of the expert's progress)",
+    EP: "EP: ego progress along the expert route (ratio to the expert's, weight 5)",
+    TTC: "TTC: time to collision within bound (0 when TTC < 0.95 s at any frame, weight 5)",
+    SLC: "SLC: speed limit compliance (weight 4)",
+    C: "C: ego is comfortable (accelerations, jerk, yaw rate and acceleration in bounds, weight 2)",
+    CR: "CR: share of scenarios with an at-fault collision (x100)", DA: "DA: share of scenarios failing drivable area compliance (x100)",
+    Score: "Score: nuPlan closed-loop score (x100): the multipliers times the weighted mean of EP, TTC, SLC, C",
+    fails: "the metrics below 1 in this scenario (tick 'every metric' for one column each)",
+    n: "n: scenarios", ok: "ok: scenarios that ran to the end", failed: "failed: scenarios whose run failed (they count 0)"};
+  var COLOURS = D.colours || {};
+  function th(label, attrs) { return "<th" + (attrs || "") + (TITLES[label] ? " title='" + esc(TITLES[label]) + "'" : "") + ">" + label + "</th>"; }
   var sortKey = null, sortDir = 1;
   function $(id) { return document.getElementById(id); }
   function fmt(v, digits) { return v === null || v === undefined ? "" : (100 * v).toFixed(digits); }
-  function esc(s) { return String(s).replace(/[&<>"]/g, function (c) { return {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}[c]; }); }
+  function esc(s) { return String(s).replace(/[&<>"']/g, function (c) { return {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;"}[c]; }); }
+  function swatch(c) { return COLOURS[c] ? "<span class='sw' style='background:" + COLOURS[c] + "'></span>" : ""; }
   function cls(v) { return v === null || v === undefined ? "" : (v <= 0 ? "zero" : (v < 1 ? "part" : "")); }
 
   $("runs").textContent = "Runs: " + D.runs.join(", ") + " (generated " + D.generated + ")";
-  var s = "<table><tr><th class='l'>config</th><th>n</th><th>ok</th><th>failed</th><th>CR</th><th>DA</th><th>EP</th><th>Score</th>";
-  METRICS.filter(function (m) { return m !== "EP"; }).forEach(function (m) { s += "<th>" + m + "</th>"; });
+  var s = "<table><tr><th class='l'>config</th>" + ["n", "ok", "failed", "CR", "DA", "EP", "Score"].map(function (k) { return th(k); }).join("");
+  METRICS.filter(function (m) { return m !== "EP"; }).forEach(function (m) { s += th(m); });
   s += "</tr>";
   D.summary.forEach(function (r) {
-    s += "<tr><td class='l'>" + esc(r.config) + "</td><td>" + r.n + "</td><td>" + r.ok + "</td><td>" + r.failed + "</td>";
+    s += "<tr><td class='l'>" + swatch(r.config) + esc(r.config) + "</td><td>" + r.n + "</td><td>" + r.ok + "</td><td>" + r.failed + "</td>";
     ["CR", "DA", "EP", "Score", "NC", "DAC", "DDC", "EMP", "TTC", "SLC", "C"].forEach(function (k) {
       s += "<td>" + (r[k] === null || r[k] === undefined ? "" : r[k].toFixed(1)) + "</td>";
     });
@@ -29,18 +45,26 @@
   });
   D.configs.forEach(function (c) { var o = document.createElement("option"); o.value = c; o.textContent = c; $("f-config").appendChild(o); });
 
-  var columns = [{key: "id", label: "scenario", l: true}, {key: "type", label: "type", l: true}, {key: "map", label: "map", l: true}];
-  D.configs.forEach(function (c, ci) {
-    columns.push({key: "score", config: c, label: "Score", ci: ci});
-    METRICS.forEach(function (m) { columns.push({key: m, config: c, label: m, ci: ci}); });
-  });
-  columns.push({key: "errors", label: "errors", l: true});
-
-  var head = "<tr><th class='l' colspan='3'></th>";
-  D.configs.forEach(function (c) { head += "<th colspan='" + (1 + METRICS.length) + "' class='l'>" + esc(c) + "</th>"; });
-  head += "<th></th></tr><tr>";
-  columns.forEach(function (col, i) { head += "<th data-col='" + i + "' class='" + (col.l ? "l" : "") + "'>" + col.label + "</th>"; });
-  document.querySelector("#scenarios thead").innerHTML = head + "</tr>";
+  // compact by default (per configuration: the score and the metrics below 1), so that three
+  // configurations fit a 1280 px window; "every metric" adds one column per metric
+  var columns = [];
+  function buildColumns() {
+    var all = $("f-all").checked;
+    columns = [{key: "id", label: "scenario", l: true}, {key: "type", label: "type", l: true}, {key: "map", label: "map", l: true}];
+    D.configs.forEach(function (c, ci) {
+      columns.push({key: "score", config: c, label: "Score", ci: ci});
+      if (all) METRICS.forEach(function (m) { columns.push({key: m, config: c, label: m, ci: ci}); });
+      else columns.push({key: "fails", config: c, label: "fails", ci: ci, l: true});
+    });
+    columns.push({key: "errors", label: "errors", l: true});
+    var per = all ? 1 + METRICS.length : 2;
+    var head = "<tr><th class='l' colspan='3'></th>";
+    D.configs.forEach(function (c) { head += "<th colspan='" + per + "' class='l cfg' title='" + esc(c) + "'>" + swatch(c) + esc(c) + "</th>"; });
+    head += "<th></th></tr><tr>";
+    columns.forEach(function (col, i) { head += th(col.label, " data-col='" + i + "' class='" + (col.l ? "l" : "") + "'"); });
+    document.querySelector("#scenarios thead").innerHTML = head + "</tr>";
+  }
+  buildColumns();
 
   function value(row, col) {
     if (!col.config) {
@@ -49,6 +73,7 @@
     }
     var cell = row.cells[col.config];
     if (!cell) return null;
+    if (col.key === "fails") return cell.status !== "ok" ? "run failed" : METRICS.filter(function (m) { return cell.m[m] !== null && cell.m[m] < 1; }).join(" ");
     return col.key === "score" ? cell.score : cell.m[col.key];
   }
 
@@ -88,9 +113,10 @@
       var h = "<tr class='" + (failed ? "failed" : "") + "'>";
       columns.forEach(function (col) {
         var v = value(row, col);
-        if (col.key === "id") h += "<td class='l'><a href='" + esc(row.href) + "'>" + esc(v) + "</a></td>";
-        else if (col.key === "errors") h += "<td class='err'>" + esc(v) + "</td>";
-        else if (col.l) h += "<td class='l'>" + esc(v) + "</td>";
+        if (col.key === "id") h += "<td class='l id' title='" + esc(v) + "'><a href='" + esc(row.href) + "'>" + esc(v) + "</a></td>";
+        else if (col.key === "errors") h += "<td class='err' title='" + esc(v) + "'>" + esc(v) + "</td>";
+        else if (col.key === "fails") h += "<td class='l fl'>" + esc(v) + "</td>";
+        else if (col.l) h += "<td class='l " + col.key + "' title='" + esc(v) + "'>" + esc(v) + "</td>";
         else h += "<td class='" + cls(v) + "'>" + fmt(v, col.key === "score" ? 1 : 0) + "</td>";
       });
       html.push(h + "</tr>");
@@ -109,6 +135,7 @@
     render();
   });
   ["f-type", "f-config", "f-failed", "f-da", "f-cr", "f-ttc", "f-c", "f-below"].forEach(function (id) { $(id).addEventListener("change", render); });
+  $("f-all").addEventListener("change", function () { sortKey = null; buildColumns(); render(); });
   $("f-text").addEventListener("input", render);
   var shown = render();
   var selftest = {ok: window.VIEWER_ERRORS.length === 0, rows: document.querySelectorAll("#scenarios tbody tr").length,
@@ -126,4 +153,5 @@
     $("f-da").checked = true; selftest.filtered_da = render(); $("f-da").checked = false; render();
   }
   $("selftest").textContent = JSON.stringify(selftest);
+  window.INDEX_VIEW = {render: render, columns: function () { return columns.length; }};
 })();
