@@ -24,6 +24,7 @@ echo "   done in $((SECONDS - step_started)) s"
 
 run_planner() {
     local planner=$1 folder=$out/$1
+    shift  # the rest: extra options of mbappe run
     if [ -f "$folder/results.parquet" ]; then
         echo "== $planner: already run, reusing $folder (delete it to run again)"
         return
@@ -33,7 +34,7 @@ run_planner() {
     echo "== closed loop: $planner on smoke (perfect tracking, non-reactive agents, 2 workers)..."
     mkdir -p "$out"
     mbappe run --planner "$planner" --split smoke --controller perfect --workers 2 --out "$folder" \
-        --no-progress >"$folder.log" 2>&1 || rc=$?
+        --no-progress "$@" >"$folder.log" 2>&1 || rc=$?
     # exit 1: the batch finished but some scenario failed (a result, listed in the report)
     if [ "$rc" -gt 1 ]; then
         cat "$folder.log" >&2
@@ -52,16 +53,16 @@ print(f"   {s.get('ok')} ok, {s.get('failed')} failed, mean score "
 PY
     echo "   done in $((SECONDS - step_started)) s (log: $folder.log)"
 }
-run_planner mbappe
+run_planner mbappe --record-tree  # its search tree of every tick, for the viewer
 run_planner idm
 run_planner log_replay
 
 echo
-echo "== report: MBAPPE beside IDM and the expert (x100)"
-mbappe report "$out/mbappe" "$out/idm" "$out/log_replay" --out "$out/report"
-echo
 echo "== viewer: animated bird's-eye replays, the three planners side by side"
 mbappe view "$out/mbappe" "$out/idm" "$out/log_replay" --out "$out/viewer" --jobs 2
+echo
+echo "== report: MBAPPE beside IDM and the expert (x100); each scenario row links to its replay"
+mbappe report "$out/mbappe" "$out/idm" "$out/log_replay" --out "$out/report" --viewer "$out/viewer"
 example=$(python -c "import pandas as pd; print(pd.read_parquet('$out/mbappe/results.parquet').sort_values('score')['scenario_id'].iloc[0])")
 echo
 echo "Done in $((SECONDS - started)) s."

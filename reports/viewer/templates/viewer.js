@@ -177,7 +177,7 @@
       fails.innerHTML = "failures: " + text;
       div.appendChild(fails);
       $("panels").appendChild(div);
-      canvas.addEventListener("wheel", function (e) { e.preventDefault(); var z = $("zoom"); z.value = Math.max(1, Math.min(16, +z.value * (e.deltaY < 0 ? 1.15 : 0.87))); drawAll(); });
+      canvas.addEventListener("wheel", function (e) { e.preventDefault(); var z = $("zoom"); z.value = Math.max(1, Math.min(40, +z.value * (e.deltaY < 0 ? 1.15 : 0.87))); drawAll(); });
       return {run: run, canvas: canvas, ctx: canvas.getContext("2d"), k: k, div: div};
     });
     sizePanels();
@@ -218,7 +218,8 @@
   function view(panel) {
     var run = panel.run, scale = +$("zoom").value, cx, cy;
     if ($("follow").checked && run.x && !isNaN(run.x[Math.min(tick, run.x.length - 1)])) {
-      var i = Math.min(tick, run.x.length - 1); cx = run.x[i]; cy = run.y[i];
+      var i = Math.min(tick, run.x.length - 1), ahead = 0.25 * Math.min(panel.canvas.width, panel.canvas.height) / scale;
+      cx = run.x[i] + ahead * Math.cos(run.h[i] * Math.PI / 180); cy = run.y[i] + ahead * Math.sin(run.h[i] * Math.PI / 180);  // look ahead
     } else {
       var b = S.box || [0, 0, 100, 100];
       cx = (b[0] + b[2]) / 2; cy = (b[1] + b[3]) / 2;
@@ -280,6 +281,12 @@
       else ctx.lineTo(X(v, tx[n] / 10), Y(v, ty[n] / 10));
       ctx.strokeStyle = q ? viridis(hi > lo ? (q[n] - lo) / (hi - lo) : 1) : "rgb(118,70,170)";
       ctx.globalAlpha = 0.55 + 0.45 * f; ctx.lineWidth = 1.2 + 3.3 * f; ctx.stroke();
+    });
+    order.forEach(function (n) {  // each node's end: a dot, its size by visits, its colour by Q
+      var f = Math.sqrt(visits[n] / top);
+      ctx.globalAlpha = 1; ctx.beginPath(); ctx.arc(X(v, tx[n] / 10), Y(v, ty[n] / 10), 1.5 + 3 * f, 0, 6.3);
+      ctx.fillStyle = q ? viridis(hi > lo ? (q[n] - lo) / (hi - lo) : 1) : "rgb(118,70,170)"; ctx.fill();
+      ctx.lineWidth = 0.5; ctx.strokeStyle = "#222"; ctx.stroke();
     });
     ctx.restore();
     if (q && order.length) {  // the colour scale of this tick
@@ -361,8 +368,7 @@
       }
     });
     // MBAPPE tree
-    var tree = layers.tree && run.tree && run.tree[t];
-    if (tree) drawTree(ctx, v, tree);
+
     // expert pose, plan, ego
     var L = run.size[0], W = run.size[1];
     if (layers.expert && expert && t < expert[0].length && !isNaN(expert[0][t])) {
@@ -380,14 +386,19 @@
       for (var pp = 0; pp < plan[0].length; pp += 2) { ctx.beginPath(); ctx.arc(X(v, plan[0][pp]), Y(v, plan[1][pp]), 2.5, 0, 6.3); ctx.fillStyle = run.colour; ctx.fill(); }
     }
     box(ctx, v, run.x[i], run.y[i], run.h[i], L, W, run.colour, "#000");
+    var tree = layers.tree && run.tree && run.tree[t];
+    if (tree) drawTree(ctx, v, tree);  // over the ego box: the first branches start at its centre
     // failure markers: the ego's position at each metric's first failing frame
+    var labelled = {};  // one label per metric within 1.5 s (comfort stretches come in bunches)
     if (layers.marks) run.marks.forEach(function (mk) {
       var k = Math.min(mk.frame, run.x.length - 1), mx = X(v, run.x[k]), my = Y(v, run.y[k]);
-      var now = Math.abs(k - t) <= 2;
+      var now = Math.abs(k - t) <= 2, last = labelled[mk.m];
+      var label = last !== undefined && k - last < 15 && !now ? "" : mk.label;
+      if (label) labelled[mk.m] = k;
       ctx.globalAlpha = mk.edge ? 0.45 : 1;
       ctx.strokeStyle = "#d62728"; ctx.lineWidth = now ? 3 : 2;
       ctx.beginPath(); ctx.moveTo(mx - 6, my - 6); ctx.lineTo(mx + 6, my + 6); ctx.moveTo(mx + 6, my - 6); ctx.lineTo(mx - 6, my + 6); ctx.stroke();
-      ctx.lineWidth = 1; ctx.fillStyle = "#d62728"; ctx.font = (now ? "bold " : "") + "12px sans-serif"; ctx.fillText(mk.label, mx + 8, my - 8);
+      ctx.lineWidth = 1; ctx.fillStyle = "#d62728"; ctx.font = (now ? "bold " : "") + "12px sans-serif"; if (label) ctx.fillText(label, mx + 8, my - 8);
       ctx.globalAlpha = 1;
     });
     // header text
