@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mbappe.errors import MbappeError
-from sumo_scenarios import schema
+from sumo_scenarios import data, schema
 from sumo_scenarios.catalogue import (
     MAX_PER_TYPE,
     load_split,
@@ -29,9 +29,8 @@ from sumo_scenarios.maps import MAP_SPECS, build_map, checksums_ok, read_meta
 from sumo_scenarios.record import RECORDER_VERSION, log_dir, record_log
 from sumo_scenarios.sumo_inputs import IMPORT_DEMAND, copy_inputs, parse_sumocfg
 
-BOLOGNA_SUMOCFG = Path(os.environ.get(
-    "MBAPPE_BOLOGNA_SUMOCFG",
-    Path(__file__).resolve().parents[2] / "shared" / "data" / "bologna_acosta" / "run.sumocfg"))
+# The project's own copy (sumo_scenarios/data/bologna_acosta); MBAPPE_BOLOGNA_SUMOCFG names another.
+BOLOGNA_SUMOCFG = Path(os.environ.get("MBAPPE_BOLOGNA_SUMOCFG", data.BOLOGNA_SUMOCFG))
 BOLOGNA_NAME = "bologna_acosta"
 BOLOGNA_END_S = 1200.0  # the first 20 minutes of the evening-peak hour
 

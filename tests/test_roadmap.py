@@ -17,8 +17,7 @@ import pytest
 
 from mbappe.errors import InputFileError, MbappeError
 from mbappe.map import RoadMap
-
-BOLOGNA = Path("/work/shared/data/bologna_acosta/acosta_buslanes.net.xml")
+from sumo_scenarios.data import BOLOGNA_NET
 
 
 def test_fixture_nets_are_reproducible(tmp_path):
@@ -275,9 +274,8 @@ def test_route_centerline_on_two_lanes_keeps_the_nearest_lane(two_lane_net):
 
 
 # --- the real Bologna network -------------------------------------------------------------------
-@pytest.mark.skipif(not BOLOGNA.exists(), reason="shared Bologna data absent")
 def test_bologna_loads():
-    road_map = RoadMap.load(str(BOLOGNA))
+    road_map = RoadMap.load(str(BOLOGNA_NET))  # the project's own copy
     assert len(road_map.lanes) > 500
     assert len(road_map.tls_ids) >= 1
     assert road_map.drivable_area.area > 10_000.0

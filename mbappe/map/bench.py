@@ -7,10 +7,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 
-DEFAULT_NET = "/work/shared/data/bologna_acosta/acosta_buslanes.net.xml"
+# The Bologna network shipped as sumo_scenarios' package data, found beside this package (mbappe
+# reads it as a file and imports nothing of sumo_scenarios, the layer above).
+DEFAULT_NET = str(Path(__file__).resolve().parents[2] / "sumo_scenarios" / "data" / "bologna_acosta"
+                  / "acosta_buslanes.net.xml")
 
 
 def _best_of(function, repeats: int = 10) -> float:

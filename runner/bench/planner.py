@@ -18,8 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mbappe.errors import MbappeError
-
-BOLOGNA_NET = Path("/work/shared/data/bologna_acosta/acosta_buslanes.net.xml")
+from sumo_scenarios.data import BOLOGNA_NET
 
 
 def register(subparsers) -> None:
