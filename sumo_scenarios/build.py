@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,11 +51,13 @@ class LogSpec:
 
 @dataclass(frozen=True)
 class ImportLogSpec:
-    """One log of an imported map (already copied into <cache>/maps/<map_id>)."""
+    """One log of an imported map (already copied into <cache>/maps/<map_id>): ``duration_s`` of
+    SUMO time from ``begin_s`` (its configuration's begin)."""
 
     map_id: str
     seed: int
     duration_s: float
+    begin_s: float = 0.0
 
     @property
     def log_id(self) -> str:
@@ -78,7 +81,10 @@ def is_log_valid(cache_dir: Path, spec) -> bool:
         return False
     if meta.get("recorder_version") != RECORDER_VERSION or meta.get("seed") != spec.seed:
         return False
-    if abs(float(meta.get("end_s", -1)) - spec.duration_s) > 1e-6:
+    begin_s = getattr(spec, "begin_s", 0.0)
+    if abs(float(meta.get("begin_s", 0.0)) - begin_s) > 1e-6:
+        return False
+    if abs(float(meta.get("end_s", -1)) - (begin_s + spec.duration_s)) > 1e-6:
         return False
     map_meta = read_meta(Path(cache_dir) / "maps" / spec.map_id) or {}
     if isinstance(spec, LogSpec):
@@ -103,7 +109,8 @@ def ensure_log(cache_dir: str, spec, progress=None) -> list:
             if not meta:
                 raise MbappeError(f"{folder}: imported map is missing (run mbappe scenarios import)")
             routes = [folder / f for f in meta["route_files"]]
-            record_log(cache, spec.log_id, spec.map_id, folder / "net.net.xml", spec.seed, spec.duration_s,
+            record_log(cache, spec.log_id, spec.map_id, folder / "net.net.xml", spec.seed,
+                       spec.begin_s + spec.duration_s, begin_s=spec.begin_s,
                        route_files=routes, additional_files=[folder / f for f in meta["additional_files"]],
                        demand=None if routes else IMPORT_DEMAND,
                        extra_meta={"map_checksums": meta["checksums"]}, progress=progress)
@@ -121,9 +128,27 @@ def _ensure_map_worker(args):
     return map_id
 
 
+def no_scenario_reason(cache_dir: Path, specs: list) -> str:
+    """Why the logs of ``specs`` gave no scenario, in one line (from their meta.json stats)."""
+    parts = []
+    for s in specs:
+        meta = read_meta(log_dir(cache_dir, s.log_id)) or {}
+        begin, end = float(meta.get("begin_s", 0.0)), float(meta.get("end_s", 0.0))
+        objects = int(meta.get("stats", {}).get("objects", 0))
+        if objects == 0:
+            parts.append(f"SUMO time {begin:g}-{end:g} s of {s.log_id} holds no vehicle or person "
+                         "(do its routes depart in that window?)")
+        else:
+            parts.append(f"none of the {objects} objects of {s.log_id} in SUMO time {begin:g}-{end:g} s "
+                         "makes a scenario of any type (record longer: --end)")
+    return "no scenario: " + "; ".join(parts)
+
+
 def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int | None,
-                         jobs: int = 1, progress=None) -> list:
-    """Ensure every log of ``specs``, rewrite the catalogue, write ``splits/<split>.txt``."""
+                         jobs: int = 1, progress=None, require_scenarios: bool = False) -> list:
+    """Ensure every log of ``specs``, rewrite the catalogue, write ``splits/<split>.txt``.
+    With ``require_scenarios`` (imports), logs that give no scenario at all are an error: the
+    logs recorded here are removed and neither catalogue nor split is written."""
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
     synthetic_maps = sorted({s.map_id for s in specs if isinstance(s, LogSpec)})
@@ -168,9 +193,14 @@ def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int
     finally:
         if bar is not None:
             bar.close()  # also on failure, so the error starts on its own line
-    write_catalogue(cache)
     order = [s.log_id for s in specs]
     everything = [sc for log_id in order for sc in by_log[log_id]]
+    if require_scenarios and not everything:
+        reason = no_scenario_reason(cache, specs)
+        for s in todo:
+            shutil.rmtree(log_dir(cache, s.log_id), ignore_errors=True)
+        raise MbappeError(reason)
+    write_catalogue(cache)
     chosen = everything if per_type is None else select_split(everything, per_type, order)
     write_split(cache, split, chosen)
     return load_split(split, cache)

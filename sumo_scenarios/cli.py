@@ -48,7 +48,8 @@ def register(subparsers) -> None:
     im.add_argument("path", help=".sumocfg or .net.xml[.gz]")
     im.add_argument("--name", default=None, help="map id and split name (default from the path)")
     im.add_argument("--end", type=float, default=None, metavar="SECONDS",
-                    help="simulated seconds to record (default: the config's end, else 3600)")
+                    help="simulated seconds to record, counted from the .sumocfg's begin (default: its "
+                         "end - begin, else 3600)")
     im.add_argument("--routes", nargs="*", default=None, help="route files (with a .net.xml)")
     im.add_argument("--seed", type=int, default=0)
     cache_arg(im)

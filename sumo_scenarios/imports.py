@@ -24,16 +24,16 @@ def import_scenario(path, name: str | None = None, end_s: float | None = None,
     if name:
         inputs.name = sanitise_id(name)
     inputs.name = sanitise_id(inputs.name)
-    if end_s is None:
-        end_s = inputs.end_s if inputs.end_s else DEFAULT_END_S
+    if end_s is None:  # seconds recorded from the configuration's begin (its end - begin by default)
+        end_s = inputs.end_s - inputs.begin_s if inputs.end_s else DEFAULT_END_S
     if end_s <= 30:
         raise MbappeError(f"--end {end_s:g}: a log must last more than 30 s")
     existed = (cache / "maps" / inputs.name).exists()
     try:
         copy_inputs(inputs, cache)
-        spec = build.ImportLogSpec(inputs.name, int(seed), float(end_s))
-        return build.build_logs_and_split(cache, [spec], split_name or inputs.name,
-                                          per_type=MAX_PER_TYPE, progress=progress, jobs=1)
+        spec = build.ImportLogSpec(inputs.name, int(seed), float(end_s), begin_s=inputs.begin_s)
+        return build.build_logs_and_split(cache, [spec], split_name or inputs.name, per_type=MAX_PER_TYPE,
+                                          progress=progress, jobs=1, require_scenarios=True)
     except MbappeError as exc:
         if not existed:
             shutil.rmtree(cache / "maps" / inputs.name, ignore_errors=True)

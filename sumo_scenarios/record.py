@@ -100,8 +100,9 @@ def _stops_by_kind(additional_files) -> dict[str, list[dict]]:
 
 
 def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
-                    additional_files=()) -> str:
-    """Route-file XML of seeded random traffic (same seed -> same file)."""
+                    additional_files=(), begin_s: float = 0.0) -> str:
+    """Route-file XML of seeded random traffic between ``begin_s`` and ``end_s`` (same seed ->
+    same file)."""
     import sumolib
 
     net = sumolib.net.readNet(str(net_file))
@@ -110,6 +111,9 @@ def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
     if not sources or not sinks:
         raise MbappeError(f"{net_file}: no dead-end road edges to start or end trips on")
     entries: list[tuple[float, str]] = []  # (depart, xml)
+
+    def poisson_times(per_hour: float) -> np.ndarray:
+        return _poisson_times(rng, per_hour, end_s - begin_s) + begin_s
 
     reachable: dict[str, list[str]] = {}
 
@@ -136,7 +140,7 @@ def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
                f'departLane="best" departSpeed="max">{body}</trip>')
         entries.append((depart, xml))
 
-    motor = _poisson_times(rng, demand.cars_per_hour, end_s)
+    motor = poisson_times(demand.cars_per_hour)
     shares = rng.random(motor.size)
     for i, t in enumerate(motor):
         if shares[i] < demand.bus_share:
@@ -147,25 +151,25 @@ def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
             vtype = "car" if rng.random() < 0.7 else "car_small"
         trip(f"veh{i}", vtype, t)
     bike_sources = [e for e in sources if net.getEdge(e).allows("bicycle")]
-    for i, t in enumerate(_poisson_times(rng, demand.bicycles_per_hour, end_s)):
+    for i, t in enumerate(poisson_times(demand.bicycles_per_hour)):
         if bike_sources:
             trip(f"bike{i}", "bicycle", t, from_edge=bike_sources[rng.integers(len(bike_sources))])
     walkable = sorted(e.getID() for e in net.getEdges() if not e.getFunction() and e.allows("pedestrian"))
     if walkable:
-        for i, t in enumerate(_poisson_times(rng, demand.pedestrians_per_hour, end_s)):
+        for i, t in enumerate(poisson_times(demand.pedestrians_per_hour)):
             a, b = rng.choice(len(walkable), size=2, replace=False) if len(walkable) > 1 else (0, 0)
             pos_a = float(rng.uniform(0.1, 0.9) * net.getEdge(walkable[a]).getLength())
             entries.append((t, f'  <person id="ped{i}" type="pedestrian" depart="{t:.1f}" '
                                f'departPos="{pos_a:.1f}"><walk from="{walkable[a]}" to="{walkable[b]}" '
                                f'arrivalPos="random"/></person>'))
     stops = _stops_by_kind(additional_files)
-    for i, t in enumerate(_poisson_times(rng, demand.buses_with_stops_per_hour, end_s)):
+    for i, t in enumerate(poisson_times(demand.buses_with_stops_per_hour)):
         if stops["bus_stop"]:
             place = stops["bus_stop"][rng.integers(len(stops["bus_stop"]))]
             edge = place["lane"].rsplit("_", 1)[0]
             trip(f"line{i}", "bus" if rng.random() < 0.6 else "bus_long", t, from_edge=edge,
                  via_edge=edge, body=f'<stop busStop="{place["id"]}" duration="{rng.uniform(15, 30):.0f}"/>')
-    for i, t in enumerate(_poisson_times(rng, demand.pickups_per_hour, end_s)):
+    for i, t in enumerate(poisson_times(demand.pickups_per_hour)):
         if stops["parking"]:
             place = stops["parking"][rng.integers(len(stops["parking"]))]
             edge = place["lane"].rsplit("_", 1)[0]
@@ -181,7 +185,7 @@ def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
                 return
             place = stops[kind][i % len(stops[kind])]
             edge = place["lane"].rsplit("_", 1)[0]
-            entries.append((0.0, f'  <vehicle id="{prefix}{i}" type="{vtype}" depart="0.0" '
+            entries.append((begin_s, f'  <vehicle id="{prefix}{i}" type="{vtype}" depart="{begin_s:.1f}" '
                                  f'departPos="stop" departSpeed="0"><route edges="{edge}"/>'
                                  f'<stop parkingArea="{place["id"]}" until="{end_s + 3600:.0f}" '
                                  f'parking="true"/></vehicle>'))
@@ -471,8 +475,10 @@ LOG_FILES = ("objects.parquet", "agents.parquet", "lights.parquet")
 
 def record_log(cache_dir: Path, log_id: str, map_id: str, net_file: Path, seed: int, end_s: float,
                route_files=(), additional_files=(), demand: Demand | None = None,
-               spec: MapSpec | None = None, extra_meta: dict | None = None, progress=None) -> dict:
-    """Record one log into ``<cache>/logs/<log_id>`` (temp folder + rename). Returns meta."""
+               spec: MapSpec | None = None, extra_meta: dict | None = None, progress=None,
+               begin_s: float = 0.0) -> dict:
+    """Record one log of SUMO time ``begin_s`` to ``end_s`` into ``<cache>/logs/<log_id>`` (temp
+    folder + rename; steps stay SUMO time / 0.1 s). Returns meta."""
     final = log_dir(cache_dir, log_id)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{log_id}-", dir=final.parent))
@@ -481,17 +487,17 @@ def record_log(cache_dir: Path, log_id: str, map_id: str, net_file: Path, seed: 
         route_files = list(route_files)
         if demand is not None:
             demand_file = tmp / "demand.rou.xml"
-            demand_file.write_text(generate_demand(net_file, demand, seed, end_s, additional_files))
+            demand_file.write_text(generate_demand(net_file, demand, seed, end_s, additional_files, begin_s))
             route_files.append(demand_file)
         objects, agents, lights, stats = run_sumo_and_record(
-            net_file, route_files, additional_files, seed, end_s, progress=progress)
+            net_file, route_files, additional_files, seed, end_s, begin_s=begin_s, progress=progress)
         for name, table in zip(LOG_FILES, (objects, agents, lights), strict=True):
             _write_parquet(table, tmp / name)
         files = list(LOG_FILES) + (["demand.rou.xml"] if demand is not None else [])
         sizes = {f: (tmp / f).stat().st_size for f in LOG_FILES}
         stats["bytes_per_object_state"] = round(sizes["objects.parquet"] / max(stats["object_states"], 1), 3)
         stats["record_seconds"] = round(time.perf_counter() - t0, 3)
-        meta = {"log_id": log_id, "map_id": map_id, "seed": int(seed), "begin_s": 0.0, "end_s": end_s,
+        meta = {"log_id": log_id, "map_id": map_id, "seed": int(seed), "begin_s": begin_s, "end_s": end_s,
                 "dt": schema.DT, "sumo_version": sumo_version(), "recorder_version": RECORDER_VERSION,
                 "net_file": str(net_file), "route_files": [str(p) for p in route_files if p.parent != tmp],
                 "additional_files": [str(p) for p in additional_files],

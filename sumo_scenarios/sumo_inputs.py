@@ -38,6 +38,17 @@ class ImportInputs:
     source: Path | None = None
 
 
+def _seconds(value: str, cfg: Path, option: str) -> float:
+    """A SUMO time option: seconds (``53990``) or ``[[D:]H:]M:S`` (``15:00:00``), as SUMO reads it."""
+    try:
+        parts = [float(p) for p in value.strip().split(":")]
+        if len(parts) > 4:
+            raise ValueError(value)
+    except ValueError:
+        raise InputFileError(cfg, f"{option} '{value}' is not a time (seconds or H:M:S)") from None
+    return sum(f * p for f, p in zip((86400.0, 3600.0, 60.0, 1.0)[-len(parts):], parts, strict=True))
+
+
 def _split_files(value: str) -> list[str]:
     return [v for v in value.replace(",", " ").split() if v]
 
@@ -90,11 +101,11 @@ def parse_sumocfg(cfg: Path) -> ImportInputs:
         return out
 
     net = resolve(net_value)[0]
-    end = option("end")
+    begin, end = option("begin"), option("end")
     return ImportInputs(name=base.resolve().name, net_file=net, route_files=resolve(option("route-files")),
                         additional_files=resolve(option("additional-files")),
-                        begin_s=float(option("begin") or 0.0), end_s=float(end) if end else None,
-                        source=cfg)
+                        begin_s=_seconds(begin, cfg, "begin") if begin else 0.0,
+                        end_s=_seconds(end, cfg, "end") if end else None, source=cfg)
 
 
 def inputs_for(path: Path, routes: list[Path] | None = None) -> ImportInputs:

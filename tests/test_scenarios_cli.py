@@ -1,10 +1,12 @@
 """`mbappe scenarios build|list|show|import` on the smoke split (built once per session, ~15 s),
-the loading API on it, import of a tiny .sumocfg, and bad input (exit 2, one line, no cache left)."""
+the loading API on it, import of a tiny .sumocfg (also one beginning later than 0 s), and bad input
+(exit 2, one line, no cache left)."""
 
 from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import netfixtures
 
@@ -167,3 +169,58 @@ def test_map_files_name_the_net_and_the_bus_stops(smoke_cache):
     files = map_files(s)
     assert files["net"] == s.net_file and files["net"].is_file()
     assert [p.name for p in files["additional"]] == ["stops.add.xml"] and files["routes"] == []
+
+
+def _road_with_flow(src, cfg_begin: float, cfg_end: float | None, flow_begin: float) -> str:
+    """A 1.5 km two-lane road whose cars depart from ``flow_begin`` for 60 s, and a .sumocfg
+    beginning at ``cfg_begin`` (SUMO time, as Wildau's 53990 s)."""
+    netfixtures.straight_road(src, length=1500.0, lanes=2, speed=22.0, name="road")
+    (src / "cars.rou.xml").write_text(
+        '<routes><vType id="car" vClass="passenger" length="4.5" minGap="1.5"/>'
+        f'<flow id="f" type="car" begin="{flow_begin:g}" end="{flow_begin + 60:g}" period="3" '
+        'departSpeed="max" departLane="random"><route edges="E0"/></flow></routes>')
+    end = f'<end value="{cfg_end:g}"/>' if cfg_end is not None else ""
+    (src / "run.sumocfg").write_text(
+        '<configuration><input><net-file value="road.net.xml"/><route-files value="cars.rou.xml"/>'
+        f'</input><time><begin value="{cfg_begin:g}"/>{end}</time></configuration>')
+    return str(src / "run.sumocfg")
+
+
+def test_import_records_from_the_configurations_begin(tmp_path, capsys):
+    # --end counts from the configuration's begin: 90 s of SUMO time 1000-1090 s, steps stay
+    # SUMO time / 0.1 s (a recording from t = 0 would find no car and fail).
+    import pandas as pd
+
+    cfg = _road_with_flow(tmp_path / "src", cfg_begin=1000.0, cfg_end=5000.0, flow_begin=1000.0)
+    cache = tmp_path / "cache"
+    assert main(["scenarios", "import", cfg, "--name", "late", "--end", "90", "--cache-dir", str(cache)]) == 0
+    meta = json.loads((cache / "logs" / "late.s0" / "meta.json").read_text())
+    assert (meta["begin_s"], meta["end_s"]) == (1000.0, 1090.0)
+    steps = pd.read_parquet(cache / "logs" / "late.s0" / "objects.parquet", columns=["step"])["step"]
+    assert steps.min() >= 10_200 and steps.max() <= 10_900  # 20 s warm-up after the begin
+    scenarios = load_split("late", cache)
+    assert scenarios and all(10_200 <= s.start_step <= 10_900 for s in scenarios)
+    assert f"{len(scenarios)} scenarios" in capsys.readouterr().out
+
+
+def test_import_without_scenarios_is_an_error_and_leaves_nothing(tmp_path, capsys):
+    # The cars depart at 2000 s, the configuration records 1000-1090 s: no vehicle at all.
+    cfg = _road_with_flow(tmp_path / "src", cfg_begin=1000.0, cfg_end=None, flow_begin=2000.0)
+    cache = tmp_path / "cache"
+    args = ["scenarios", "import", cfg, "--name", "empty", "--end", "90", "--cache-dir", str(cache)]
+    assert main(args) == 2
+    _one_line_error(capsys, cfg, "no scenario", "1000-1090 s", "no vehicle")
+    for sub in ("maps", "logs", "splits"):
+        folder = cache / sub
+        assert not folder.exists() or list(folder.iterdir()) == []
+    assert not (cache / "catalogue.parquet").exists()
+
+
+def test_sumocfg_times_in_seconds_or_h_m_s(tmp_path):
+    from sumo_scenarios.sumo_inputs import parse_sumocfg
+
+    cfg = _road_with_flow(tmp_path, cfg_begin=53990.0, cfg_end=61000.0, flow_begin=54000.0)
+    inputs = parse_sumocfg(Path(cfg))
+    assert (inputs.begin_s, inputs.end_s) == (53990.0, 61000.0)
+    Path(cfg).write_text(Path(cfg).read_text().replace('"53990"', '"15:00:00"'))
+    assert parse_sumocfg(Path(cfg)).begin_s == 54000.0
