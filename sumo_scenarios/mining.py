@@ -1,4 +1,5 @@
-"""Mining the 14 scenario types of ``/work/shared/specs/scenarios.md`` from recorded logs.
+"""Mining the 14 scenario types of ``shared/specs/scenarios.md`` (the project's design notes) from
+recorded logs.
 
 Contract (used by the catalogue builder):
 

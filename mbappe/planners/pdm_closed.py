@@ -1,5 +1,6 @@
 """PDM-Closed (Dauner, Hallgarten, Geiger, Chitta, CoRL 2023; public code tuplan_garage), on the
-project's SUMO maps. Spec: ../shared/specs/pdm-closed.md; what SUMO changes: docs/pdm_closed.md.
+project's SUMO maps. Spec: shared/specs/pdm-closed.md (design notes, not in the
+repository); what SUMO changes: docs/pdm_closed.md.
 
 Each tick:
 1. at the first tick only (faithful default; ``recompute_centerline=true`` every tick): route
