@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import netfixtures
 import numpy as np
@@ -96,3 +97,10 @@ def test_bus_stop_demand_has_parked_cars_cones_and_stopping_buses(tmp_path):
     assert xml.count('type="cone"') == spec.demand.cones
     assert "busStop=" in xml and "<person" in xml and 'type="bicycle"' in xml
     assert xml == generate_demand(folder / "net.net.xml", spec.demand, 0, 300.0, [folder / "stops.add.xml"])
+    # A window that begins later (an imported .sumocfg's begin): the same draws, shifted into it.
+    late = generate_demand(folder / "net.net.xml", spec.demand, 0, 1300.0, [folder / "stops.add.xml"],
+                           begin_s=1000.0)
+    departs = [float(d) for d in re.findall(r'depart="([0-9.]+)"', late)]
+    assert departs and min(departs) == 1000.0 and max(departs) < 1300.0
+    times = re.compile(r'(depart|until)="[0-9.]+"')
+    assert times.sub("", late) == times.sub("", xml)
