@@ -156,28 +156,7 @@ def _replay(tree, world, obs, config, which: int) -> float:
     from mbappe.mcts.tree import pack_parameters
 
     fp, ip = pack_parameters(world, obs.vehicle, config, None)
-    index = world.map_index
-    args = (
-        tree.poses,
-        tree.depth,
-        tree.num_nodes,
-        fp,
-        ip,
-        world.agent_x,
-        world.agent_y,
-        world.agent_cos,
-        world.agent_sin,
-        world.agent_half_length_t,
-        world.agent_half_width,
-        world.agent_radius,
-        world.agent_static,
-        world.raster,
-        index.seg,
-        world.seg_route,
-        index.cell_start,
-        index.cell_items,
-        which,
-    )
+    args = (tree.poses, tree.depth, tree.num_nodes, fp, ip, world.kernel_agents(), world.kernel_map(), which)
     S.replay_checks(*args)  # compiled and warm
     started = time.perf_counter()
     S.replay_checks(*args)

@@ -275,17 +275,22 @@ def test_lateral_growth_widens_the_ego_against_moving_agents_only():
     (centre to centre, 0.6 m of clear gap). No overlap as they are; with the ego's half width
     grown by 0.8 m (lateral_growth's cap) the moving car overlaps, the parked one never does."""
     from mbappe.mcts import search as S
+    from mbappe.mcts.kernel.geometry import collides
 
     T = 3
-    ag_x = np.zeros((2, T))
-    ag_y = np.full((2, T), 2.4)
-    ag_c, ag_s = np.ones((2, T)), np.zeros((2, T))
     ag_hl = np.full((2, T), 2.25)
-    ag_hw = np.full(2, 0.9)
-    ag_rad = np.hypot(ag_hl, 0.9)
-    static = np.array([0, 1], dtype=np.int8)
-    radius = float(np.hypot(2.25, 0.9))
-    args = (0.0, 0.0, 0.0, 1, 2.25, 0.9, radius, ag_x, ag_y, ag_c, ag_s, ag_hl, ag_hw, ag_rad)
-    assert S._collides(*args, static, False, 0.0) == 0
-    assert S._collides(*args, static, False, S.LATERAL_GROWTH_MAX) == S.CAUSE_COLLISION
-    assert S._collides(*args, np.array([1, 1], dtype=np.int8), False, S.LATERAL_GROWTH_MAX) == 0
+    agents = S.Agents(
+        x=np.zeros((2, T)),
+        y=np.full((2, T), 2.4),
+        cos=np.ones((2, T)),
+        sin=np.zeros((2, T)),
+        half_length=ag_hl,
+        half_width=np.full(2, 0.9),
+        radius=np.hypot(ag_hl, 0.9),
+        static=np.array([0, 1], dtype=np.int8),
+    )
+    parked = agents._replace(static=np.array([1, 1], dtype=np.int8))
+    args = (0.0, 0.0, 0.0, 1, 2.25, 0.9, float(np.hypot(2.25, 0.9)))
+    assert collides(*args, agents, False, 0.0) == 0
+    assert collides(*args, agents, False, S.LATERAL_GROWTH_MAX) == S.CAUSE_COLLISION
+    assert collides(*args, parked, False, S.LATERAL_GROWTH_MAX) == 0

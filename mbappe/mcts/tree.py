@@ -1,8 +1,9 @@
 """One tick's tree: run the compiled search, keep the tree, extract the chosen path.
 
-``grow_tree`` is the Python side of ``search.run_search``: it packs the options and the world
-model into flat arrays, allocates the node arrays and returns a ``Tree`` (truncated copies, so
-the planner can keep its last tree for explanations).
+``grow_tree`` is the Python side of ``search.run_search``: it packs the options into the parameter
+vectors and the world model into the grouped arrays (``search.Agents``, ``MapArrays``,
+``ActionGrid``), allocates the node arrays (``search.Nodes``) and returns a ``Tree`` (truncated
+copies, so the planner can keep its last tree for explanations).
 """
 
 from __future__ import annotations
@@ -94,8 +95,8 @@ class Tree:
         return np.asarray(path, dtype=np.int64)
 
 
-def _allocate(max_nodes: int):
-    return dict(
+def _allocate(max_nodes: int) -> S.Nodes:
+    return S.Nodes(
         parent=np.empty(max_nodes, np.int32),
         depth=np.empty(max_nodes, np.int32),
         action=np.empty(max_nodes, np.int32),
@@ -146,7 +147,6 @@ def grow_tree(
     x, y, heading = ego_center
     rear_x = x - vehicle.rear_axle_to_center * np.cos(heading)
     rear_y = y - vehicle.rear_axle_to_center * np.sin(heading)
-    index = world.map_index
     fp, ip = pack_parameters(world, vehicle, config, root_action)
     fp[S.F_ROOT_ACCEL], fp[S.F_ROOT_STEER] = root_controls
     fp[S.F_SPEED_CAP] = speed_cap
@@ -155,32 +155,15 @@ def grow_tree(
         fp[S.F_ROOT_OFFSET] = root_offset if root_offset is not None else S.lateral_offset(
             reference, S.nearest_ref_global(reference, rear_x, rear_y), rear_x, rear_y)
     max_nodes = 1 + config.simulations * NUM_ACTIONS
-    arrays = _allocate(max_nodes)
+    nodes = _allocate(max_nodes)
     root_state = np.array([rear_x, rear_y, heading, max(0.0, float(speed)), 0.0])
-    args = (
-        fp,
-        ip,
-        root_state,
+    grid = S.ActionGrid(
         ACCELERATIONS,
         steerings,
         np.ascontiguousarray(prior_early, dtype=np.float64),
         np.ascontiguousarray(prior_late, dtype=np.float64),
-        world.agent_x,
-        world.agent_y,
-        world.agent_cos,
-        world.agent_sin,
-        world.agent_half_length_t.astype(np.float64),
-        world.agent_half_width.astype(np.float64),
-        world.agent_radius.astype(np.float64),
-        world.agent_static,
-        world.raster,
-        index.seg,
-        world.seg_route,
-        index.cell_start,
-        index.cell_items,
-        reference,
-        *(arrays[name] for name in ARRAY_ORDER),
     )
+    args = (fp, ip, root_state, grid, world.kernel_agents(), world.kernel_map(), reference, nodes)
     run_state = np.zeros(4, dtype=np.int64)
     started = time.perf_counter()
     if config.time_budget_ms > 0:
@@ -193,7 +176,7 @@ def grow_tree(
         S.run_search(*args, run_state, config.simulations)
     search_ms = 1e3 * (time.perf_counter() - started)
     n_nodes, sims = int(run_state[0]), int(run_state[1])
-    kept = {name: value[:n_nodes].copy() for name, value in arrays.items()}
+    kept = {name: value[:n_nodes].copy() for name, value in nodes._asdict().items()}
     tree = Tree(
         **kept,
         root_center=np.array([x, y, heading]),
@@ -210,8 +193,6 @@ def grow_tree(
 
 
 BUDGET_CHUNK = 16  # simulations between two looks at the clock (time_budget_ms)
-ARRAY_ORDER = ("parent", "depth", "action", "first_child", "num_children", "visits", "q", "prior", "reward",
-               "terms", "cause", "state", "poses", "controls", "done")
 
 
 def pack_parameters(

@@ -16,26 +16,28 @@ import numpy as np
 from mbappe.mcts.config import MctsConfig
 from mbappe.mcts.prior import prior_tables
 from mbappe.mcts.reference import path_table
-from mbappe.mcts.search import _centreline, extend_path
+from mbappe.mcts.search import extend_path
 from mbappe.mcts.tree import grow_tree
+from mbappe.mcts.world import MapIndex, WorldModel
 from mbappe.planners.pdm.simulator import simulate_compiled
 from mbappe.types import VehicleParameters
 
 
-def _tiny_world() -> SimpleNamespace:
+def _tiny_world() -> WorldModel:
     """A 40 m straight lane (one centreline segment, one grid cell) and one static box."""
     seg = np.array([[0.0, 0.0, 40.0, 0.0, 1600.0, 0.0, 10.0]])
     index = SimpleNamespace(seg=seg, cell_start=np.array([0, 1], np.int64),
                             cell_items=np.array([0], np.int64), grid_x0=-10.0, grid_y0=-10.0,
                             grid_nx=1, grid_ny=1)
     steps = 81
-    return SimpleNamespace(
+    return WorldModel(
         raster=np.full((20, 100), 3, np.uint8), raster_x0=-10.0, raster_y0=-5.0, res=0.5,
+        agent_ids=np.array(["box"]), agent_kind=np.zeros(1, np.int8),
         agent_x=np.full((1, steps), 30.0), agent_y=np.zeros((1, steps)), agent_cos=np.ones((1, steps)),
         agent_sin=np.zeros((1, steps)), agent_half_length=np.array([2.0]),
         agent_half_length_t=np.full((1, steps), 2.0), agent_half_width=np.array([1.0]),
-        agent_radius=np.full((1, steps), 2.3), agent_static=np.array([1], np.int8), default_speed_limit=10.0,
-        seg_route=np.ones(1, np.uint8), map_index=index)
+        agent_radius=np.full((1, steps), 2.3), agent_static=np.array([1], np.int8), blocked_lanes=(),
+        default_speed_limit=10.0, seg_route=np.ones(1, np.uint8), map_index=index)
 
 
 def warm_up() -> None:
@@ -59,6 +61,4 @@ def warm_up() -> None:
     # the tracked check's compiled LQR rollout (tracked_check)
     poses = np.column_stack([np.arange(0.0, 4.1, 0.1) * 5.0, np.zeros(41), np.zeros(41)])[None]
     simulate_compiled(np.array([0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 0.0]), poses, 2.8, 3)
-    index = world.map_index
-    _centreline(1.0, 0.0, 0.0, index.seg, world.seg_route, index.cell_start, index.cell_items,  # lane speeds
-                index.grid_x0, index.grid_y0, 4.0, index.grid_nx, index.grid_ny, 4.0)
+    MapIndex.nearest_lane_speed(world.map_index, 1.0, 0.0, 0.0)  # the lane speeds' centreline look-up

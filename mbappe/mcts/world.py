@@ -21,6 +21,7 @@ from PIL import Image, ImageDraw
 
 from mbappe.errors import MbappeError
 from mbappe.geometry import box_corners, boxes_overlap
+from mbappe.mcts.kernel.layout import Agents, Lanes, MapArrays
 from mbappe.types import DT, PLAN_STEPS, AgentKind, Observation, VehicleParameters
 
 TILE_SIZE = 64.0  # m, raster tiles are cached per map (drivable) and per route
@@ -251,23 +252,12 @@ class MapIndex:
         return flags
 
     def nearest_lane_speed(self, x: float, y: float, heading: float) -> float:
-        from mbappe.mcts.search import _centreline
+        from mbappe.mcts.search import centreline
 
-        _, _, speed = _centreline(
-            x,
-            y,
-            heading,
-            self.seg,
-            np.zeros(len(self.seg), dtype=np.uint8),
-            self.cell_start,
-            self.cell_items,
-            self.grid_x0,
-            self.grid_y0,
-            GRID_CELL,
-            self.grid_nx,
-            self.grid_ny,
-            CENTRE_MAX_DIST,
-        )
+        no_route = np.zeros(len(self.seg), dtype=np.uint8)
+        grid = (float(self.grid_x0), float(self.grid_y0), GRID_CELL, int(self.grid_nx), int(self.grid_ny))
+        lanes = Lanes(self.seg, no_route, self.cell_start, self.cell_items, *grid, CENTRE_MAX_DIST)
+        _, _, speed = centreline(lanes, x, y, heading)
         return speed if speed > 0 else DEFAULT_SPEED_LIMIT
 
 
@@ -310,6 +300,25 @@ class WorldModel:
     default_speed_limit: float  # m/s, of the ego's lane (when a pose finds no lane)
     seg_route: np.ndarray  # (S,) uint8, 1 for centreline segments of the route (preferred)
     map_index: MapIndex
+
+    def kernel_agents(self) -> Agents:
+        """The agents' arrays grouped as the compiled search takes them."""
+        return Agents(
+            self.agent_x,
+            self.agent_y,
+            self.agent_cos,
+            self.agent_sin,
+            self.agent_half_length_t.astype(np.float64),
+            self.agent_half_width.astype(np.float64),
+            self.agent_radius.astype(np.float64),
+            self.agent_static,
+        )
+
+    def kernel_map(self) -> MapArrays:
+        """The raster and the centreline grid's arrays (their origins and sizes go in the search's
+        parameter vectors, ``tree.pack_parameters``)."""
+        index = self.map_index
+        return MapArrays(self.raster, index.seg, self.seg_route, index.cell_start, index.cell_items)
 
 
 def ego_box_polygon(x: float, y: float, heading: float, vehicle: VehicleParameters):

@@ -1,0 +1,214 @@
+"""The geometry checks every evaluated pose goes through: raster look-ups (drivable area, route),
+the ego box against the agents (collisions), the nearest centreline, and where a point lies along
+the reference path. They are the inner loops of an expansion (~21 children x 10 poses each), so
+they take the grouped arrays (``layout.Agents``, ``Raster``, ``Lanes``) and allocate nothing.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from mbappe.mcts.kernel.layout import (
+    F_CENTRE_MAX_DIST,
+    F_GRID_CELL,
+    F_GRID_X0,
+    F_GRID_Y0,
+    F_RASTER_RES,
+    F_RASTER_X0,
+    F_RASTER_Y0,
+    I_GRID_NX,
+    I_GRID_NY,
+    Lanes,
+    Raster,
+)
+
+
+@njit(cache=True)
+def map_views(fp, ip, world):
+    """The raster and the centreline grid of ``world`` (a ``MapArrays``) with their origins and
+    sizes from the parameter vectors."""
+    raster = Raster(world.raster, fp[F_RASTER_X0], fp[F_RASTER_Y0], fp[F_RASTER_RES])
+    lanes = Lanes(
+        world.seg,
+        world.seg_route,
+        world.cell_start,
+        world.cell_items,
+        fp[F_GRID_X0],
+        fp[F_GRID_Y0],
+        fp[F_GRID_CELL],
+        ip[I_GRID_NX],
+        ip[I_GRID_NY],
+        fp[F_CENTRE_MAX_DIST],
+    )
+    return raster, lanes
+
+
+@njit(cache=True)
+def wrap(angle):
+    return math.pi - ((math.pi - angle) % (2.0 * math.pi))
+
+
+@njit(cache=True)
+def raster_bits(raster, x, y):
+    """The raster's bits at (x, y); 0 outside it."""
+    ix = int(math.floor((x - raster.x0) / raster.res))
+    iy = int(math.floor((y - raster.y0) / raster.res))
+    bits = raster.bits
+    if ix < 0 or iy < 0 or iy >= bits.shape[0] or ix >= bits.shape[1]:
+        return 0
+    return bits[iy, ix]
+
+
+@njit(cache=True)
+def off_drivable(raster, cx, cy, yaw, hl, hw, corners):
+    """Whether the box (centre, heading, half sizes) leaves the drivable bit: its centre only, or
+    any of its 4 corners (``corners``; the caller shrinks the box by the allowed margin)."""
+    if not corners:
+        return (raster_bits(raster, cx, cy) & 1) == 0
+    c = math.cos(yaw)
+    s = math.sin(yaw)
+    for corner in range(4):
+        lon = hl if corner < 2 else -hl
+        lat = hw if corner % 2 == 0 else -hw
+        if (raster_bits(raster, cx + lon * c - lat * s, cy + lon * s + lat * c) & 1) == 0:
+            return True
+    return False
+
+
+@njit(cache=True)
+def centreline(lanes, x, y, heading):
+    """Distance to the nearest centreline segment whose direction is within 90 deg of ``heading``,
+    |sin| of the heading difference and that lane's speed limit (-1 when none within reach).
+    Segments of the route (``lanes.on_route`` 1) win when one is within reach, so that inside a
+    junction the ego is measured against the route's connector, not the straightest one.
+    ``lanes.seg`` columns: x0, y0, dx, dy, length^2, heading, speed limit."""
+    seg = lanes.seg
+    max_dist = lanes.max_dist
+    ix = int(math.floor((x - lanes.x0) / lanes.cell))
+    iy = int(math.floor((y - lanes.y0) / lanes.cell))
+    best_d2 = max_dist * max_dist
+    best_sin = 0.0
+    best_speed = -1.0
+    route_d2 = max_dist * max_dist
+    route_sin = 0.0
+    route_speed = -1.0
+    if ix < 0 or iy < 0 or ix >= lanes.nx or iy >= lanes.ny:
+        return max_dist, best_sin, best_speed
+    c = iy * lanes.nx + ix
+    for j in range(lanes.cell_start[c], lanes.cell_start[c + 1]):
+        s = lanes.cell_items[j]
+        diff = wrap(heading - seg[s, 5])
+        if abs(diff) > 0.5 * math.pi:
+            continue
+        px = x - seg[s, 0]
+        py = y - seg[s, 1]
+        t = (px * seg[s, 2] + py * seg[s, 3]) / seg[s, 4]
+        if t < 0.0:
+            t = 0.0
+        elif t > 1.0:
+            t = 1.0
+        ex = px - t * seg[s, 2]
+        ey = py - t * seg[s, 3]
+        d2 = ex * ex + ey * ey
+        if d2 < best_d2:
+            best_d2 = d2
+            best_sin = abs(math.sin(diff))
+            best_speed = seg[s, 6]
+        if lanes.on_route[s] != 0 and d2 < route_d2:
+            route_d2 = d2
+            route_sin = abs(math.sin(diff))
+            route_speed = seg[s, 6]
+    if route_speed > 0.0:
+        return math.sqrt(route_d2), route_sin, route_speed
+    return math.sqrt(best_d2), best_sin, best_speed
+
+
+@njit(cache=True)
+def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0):
+    """Ego box (centre cx, cy, heading ch) against every agent at future time index ``ti``:
+    circle broad phase, then the separating-axis test on the 4 box axes.
+    Returns 0 none, CAUSE_COLLISION (vehicle / VRU) or CAUSE_COLLISION_STATIC; a moving agent wins.
+    ``rear_ok``: a moving agent whose centre is behind the ego's, in line with it, does not count
+    (it runs into the ego from behind: not the ego's fault in nuPlan, and in a non-reactive log
+    replay the agents that followed the expert drive through an ego that is ahead of it).
+    ``grow``: metres added to the ego's half width against moving agents only."""
+    result = 0
+    ec = math.cos(ch)
+    es = math.sin(ch)
+    for a in range(agents.x.shape[0]):
+        dx = agents.x[a, ti] - cx
+        dy = agents.y[a, ti] - cy
+        moving = agents.static[a] == 0
+        r = ego_radius + agents.radius[a, ti] + (grow if moving else 0.0)
+        if dx * dx + dy * dy > r * r:
+            continue
+        ehw = hw + grow if moving else hw
+        if rear_ok and moving and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
+            continue
+        ac = agents.cos[a, ti]
+        asn = agents.sin[a, ti]
+        ahl = agents.half_length[a, ti]
+        ahw = agents.half_width[a]
+        separated = False
+        # axes: ego (ec, es), (-es, ec); agent (ac, asn), (-asn, ac)
+        for k in range(4):
+            if k == 0:
+                ux, uy = ec, es
+            elif k == 1:
+                ux, uy = -es, ec
+            elif k == 2:
+                ux, uy = ac, asn
+            else:
+                ux, uy = -asn, ac
+            dist = abs(dx * ux + dy * uy)
+            ego_extent = hl * abs(ec * ux + es * uy) + ehw * abs(-es * ux + ec * uy)
+            ag_extent = ahl * abs(ac * ux + asn * uy) + ahw * abs(-asn * ux + ac * uy)
+            if dist > ego_extent + ag_extent:
+                separated = True
+                break
+        if not separated:
+            if moving:
+                return 1  # CAUSE_COLLISION: the worst, stop looking
+            result = 2
+    return result
+
+
+@njit(cache=True)
+def nearest_ref(ref, x, y, hint):
+    """Index of the reference-path point nearest (x, y), searched around ``hint`` (the path is
+    sampled every ~0.5 m and the car moves at most a few metres per step); -1 when no path."""
+    n = ref.shape[0]
+    if n == 0:
+        return -1
+    lo = max(0, hint - 6)
+    hi = min(n - 1, hint + 24)
+    return nearest_between(ref, x, y, lo, hi)
+
+
+@njit(cache=True)
+def nearest_between(ref, x, y, lo, hi):
+    """Index of the path point nearest (x, y) among rows lo..hi (-1 when the range is empty)."""
+    best = -1
+    best_d2 = 1e300
+    for j in range(lo, hi + 1):
+        dx = x - ref[j, 0]
+        dy = y - ref[j, 1]
+        d2 = dx * dx + dy * dy
+        if d2 < best_d2:
+            best_d2 = d2
+            best = j
+    return best
+
+
+@njit(cache=True)
+def nearest_ref_global(ref, x, y):
+    """Index of the reference-path point nearest (x, y) over the whole path (once per tick)."""
+    return nearest_between(ref, x, y, 0, ref.shape[0] - 1)
+
+
+@njit(cache=True)
+def lateral_offset(ref, j, x, y):
+    """Signed distance (left positive) of (x, y) from the reference path at its point ``j``."""
+    return -(x - ref[j, 0]) * math.sin(ref[j, 2]) + (y - ref[j, 1]) * math.cos(ref[j, 2])
