@@ -80,7 +80,7 @@ def rollout(
 ) -> np.ndarray:
     """Integrate per-step (a, delta) from a rear-axle state. Returns (T+1, 4): rear x, rear y,
     heading, speed, row 0 the start state. Used once per tick for the output trajectory (the
-    tree has its own compiled copy of the same equations in ``search.py``)."""
+    tree has its own compiled copy of the same equations in ``kernel/motion.py``)."""
     steps = len(accels)
     out = np.empty((steps + 1, 4))
     out[0] = rear_x, rear_y, heading, speed
