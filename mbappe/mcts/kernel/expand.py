@@ -70,12 +70,13 @@ from mbappe.mcts.kernel.motion import integrate
 from mbappe.mcts.kernel.tail import tail_value
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def allowed_actions(node, fp, ip, grid, nodes):
     """The actions ``node`` may be expanded with, (169,) bool, and their count: inside the
     continuity window around the root's action (tree_constraint) or the parent's (node_constraint),
     then without the accelerations above max_accel, the braking below 0 m/s and (steering_grid=angle)
     the steering over the lateral-acceleration limit; when nothing is left, the window alone."""
+    accels, steers = grid.accels, grid.steers
     dt = fp[F_DT]
     steps = ip[I_STEPS]
     seg_time = steps * dt
@@ -99,7 +100,7 @@ def allowed_actions(node, fp, ip, grid, nodes):
         # centre on the acceleration the parent segment achieved (a stop clamps a braking action);
         # with ramps, on the acceleration it ended with
         achieved = nodes.state[node, ST_ACCEL] if ip[I_RAMP_STEPS] > 0 else nodes.state[node, ST_ACHIEVED]
-        ca = int(round((achieved - grid.accels[0]) / (grid.accels[1] - grid.accels[0])))
+        ca = int(round((achieved - accels[0]) / (accels[1] - accels[0])))
         ca = min(max(ca, 0), NUM_ACCEL - 1)
         cs = nodes.action[node] % NUM_STEER
         wa = ip[I_NODE_ACCEL_BINS]
@@ -110,7 +111,7 @@ def allowed_actions(node, fp, ip, grid, nodes):
         for ia in range(NUM_ACCEL):
             if use_window and abs(ia - ca) > wa:
                 continue
-            a = grid.accels[ia]
+            a = accels[ia]
             if relax == 0 and a > fp[F_MAX_ACCEL] + 1e-9:
                 continue  # above the comfortable acceleration
             if relax == 0 and a < 0.0 and v0 + a * seg_time < -fp[F_BRAKE_SLACK]:
@@ -123,7 +124,7 @@ def allowed_actions(node, fp, ip, grid, nodes):
                 if (
                     relax == 0
                     and not lane_mode
-                    and v_max * v_max * abs(math.tan(grid.steers[js])) / wheelbase >= fp[F_LAT_ACCEL_LIMIT]
+                    and v_max * v_max * abs(math.tan(steers[js])) / wheelbase >= fp[F_LAT_ACCEL_LIMIT]
                 ):
                     continue  # lateral acceleration mask (the tracking law caps it in lane mode)
                 allowed[ia * NUM_STEER + js] = True
@@ -136,6 +137,8 @@ def allowed_actions(node, fp, ip, grid, nodes):
 @njit(cache=True)
 def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes, ref):
     """Create and evaluate every allowed child of ``node``. Returns the new node count."""
+    state, poses, controls = nodes.state, nodes.poses, nodes.controls
+    accels, steers = grid.accels, grid.steers
     dt = fp[F_DT]
     steps = ip[I_STEPS]
     seg_time = steps * dt
@@ -161,12 +164,12 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
     headway_check = fp[F_HEADWAY_PENALTY] != 0.0
     # the tail looks for the road's end at the box front: unless the front is already off the
     # road (a corner off the road at the root, e.g. after a tracking error, must not disable it)
-    front_heading = nodes.state[0, ST_YAW]
+    front_heading = state[0, ST_YAW]
     front_on_road = (
         raster_bits(
             raster,
-            nodes.state[0, ST_X] + (r2c + hl) * math.cos(front_heading),
-            nodes.state[0, ST_Y] + (r2c + hl) * math.sin(front_heading),
+            state[0, ST_X] + (r2c + hl) * math.cos(front_heading),
+            state[0, ST_Y] + (r2c + hl) * math.sin(front_heading),
         )
         & 1
     ) != 0
@@ -174,9 +177,9 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
     rear_ok = fp[F_REAR_OK] > 0.0
     dhl = max(0.0, hl - fp[F_DRIVABLE_MARGIN])
     dhw = max(0.0, hw - fp[F_DRIVABLE_MARGIN])
-    start_heading = nodes.state[node, ST_YAW]
-    start_cx = nodes.state[node, ST_X] + r2c * math.cos(start_heading)
-    start_cy = nodes.state[node, ST_Y] + r2c * math.sin(start_heading)
+    start_heading = state[node, ST_YAW]
+    start_cx = state[node, ST_X] + r2c * math.cos(start_heading)
+    start_cy = state[node, ST_Y] + r2c * math.sin(start_heading)
     first = n_nodes
     nodes.first_child[node] = first
     for k in range(NUM_ACCEL * NUM_STEER):
@@ -184,7 +187,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
             continue
         c = n_nodes
         n_nodes += 1
-        a = grid.accels[k // NUM_STEER]
+        a = accels[k // NUM_STEER]
         nodes.parent[c] = node
         nodes.depth[c] = child_depth
         nodes.action[c] = k
@@ -192,14 +195,14 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
         integrate(
             fp,
             ip,
-            nodes.state[node],
+            state[node],
             a,
-            grid.steers[k % NUM_STEER],
+            steers[k % NUM_STEER],
             steps,
             ref,
-            nodes.poses[c],
-            nodes.controls[c],
-            nodes.state[c],
+            poses[c],
+            controls[c],
+            state[c],
         )
         hit = 0
         close = False
@@ -212,22 +215,22 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
         cx = start_cx
         cy = start_cy
         for step in range(steps):
-            cx = nodes.poses[c, step, 0]
-            cy = nodes.poses[c, step, 1]
-            yaw = nodes.poses[c, step, 2]
-            v_top = max(v_top, nodes.controls[c, step, 0])
+            cx = poses[c, step, 0]
+            cy = poses[c, step, 1]
+            yaw = poses[c, step, 2]
+            v_top = max(v_top, controls[c, step, 0])
             ti = (child_depth - 1) * steps + step + 1  # agents' future time index (0 = now)
             # as nuPlan's at-fault rule: an agent that runs into a stopped ego is not its fault;
             # nor is a stopped ego too close to the car ahead (without this, a queue penalises
             # waiting as much as pulling out, and the ego leaves its lane to escape it)
-            ego_moving = nodes.controls[c, step, 0] > fp[F_STOPPED_EGO_SPEED]
+            ego_moving = controls[c, step, 0] > fp[F_STOPPED_EGO_SPEED]
             if hit == 0 and ego_moving and ti < agents.x.shape[1]:
                 t_ahead = ti * dt
                 grow = min(0.5 * fp[F_LATERAL_GROWTH] * t_ahead * t_ahead, LATERAL_GROWTH_MAX)
                 hit = collides(cx, cy, yaw, ti, hl, hw, ego_radius, agents, rear_ok, grow)
             if headway_check and ego_moving and not close and hit == 0 and ti < agents.x.shape[1]:
                 # the gap kept ahead: the ego box stretched forward by min gap + v x headway time
-                gap = fp[F_HEADWAY_MIN_GAP] + nodes.controls[c, step, 0] * fp[F_HEADWAY_TIME]
+                gap = fp[F_HEADWAY_MIN_GAP] + controls[c, step, 0] * fp[F_HEADWAY_TIME]
                 ghl = hl + 0.5 * gap
                 gx = cx + 0.5 * gap * math.cos(yaw)
                 gy = cy + 0.5 * gap * math.sin(yaw)
@@ -237,7 +240,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
             if ttc_check and not close and hit == 0 and step % 5 == 4:
                 # nuPlan's time-to-collision: the ego projected straight along its heading at its
                 # speed, against the agents' forecasts, at 0.3, 0.6 and 0.9 s (bound 0.95 s)
-                vs = nodes.controls[c, step, 0]
+                vs = controls[c, step, 0]
                 for k in range(1, 4):
                     tk = ti + 3 * k
                     if tk >= agents.x.shape[1] or vs < 0.1:
@@ -260,7 +263,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
         if recover_depth > 0:
             # Recovery rule: when the root is already off the route (or the road), a segment is
             # judged by where it ends, so the way back is rewarded as soon as it gets there.
-            yaw_end = nodes.poses[c, steps - 1, 2]
+            yaw_end = poses[c, steps - 1, 2]
             if root_flags[0]:
                 off_road = off_drivable(raster, cx, cy, yaw_end, dhl, dhw, corners_mode)
             if root_flags[1]:
@@ -310,7 +313,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
             nodes.q[c] = nodes.reward[c]
             if kind == 0:
                 nodes.q[c] += tail_value(
-                    fp, ip, nodes.state[c], child_depth, speed_limit, ref, agents, raster, front_on_road
+                    fp, ip, state[c], child_depth, speed_limit, ref, agents, raster, front_on_road
                 )
     nodes.num_children[node] = n_nodes - first
     return n_nodes

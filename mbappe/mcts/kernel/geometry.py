@@ -84,7 +84,7 @@ def centreline(lanes, x, y, heading):
     Segments of the route (``lanes.on_route`` 1) win when one is within reach, so that inside a
     junction the ego is measured against the route's connector, not the straightest one.
     ``lanes.seg`` columns: x0, y0, dx, dy, length^2, heading, speed limit."""
-    seg = lanes.seg
+    seg, on_route, cell_start, cell_items = lanes.seg, lanes.on_route, lanes.cell_start, lanes.cell_items
     max_dist = lanes.max_dist
     ix = int(math.floor((x - lanes.x0) / lanes.cell))
     iy = int(math.floor((y - lanes.y0) / lanes.cell))
@@ -97,8 +97,8 @@ def centreline(lanes, x, y, heading):
     if ix < 0 or iy < 0 or ix >= lanes.nx or iy >= lanes.ny:
         return max_dist, best_sin, best_speed
     c = iy * lanes.nx + ix
-    for j in range(lanes.cell_start[c], lanes.cell_start[c + 1]):
-        s = lanes.cell_items[j]
+    for j in range(cell_start[c], cell_start[c + 1]):
+        s = cell_items[j]
         diff = wrap(heading - seg[s, 5])
         if abs(diff) > 0.5 * math.pi:
             continue
@@ -116,7 +116,7 @@ def centreline(lanes, x, y, heading):
             best_d2 = d2
             best_sin = abs(math.sin(diff))
             best_speed = seg[s, 6]
-        if lanes.on_route[s] != 0 and d2 < route_d2:
+        if on_route[s] != 0 and d2 < route_d2:
             route_d2 = d2
             route_sin = abs(math.sin(diff))
             route_speed = seg[s, 6]

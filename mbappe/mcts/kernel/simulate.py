@@ -3,6 +3,12 @@ greedy descent by prior first, when greedy_first is on, then PUCT), expands the 
 (``expand.expand``) and backs the return up the path with the chosen rule: the paper's mean
 (as MuZero), the max over visited children, or backup=best (the best value among all evaluated
 children, with fully explored branches marked done so the search stops when everything is known).
+
+The helpers called at every tree level or simulation (``_select``, ``_backup``, ``_children_done``,
+``expand.allowed_actions``) are inlined (``inline="always"``): a compiled call passes a structure
+flattened, the 15 arrays of ``Nodes`` as ~100 scalars, which cost the paper's configuration ~4 %
+of its search time as plain calls. Hot loops read a structure's arrays into locals first, as a
+member read inside a loop is not hoisted (``geometry.centreline`` was 14 % slower without it).
 """
 
 from __future__ import annotations
@@ -90,30 +96,31 @@ def _init_root(fp, root_state, ref, nodes):
         nodes.terms[0, j] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _select(nodes, node, greedy, c_puct, backup):
     """The child of ``node`` a simulation goes down to: the highest prior (greedy descent), else
     the highest PUCT score; -1 when (backup=best) every child is done."""
+    prior, visits, q, done = nodes.prior, nodes.visits, nodes.q, nodes.done
     start = nodes.first_child[node]
     stop = start + nodes.num_children[node]
     best = -1
     if greedy:
         best_score = -1.0
         for ch in range(start, stop):
-            if nodes.prior[ch] > best_score:
-                best_score = nodes.prior[ch]
+            if prior[ch] > best_score:
+                best_score = prior[ch]
                 best = ch
     else:
         total_visits = 0
         for ch in range(start, stop):
-            total_visits += nodes.visits[ch]
+            total_visits += visits[ch]
         # sqrt(sum N) is 0 before the first visit: then the prior alone orders the children
         root_term = c_puct * math.sqrt(max(total_visits, 1))
         best_score = -1e300
         for ch in range(start, stop):
-            if backup == BACKUP_BEST and nodes.done[ch] != 0:
+            if backup == BACKUP_BEST and done[ch] != 0:
                 continue  # fully known (a failure, the horizon, or explored to the end)
-            score = nodes.q[ch] + root_term * nodes.prior[ch] / (1.0 + nodes.visits[ch])
+            score = q[ch] + root_term * prior[ch] / (1.0 + visits[ch])
             if score > best_score:
                 best_score = score
                 best = ch
@@ -129,15 +136,16 @@ def _best_child_value(q, first_child, num_children, nd):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _children_done(nodes, nd):
+    done = nodes.done
     for ch in range(nodes.first_child[nd], nodes.first_child[nd] + nodes.num_children[nd]):
-        if nodes.done[ch] == 0:
+        if done[ch] == 0:
             return False
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _backup(nodes, path, length, backup, run_state):
     """Back the simulation's return up ``path[:length]`` (root excluded) with rule ``backup``."""
     visits = nodes.visits
@@ -145,6 +153,7 @@ def _backup(nodes, path, length, backup, run_state):
     reward = nodes.reward
     first_child = nodes.first_child
     num_children = nodes.num_children
+    done = nodes.done
     if backup == BACKUP_MEAN:
         # backup (paper, as MuZero): G^k = sum of the rewards from edge k to the leaf (gamma = 1),
         # Q <- (N Q + G) / (N + 1), N <- N + 1
@@ -172,7 +181,7 @@ def _backup(nodes, path, length, backup, run_state):
         # backup=best: an edge is worth its reward plus the best value among all its children
         # (visited or only evaluated); a node whose children are all done is done
         if length == 0:
-            nodes.done[0] = 1
+            done[0] = 1
         for k in range(length - 1, -1, -1):
             nd = path[k]
             visits[nd] += 1
@@ -180,10 +189,10 @@ def _backup(nodes, path, length, backup, run_state):
                 if num_children[nd] > 0:
                     q[nd] = reward[nd] + _best_child_value(q, first_child, num_children, nd)
                 if _children_done(nodes, nd):
-                    nodes.done[nd] = 1
+                    done[nd] = 1
         if first_child[0] >= 0 and _children_done(nodes, 0):
-            nodes.done[0] = 1
-        if nodes.done[0] != 0:
+            done[0] = 1
+        if done[0] != 0:
             run_state[3] = 1
     visits[0] += 1
 
@@ -208,34 +217,35 @@ def run_search(fp, ip, root_state, grid, agents, world, ref, nodes, run_state, m
     max_depth = ip[I_MAX_DEPTH]
     greedy = run_state[2] != 0
     path = np.empty(max_depth + 1, dtype=np.int64)
+    first_child, visits, q, cause, done = nodes.first_child, nodes.visits, nodes.q, nodes.cause, nodes.done
     sims = run_state[1]
     while sims < max_simulations and run_state[3] == 0:
         sims += 1
         node = 0
         length = 0
         while True:
-            if nodes.first_child[node] < 0:
+            if first_child[node] < 0:
                 before = n_nodes
                 n_nodes = expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes, ref)
                 for ch in range(before, n_nodes):
-                    nodes.visits[ch] = 0
-                    nodes.done[ch] = 1 if nodes.cause[ch] != 0 else 0
+                    visits[ch] = 0
+                    done[ch] = 1 if cause[ch] != 0 else 0
                     if backup != BACKUP_BEST:
-                        nodes.q[ch] = 0.0
+                        q[ch] = 0.0
             best = _select(nodes, node, greedy, c_puct, backup)
             if best < 0:
                 break  # (backup=best) every child is fully known: the node is done
             path[length] = best
             length += 1
-            if nodes.visits[best] == 0 or nodes.cause[best] != 0:
+            if visits[best] == 0 or cause[best] != 0:
                 break
             node = best
         _backup(nodes, path, length, backup, run_state)
         if greedy and length > 0:
             leaf = path[length - 1]
-            if nodes.cause[leaf] == 5:
+            if cause[leaf] == 5:
                 run_state[3] = 1  # the greedy descent reached the horizon without failure: stop early
-            elif nodes.cause[leaf] != 0:
+            elif cause[leaf] != 0:
                 greedy = False
     run_state[0] = n_nodes
     run_state[1] = sims
