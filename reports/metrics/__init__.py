@@ -54,6 +54,7 @@ RAW_KEYS = (
     "ttc_first_failure_s", "slc_first_failure_s", "comfort_first_failure_s",
     *("expert_distance_mean_m", "expert_distance_max_m", "expert_distance_first_tick_over_1m",
       "expert_path_distance_mean_m", "expert_path_distance_max_m"),
+    "expert_ticks_compared",
 )
 RESULT_KEYS = (*METRIC_NAMES, "score", *RAW_KEYS)
 
@@ -83,8 +84,13 @@ def evaluate_arrays(ego: pd.DataFrame, expert: pd.DataFrame | None, agents: pd.D
     and acceleration (longitudinal, else derived from speed). agents: tick, id, x, y, heading,
     speed, length, width and optional kind (``mbappe.types.AgentKind``), at the ego's ticks.
     road_map: a ``mbappe.map.roadmap.RoadMap``. route_edges: the expert's SUMO edges in order
-    (empty: EP = 1). expert may be None (EP = 1)."""
+    (empty: EP = 1). expert may be None (EP = 1).
+
+    The expert is compared over the ego's ticks only (a run stopped by ``--max-ticks`` is
+    compared with the expert's first ticks, not its whole window); ``expert_ticks_compared``
+    says how many expert ticks that was."""
     ego_t = ego_track(ego, ego_length, ego_width, dt)
+    expert = expert_over_ego_ticks(ego, expert)
     expert_t = ego_track(expert, ego_length, ego_width, dt, what="expert") if expert is not None and len(
         expert) >= 2 else None
     tracks = agent_tracks(agents, ego_t.tick)
@@ -138,8 +144,21 @@ def evaluate_arrays(ego: pd.DataFrame, expert: pd.DataFrame | None, agents: pd.D
         "slc_first_failure_s": slc.first_failure_s,
         "comfort_first_failure_s": comfort.first_failure_s,
         **tracking_error(ego, expert),
+        "expert_ticks_compared": float(len(expert)) if expert is not None else 0.0,
     })
     return row
+
+
+def expert_over_ego_ticks(ego: pd.DataFrame, expert: pd.DataFrame | None) -> pd.DataFrame | None:
+    """The expert's rows at the ego's ticks (by ``tick`` when both have it, else the first
+    ``len(ego)`` rows): progress and tracking compare like with like."""
+    if expert is None or len(ego) == 0:
+        return expert
+    if "tick" in ego and "tick" in expert:
+        ticks = ego["tick"].to_numpy()
+        keep = (expert["tick"] >= ticks.min()) & (expert["tick"] <= ticks.max())
+        return expert[keep.to_numpy()].reset_index(drop=True)
+    return expert.iloc[:len(ego)].reset_index(drop=True)
 
 
 def _point_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
