@@ -5,13 +5,34 @@ and copied by ``sumo_inputs``, then one log is recorded (``<name>.s<seed>``) and
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
 from mbappe.errors import MbappeError
 from sumo_scenarios import build
 from sumo_scenarios.catalogue import MAX_PER_TYPE, resolve_cache, sanitise_id
+from sumo_scenarios.maps import MAP_SPECS
+from sumo_scenarios.schema import SPLITS
 from sumo_scenarios.sumo_inputs import DEFAULT_END_S, copy_inputs, inputs_for
+
+
+def builtin_map_ids(cache_dir) -> set[str]:
+    """The maps ``mbappe scenarios build`` makes: the synthetic ones and the real split's imports."""
+    return set(MAP_SPECS) | {spec.map_id for spec in build.split_specs("real", Path(cache_dir))}
+
+
+def check_import_name(name: str, split_name: str | None = None, cache_dir=None) -> None:
+    """An import writes ``maps/<name>`` and ``splits/<split_name or name>.txt``: a built-in split
+    or map of that name would be replaced without a word, so such names are refused."""
+    builtin_maps = builtin_map_ids(resolve_cache(cache_dir))
+    for value in (name, split_name or name):
+        if value in SPLITS:
+            raise MbappeError(f"--name {value}: '{value}' is a built-in split ({', '.join(SPLITS)}); "
+                              f"importing would replace it: choose another --name")
+        if value in builtin_maps:
+            raise MbappeError(f"--name {value}: '{value}' is a built-in map id; importing would replace "
+                              f"that map: choose another --name")
 
 
 def import_scenario(path, name: str | None = None, end_s: float | None = None,
@@ -24,8 +45,11 @@ def import_scenario(path, name: str | None = None, end_s: float | None = None,
     if name:
         inputs.name = sanitise_id(name)
     inputs.name = sanitise_id(inputs.name)
+    check_import_name(inputs.name, split_name, cache)
     if end_s is None:
         end_s = inputs.end_s if inputs.end_s else DEFAULT_END_S
+    if not math.isfinite(end_s):
+        raise MbappeError(f"--end {end_s:g}: not a number of seconds")
     if end_s <= 30:
         raise MbappeError(f"--end {end_s:g}: a log must last more than 30 s")
     existed = (cache / "maps" / inputs.name).exists()

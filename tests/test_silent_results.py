@@ -4,9 +4,18 @@ refuses with one line (``mbappe: error: <file or option>: <problem>``, exit 2, n
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from test_metrics_support import EGO_LENGTH, EGO_WIDTH, ego_table
 
 from mbappe.map import RoadMap
+from runner.cli.main import main
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("mbappe: error: ")
+    return err[0]
 
 # -- 1. a run cut by --max-ticks is compared with the expert's first ticks ------------------------
 
@@ -21,3 +30,37 @@ def test_progress_compares_the_ego_with_the_expert_over_the_same_ticks(straight_
     assert row["ego_progress_m"] == row["expert_progress_m"]
     assert row["expert_ticks_compared"] == 51.0 and row["score"] == 1.0
     assert row["expert_path_distance_max_m"] == 0.0
+
+
+# -- 2. an import does not replace a built-in split or map ---------------------------------------
+
+
+def _tiny_sumocfg(folder):
+    import netfixtures
+
+    netfixtures.straight_road(folder, length=400.0, name="road")
+    (folder / "cars.rou.xml").write_text('<routes><flow id="f" begin="0" end="60" period="5">'
+                                         '<route edges="E0"/></flow></routes>')
+    cfg = folder / "run.sumocfg"
+    cfg.write_text('<configuration><input><net-file value="road.net.xml"/>'
+                   '<route-files value="cars.rou.xml"/></input></configuration>')
+    return cfg
+
+
+@pytest.mark.parametrize("extra, expected", [
+    (["--name", "smoke"], "--name smoke: 'smoke' is a built-in split"),
+    (["--name", "val14"], "--name val14: 'val14' is a built-in split"),
+    (["--name", "grid_tls_a"], "--name grid_tls_a: 'grid_tls_a' is a built-in map id"),
+    (["--name", "bologna_acosta"], "'bologna_acosta' is a built-in map id"),
+    (["--name", "tiny", "--end", "nan"], "--end nan: not a number of seconds"),
+    (["--name", "tiny", "--end", "inf"], "--end inf: not a number of seconds"),
+])
+def test_import_refuses_builtin_names_and_non_finite_ends(tmp_path, capsys, extra, expected):
+    cfg = _tiny_sumocfg(tmp_path)
+    cache = tmp_path / "cache"
+    (cache / "splits").mkdir(parents=True)
+    (cache / "splits" / "smoke.txt").write_text("built-0\n")
+    assert main(["scenarios", "import", str(cfg), "--end", "60", *extra, "--cache-dir", str(cache)]) == 2
+    assert expected in one_error_line(capsys)
+    assert sorted(p.name for p in cache.rglob("*")) == ["smoke.txt", "splits"]  # nothing written
+    assert (cache / "splits" / "smoke.txt").read_text() == "built-0\n"
