@@ -41,6 +41,30 @@ class RunData:
     expected: int | None  # scenarios the run was asked for, when run.json says
     source: str  # 'results.parquet' or 'rows/*.json'
     pending: list = field(default_factory=list)
+    name: str = ""  # how the report names the run: the folder's name, longer when two share it
+    from_table: bool = False  # a run of a saved table (its name is the table's 'run' value)
+
+    def __post_init__(self):
+        self.name = self.name or self.path.name
+
+
+def name_runs(runs: list[RunData]) -> list[RunData]:
+    """Give runs that share a folder name (``runs/a/idm`` and ``runs/b/idm``) the trailing parts of
+    their paths that tell them apart (``a/idm``, ``b/idm``), so their rows are never merged into
+    one configuration; MbappeError when the same folder is given twice."""
+    full = [(run.name,) if run.from_table else run.path.resolve().parts for run in runs]
+    seen: dict[tuple, Path] = {}
+    for run, parts in zip(runs, full, strict=True):
+        if parts in seen and not run.from_table:
+            raise InputFileError(run.path, "is given twice")
+        seen[parts] = run.path
+    for i, run in enumerate(runs):
+        others = [p for j, p in enumerate(full) if j != i]
+        k = 1
+        while k < len(full[i]) and any(p[-k:] == full[i][-k:] for p in others):
+            k += 1
+        run.name = "/".join(full[i][-k:]) if k > 1 else run.name
+    return runs
 
 
 def _run_settings(config: dict) -> dict:
@@ -99,7 +123,8 @@ def load_table_runs(path: Path, names: list[str] | None = None) -> list[RunData]
     for name in names or available:
         # the labels the report adds (made again from the rows)
         rows = table[table["run"].astype(str) == name].drop(columns=["run", "config"], errors="ignore")
-        runs.append(RunData(Path(name), {}, rows.reset_index(drop=True), len(rows), path.name, []))
+        runs.append(RunData(Path(name), {}, rows.reset_index(drop=True), len(rows), path.name, [],
+                            name=name, from_table=True))
     return runs
 
 
@@ -109,7 +134,7 @@ def load_sources(specs) -> list[RunData]:
     for spec in specs:
         table = table_spec(spec)
         runs.extend(load_table_runs(*table) if table else [load_run(spec)])
-    return runs
+    return name_runs(runs)
 
 
 def load_run(run_dir: str | Path) -> RunData:
@@ -195,7 +220,7 @@ def check_catalogue_versions(runs: list[RunData], allow_mixed: bool = False) -> 
     by_version: dict[str, list[str]] = {}
     for run in runs:
         for version in run_catalogue_versions(run):
-            by_version.setdefault(version, []).append(run.path.name)
+            by_version.setdefault(version, []).append(run.name)
     versions = sorted(by_version)
     if len(versions) > 1 and not allow_mixed:
         a, b = versions[0], versions[1]
@@ -239,7 +264,7 @@ def combine_runs(runs: list[RunData]) -> pd.DataFrame:
     of different catalogue versions (allowed by ``--allow-mixed``) get the version in their
     config label."""
     frames = []
-    for run in runs:
+    for run in name_runs(runs):
         rows = run.rows.copy()
         if rows.empty:
             continue
@@ -251,7 +276,7 @@ def combine_runs(runs: list[RunData]) -> pd.DataFrame:
                                 ("error", "")):
             if column not in rows.columns:
                 rows[column] = default
-        rows["run"] = run.path.name
+        rows["run"] = run.name
         frames.append(rows)
     if not frames:
         return pd.DataFrame(columns=["scenario_id", "scenario_type", "map", "config", "run", "status"])
@@ -343,7 +368,7 @@ def run_counts(runs: list[RunData]) -> pd.DataFrame:
         status = run.rows["status"].astype(str) if "status" in run.rows.columns else pd.Series(dtype=str)
         done = len(run.rows)
         records.append({
-            "run": run.path.name, "catalogue_version": ", ".join(run_catalogue_versions(run)),
+            "run": run.name, "catalogue_version": ", ".join(run_catalogue_versions(run)),
             "source": run.source, "done": done, "ok": int((status == "ok").sum()),
             "failed": int((status != "ok").sum()) if done else 0,
             "pending": (run.expected - done) if run.expected is not None else "unknown",

@@ -3,7 +3,10 @@ refuses with one line (``mbappe: error: <file or option>: <problem>``, exit 2, n
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
+import pandas as pd
 import pytest
 from test_metrics_support import EGO_LENGTH, EGO_WIDTH, ego_table
 
@@ -64,3 +67,32 @@ def test_import_refuses_builtin_names_and_non_finite_ends(tmp_path, capsys, extr
     assert expected in one_error_line(capsys)
     assert sorted(p.name for p in cache.rglob("*")) == ["smoke.txt", "splits"]  # nothing written
     assert (cache / "splits" / "smoke.txt").read_text() == "built-0\n"
+
+
+# -- 3. two run folders of the same name stay two runs ------------------------------------------
+
+
+def _finished_run(path, score, scenario_ids=("s1", "s2")):
+    from test_report import row
+
+    path.mkdir(parents=True)
+    rows = [row(i, "changing_lane", "idm", score=score) for i in scenario_ids]
+    pd.DataFrame.from_records(rows).to_parquet(path / "results.parquet")
+    config = {"planner": "idm", "scenario_ids": list(scenario_ids)}
+    (path / "run.json").write_text(json.dumps({"config": config}))
+    return path
+
+
+def test_report_keeps_two_runs_of_the_same_folder_name_apart(tmp_path, capsys):
+    a = _finished_run(tmp_path / "runs" / "a" / "idm", 1.0)
+    b = _finished_run(tmp_path / "runs" / "b" / "idm", 0.5)
+    out = tmp_path / "report"
+    assert main(["report", str(a), str(b), "--out", str(out)]) == 0
+    summary = pd.read_csv(out / "summary.csv").set_index("config")
+    assert summary["Score"].to_dict() == {"idm [non-reactive, lqr] @a/idm": 100.0,
+                                          "idm [non-reactive, lqr] @b/idm": 50.0}  # was one config, 75
+    assert sorted(pd.read_csv(out / "scenarios.csv")["run"].unique()) == ["a/idm", "b/idm"]
+    capsys.readouterr()
+    assert main(["report", str(a), str(a), "--out", str(tmp_path / "twice")]) == 2
+    assert f"{a}: is given twice" in one_error_line(capsys)
+    assert not (tmp_path / "twice").exists()

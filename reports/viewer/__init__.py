@@ -63,11 +63,11 @@ def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: b
     (out / "assets").mkdir(exist_ok=True)
     for name in ASSETS:
         shutil.copyfile(HERE / "templates" / name, out / "assets" / name)
-    runs = [aggregate.load_run(d) for d in run_dirs]
+    runs = aggregate.name_runs([aggregate.load_run(d) for d in run_dirs])
     table = aggregate.combine_runs(runs)
     if scenarios:
         table = table[table["scenario_id"].astype(str).isin(set(scenarios))]
-    paths = {run.path.name: run.path for run in runs}
+    paths = {run.name: run.path for run in runs}
     configs = list(dict.fromkeys(table["config"])) if len(table) else []
     tasks, rows = [], []
     for scenario_id, group in table.groupby("scenario_id", sort=True):
