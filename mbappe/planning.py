@@ -90,6 +90,16 @@ def make_planner(name: str, options: dict[str, Any] | None = None) -> Planner:
     return planner
 
 
+def planner_record(planner: Planner) -> dict[str, str]:
+    """What a planner actually uses beyond its options, from its optional ``record()`` method
+    (MBAPPE: the predictor after any fallback and the checkpoint's sha256): run.json and every
+    row keep it, and ``--resume`` refuses a run whose record changed."""
+    record = getattr(planner, "record", None)
+    if record is None:
+        return {}
+    return {str(k): "" if v is None else str(v) for k, v in dict(record()).items()}
+
+
 def preflight_planner(planner: Planner) -> None:
     """Load now what the planner's options name (a predictor, a checkpoint), so a bad option
     fails once, in the parent, before any worker starts. Planners opt in with a ``preflight()``

@@ -38,6 +38,11 @@ class LearnedOnlyPlanner:
         if self.predictor is None:
             self.predictor = self._make_predictor()
 
+    def record(self) -> dict[str, str]:
+        """The checkpoint the planner uses (``mbappe.planning.planner_record``)."""
+        return {"predictor": "learned",
+                "predictor_checkpoint_sha256": getattr(self.predictor, "checkpoint_sha256", "")}
+
     def initialize(self, context: PlannerContext) -> None:
         if self.predictor is None:
             self.predictor = self._make_predictor()

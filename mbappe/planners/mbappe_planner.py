@@ -98,6 +98,7 @@ class MbappePlanner:
         self.predictor_explicit = bool(predictor) or bool(predictor_checkpoint)
         self.predictor_name = str(predictor) if predictor else default_predictor_name()
         self.predictor_checkpoint = predictor_checkpoint
+        self.predictor_fallback = ""  # why the default predictor was replaced, when it was
         self.seed = int(seed)
         self.predictor = None
         self.context: PlannerContext | None = None
@@ -137,6 +138,12 @@ class MbappePlanner:
         if self.predictor is None:
             self.predictor = self._make_predictor()
 
+    def record(self) -> dict[str, str]:
+        """The predictor this planner uses, after any fallback, and its checkpoint's sha256
+        (``mbappe.planning.planner_record``: run.json and every row keep it)."""
+        return {"predictor": self.predictor_name, "predictor_fallback": self.predictor_fallback,
+                "predictor_checkpoint_sha256": getattr(self.predictor, "checkpoint_sha256", "")}
+
     def _make_predictor(self):
         kwargs = {}
         if self.predictor_checkpoint and self.predictor_name == "learned":
@@ -152,6 +159,7 @@ class MbappePlanner:
                 exc,
                 FALLBACK_PREDICTOR,
             )
+            self.predictor_fallback = f"default predictor '{self.predictor_name}' unavailable: {exc}"
             self.predictor_name = FALLBACK_PREDICTOR
             return make_predictor(FALLBACK_PREDICTOR)
 

@@ -49,8 +49,18 @@ def load_model(path: str | Path | None = None):
         raise MbappeError(f"{path}: checkpoint does not match the model: {exc}") from exc
     model.eval()
     model.training_record = payload.get("training", {})
+    model.checkpoint_path = str(path)
+    model.checkpoint_sha256 = checkpoint_sha256(path)
     _MODELS[key] = model
     return model
+
+
+def checkpoint_sha256(path: str | Path) -> str:
+    """sha256 (16 hex) of a checkpoint file: what run.json and the rows record of the weights a
+    run used, so ``--resume`` with other weights is refused."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def _load_problem(exc: Exception) -> str:
@@ -76,6 +86,8 @@ class LearnedPredictor:
                  agent_radius: float = 60.0, threads: int = 1) -> None:
         self.checkpoint = checkpoint
         self.model = load_model(checkpoint)
+        self.checkpoint_path = self.model.checkpoint_path
+        self.checkpoint_sha256 = self.model.checkpoint_sha256
         self.max_agents = int(max_agents or self.model.config.max_agents)
         self.agent_radius = float(agent_radius)
         self.threads = int(threads)

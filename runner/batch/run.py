@@ -120,6 +120,66 @@ def _catalogue_version(scenarios: list[Scenario]) -> str:
     return catalogue_version(cache) if cache else "unversioned"
 
 
+def _planner_record(spec: BatchSpec) -> dict[str, str]:
+    """``mbappe.planning.planner_record`` of the batch's planner, built (and preflighted) here."""
+    from mbappe.planning import make_planner, planner_record, preflight_planner
+
+    planner = make_planner(spec.planner, dict(spec.planner_options))
+    preflight_planner(planner)
+    return planner_record(planner)
+
+
+def _selection(config: dict) -> str:
+    """How a run chose its scenarios, in words (for a refused --resume)."""
+    keys = ("split", "types", "limit", "per_type", "cache_dir")
+    parts = [f"{k} {config[k]}" for k in keys if config.get(k) not in (None, [], "")]
+    count = len(config.get("scenario_ids") or [])
+    return f"{count} scenario{'s' * (count != 1)}" + (f" ({', '.join(parts)})" if parts else "")
+
+
+def _describe_record(record: dict[str, str]) -> str:
+    if not record:
+        return "no predictor"
+    text = f"predictor {record.get('predictor') or '?'}"
+    if record.get("predictor_checkpoint_sha256"):
+        text += f" with checkpoint sha256 {record['predictor_checkpoint_sha256']}"
+    if record.get("predictor_fallback"):
+        text += f" (fallback: {record['predictor_fallback']})"
+    return text
+
+
+def check_resume(previous: dict, config: dict, provenance: dict, run_json: Path,
+                 allow_code_change: bool) -> None:
+    """What --resume refuses: another configuration, scenario selection, catalogue, predictor or
+    checkpoint, or (without ``allow_code_change``) another code version. MbappeError naming run.json."""
+    keys = ("planner", "planner_options", "agents", "controller", "seed", "planner_timeout", "max_ticks")
+    changed = [k for k in keys if previous["config"].get(k) != json_safe(config.get(k))]
+    if changed:
+        raise MbappeError(f"{run_json}: --resume with a different configuration ({', '.join(changed)})")
+    before = previous["config"].get("scenario_ids")
+    if before is not None and list(before) != list(config["scenario_ids"]):
+        raise MbappeError(f"{run_json}: --resume with another scenario selection: the run has "
+                          f"{_selection(previous['config'])}, this call selects {_selection(config)}; "
+                          f"resume with the run's selection or choose another --out")
+    recorded = previous.get("provenance", {})
+    was = recorded.get("catalogue_version")
+    if was is not None and was != provenance["catalogue_version"]:
+        raise MbappeError(f"{run_json}: the run was made on catalogue version {was} "
+                          f"({previous['config'].get('cache_dir', 'its cache')}), this cache has "
+                          f"{provenance['catalogue_version']} ({config.get('cache_dir', '?')}); resuming "
+                          f"would mix scenarios of two catalogues: resume with the run's --cache-dir")
+    if "planner_record" in recorded and recorded["planner_record"] != provenance["planner_record"]:
+        raise MbappeError(f"{run_json}: the run used {_describe_record(recorded['planner_record'])}, this "
+                          f"call would use {_describe_record(provenance['planner_record'])}; resuming "
+                          f"would mix rows of two predictors: resume with the run's checkpoint or choose "
+                          f"another --out")
+    was = recorded.get("code_version", "unrecorded")
+    if was != provenance["code_version"] and not allow_code_change:
+        raise MbappeError(f"{run_json}: the run was started with code version {was}, this code is "
+                          f"{provenance['code_version']}; resuming would mix rows of two code versions "
+                          f"(pass --allow-code-change to accept that: each row records its code_version)")
+
+
 def _run_locked(scenarios, spec, out: Path, workers, resume, progress, run_info, retry_failed,
                 allow_code_change, backend: Backend) -> pd.DataFrame:
     ids = [s.scenario_id for s in scenarios]
@@ -132,22 +192,15 @@ def _run_locked(scenarios, spec, out: Path, workers, resume, progress, run_info,
                           f"or choose another --out")
     config = {**spec.run.as_dict(), "planner": spec.planner, "planner_options": spec.planner_options,
               "workers": workers, "scenario_ids": ids, **(run_info or {})}
+    record = _planner_record(spec)
     provenance = {"code_version": code_version(), "catalogue_version": _catalogue_version(scenarios),
-                  "options_hash": options_hash(json_safe(config))}
-    spec = replace(spec, provenance=provenance)
+                  "options_hash": options_hash(json_safe(config)), "planner_record": record}
+    spec = replace(spec, provenance={k: provenance[k] for k in PROVENANCE_COLUMNS}, planner_record=record)
     started = {"git": _git_commit(), "argv": sys.argv,
                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if resume and run_json.exists():
         previous = read_run_json(run_json)
-        keys = ("planner", "planner_options", "agents", "controller", "seed", "planner_timeout", "max_ticks")
-        changed = [k for k in keys if previous["config"].get(k) != json_safe(config.get(k))]
-        if changed:
-            raise MbappeError(f"{run_json}: --resume with a different configuration ({', '.join(changed)})")
-        was = previous.get("provenance", {}).get("code_version", "unrecorded")
-        if was != provenance["code_version"] and not allow_code_change:
-            raise MbappeError(f"{run_json}: the run was started with code version {was}, this code is "
-                              f"{provenance['code_version']}; resuming would mix rows of two code versions "
-                              f"(pass --allow-code-change to accept that: each row records its code_version)")
+        check_resume(previous, config, provenance, run_json, allow_code_change)
         # run.json keeps the start's record; each resume is appended (never rewritten)
         previous.setdefault("resumes", []).append(
             {**started, "code_version": provenance["code_version"], "retry_failed": retry_failed})

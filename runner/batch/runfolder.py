@@ -104,6 +104,34 @@ def _wait_for_workers(folder: Path) -> None:
         os.close(fd)
 
 
+LOCK_FILES = (".lock", WORKERS_LOCK)
+
+
+def is_run_folder(folder: Path) -> bool:
+    return (Path(folder) / "run.json").is_file() or (Path(folder) / "rows").is_dir()
+
+
+def check_run_out(folder: Path, resume: bool) -> None:
+    """What ``mbappe run --out DIR`` refuses before it writes anything: a study folder, ``--resume``
+    (or ``--retry-failed``) where there is no run to resume, and a new run into a folder that holds
+    other files (the run would mix its files with them). A run folder is checked later, under the
+    lock (``run_batch``: another run's rows, another configuration)."""
+    folder = Path(folder)
+    if (folder / "study.json").is_file():
+        raise MbappeError(f"{folder}: a study folder (study.json), not a run folder: continue it with "
+                          f"`mbappe study NAME --resume --out {folder}`, or choose another --out")
+    if resume and not is_run_folder(folder):
+        what = "does not exist" if not folder.exists() else "is not a run folder (no run.json)"
+        raise MbappeError(f"{folder}: {what}: there is no run to resume (drop --resume/--retry-failed "
+                          f"to start one)")
+    if not resume and folder.is_dir() and not is_run_folder(folder):
+        others = sorted(p.name for p in folder.iterdir() if p.name not in LOCK_FILES)
+        if others:
+            more = f" and {len(others) - 1} more" if len(others) > 1 else ""
+            raise MbappeError(f"{folder}: not empty and not a run folder (holds {others[0]}{more}): choose "
+                              f"a new or empty --out")
+
+
 def read_row(path: Path) -> dict[str, Any]:
     """One ``rows/<id>.json``; MbappeError naming the file when it is not a result row."""
     try:

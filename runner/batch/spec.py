@@ -29,6 +29,9 @@ class BatchSpec:
     run: RunConfig = field(default_factory=RunConfig)
     metrics: bool = True  # score each history with reports.metrics (when that module exists)
     provenance: dict[str, str] = field(default_factory=dict)  # PROVENANCE_COLUMNS, set by run_batch
+    # mbappe.planning.planner_record (the predictor actually used, its checkpoint's sha256), set by
+    # run_batch; the worker records its own planner's in the row
+    planner_record: dict[str, str] = field(default_factory=dict)
 
 
 def json_safe(value):
@@ -66,7 +69,7 @@ def base_row(scenario: Scenario, spec: BatchSpec) -> dict[str, Any]:
             "status": "failed", "error": "", "ticks": 0, "wall_s": float("nan"),
             "plan_time_mean_ms": float("nan"), "plan_time_p50_ms": float("nan"),
             "plan_time_p95_ms": float("nan"), "plan_time_max_ms": float("nan"),
-            **{k: spec.provenance.get(k, "") for k in PROVENANCE_COLUMNS}}
+            **{k: spec.provenance.get(k, "") for k in PROVENANCE_COLUMNS}, **spec.planner_record}
 
 
 def write_failed_row(out_dir: Path, scenario: Scenario, spec: BatchSpec, error: str) -> None:

@@ -43,14 +43,17 @@ def _metrics(history) -> dict[str, Any]:
 
 def run_one(scenario: Scenario, spec: BatchSpec, out_dir: str) -> dict[str, Any]:
     """Run one scenario and write its row (and history). Never raises for a scenario failure."""
+    from mbappe.planning import make_planner, planner_record
     from runner.loop.closed_loop import run_scenario
 
     out = Path(out_dir)
     row = base_row(scenario, spec)
     started = time.perf_counter()
+    planner = None
     try:
         run = RunConfig(**{**spec.run.as_dict(), "planner_options": dict(spec.planner_options)})
-        history = run_scenario(scenario, spec.planner, run)
+        planner = make_planner(spec.planner, run.planner_options)
+        history = run_scenario(scenario, planner, run)
         history.save(out / "histories" / scenario.scenario_id)
         plan_ms = history.planner["plan_time_s"].to_numpy(float) * 1e3
         row.update(status="ok", ticks=int(len(plan_ms)))
@@ -67,6 +70,11 @@ def run_one(scenario: Scenario, spec: BatchSpec, out_dir: str) -> dict[str, Any]
     except Exception as exc:
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}".splitlines()[0][:2000],
                    ticks=int(getattr(exc, "ticks_done", 0)))
+    if planner is not None:  # what this worker's planner used (a fallback predictor included)
+        try:
+            row.update(planner_record(planner))
+        except Exception as exc:  # noqa: BLE001 - the row still lands, saying why
+            row["planner_record_error"] = f"{type(exc).__name__}: {exc}"
     row["wall_s"] = time.perf_counter() - started
     write_json_atomic(row_path(out, scenario.scenario_id), row)
     return row

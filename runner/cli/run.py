@@ -101,6 +101,9 @@ def handle(args: argparse.Namespace) -> int:
 
     info = {"split": args.split, "types": args.types, "limit": args.limit, "per_type": args.per_type,
             "cache_dir": str(resolve_cache(args.cache_dir)), "backend": args.backend}
+    from runner.batch.runfolder import check_run_out
+
+    check_run_out(out, resume=args.resume or args.retry_failed)
     if args.backend == "ray":
         from runner.batch.backends.ray_tasks import connect
 

@@ -202,11 +202,11 @@ def handle(args: argparse.Namespace) -> int:
 
     from mbappe.paths import writable_dir
     from runner.batch.run import run_batch
-    from runner.batch.runfolder import RunLock
+    from runner.batch.runfolder import RunLock, is_run_folder
     from runner.batch.selection import select_scenarios
     from runner.batch.spec import BatchSpec
     from runner.loop.closed_loop import RunConfig
-    from sumo_scenarios.catalogue import load_split, resolve_cache, verify_logs
+    from sumo_scenarios.catalogue import catalogue_version, load_split, resolve_cache, verify_logs
 
     scenarios = select_scenarios(load_split(args.split, cache_dir=args.cache_dir), args.types, args.limit,
                                  args.per_type, args.seed, ids=args.scenarios)
@@ -216,11 +216,16 @@ def handle(args: argparse.Namespace) -> int:
     ids = [s.scenario_id for s in scenarios]
     out = Path(args.out) if args.out else default_out(args)
     settings = _settings(args)
+    if is_run_folder(out):
+        raise MbappeError(f"{out}: a run folder (run.json or rows/), not a study folder: choose another "
+                          f"--out (a study keeps one run folder per configuration inside its own)")
     writable_dir(out, "study")
     with RunLock(out):
         study_json = out / "study.json"
+        version = catalogue_version(args.cache_dir)
         record = {"study": study.name, "settings": settings, "scenario_ids": ids,
-                  "cache_dir": str(resolve_cache(args.cache_dir)), "argv": sys.argv,
+                  "cache_dir": str(resolve_cache(args.cache_dir)), "catalogue_version": version,
+                  "argv": sys.argv,
                   "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         if study_json.exists():
             if not args.resume:
@@ -236,6 +241,7 @@ def handle(args: argparse.Namespace) -> int:
             if previous.get("scenario_ids") != ids:
                 raise MbappeError(f"{study_json}: --resume selects other scenarios than the study's "
                                   f"(the split changed?)")
+            _check_study_catalogue(out, previous, version, configs, args.cache_dir)
             previous.setdefault("resumes", []).append({k: record[k] for k in ("argv", "started_utc")})
             _write_json(study_json, previous)
         else:
@@ -286,6 +292,23 @@ def handle(args: argparse.Namespace) -> int:
     print(files["markdown"].read_text().rstrip())
     print(f"\nwritten: {', '.join(str(p) for p in files.values())}")
     return 1 if any_failed else 0
+
+
+def _check_study_catalogue(out: Path, previous: dict, version: str, configs, cache_dir) -> None:
+    """--resume on another catalogue is refused before any configuration runs (a configuration
+    not started yet would otherwise be run on the new catalogue before a started one refuses):
+    study.json's version (recorded since issue 25) and every started run's."""
+    recorded = [(out / "study.json", previous.get("catalogue_version"))]
+    for config in configs:
+        run_json = out / config.name / "run.json"
+        if run_json.is_file():
+            provenance = _read_json(run_json).get("provenance") or {}
+            recorded.append((run_json, provenance.get("catalogue_version")))
+    for path, was in recorded:
+        if was is not None and was != version:
+            raise MbappeError(f"{path}: the study was run on catalogue version {was} "
+                              f"({previous.get('cache_dir', 'its cache')}), this cache has {version}; "
+                              f"resuming would mix two catalogues: resume with the study's --cache-dir")
 
 
 def _failed_rows(run_dir: Path) -> int:
