@@ -149,13 +149,16 @@ def load_run(run_dir: str | Path) -> RunData:
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise InputFileError(run_json, f"is not valid JSON ({exc})") from exc
     results = path / "results.parquet"
+    rows = None
     if results.exists():
         try:
             rows = pd.read_parquet(results)
         except Exception as exc:  # noqa: BLE001 - any pyarrow failure is a corrupt file for the user
             raise InputFileError(results, f"cannot be read ({exc})") from exc
         source = "results.parquet"
-    else:
+        if _rows_newer_than(path, results, rows):  # an interrupted --resume: rows/ holds the truth
+            rows = None
+    if rows is None:
         records = []
         for row_file in sorted((path / "rows").glob("*.json")):
             # rows are written whole (temporary file + rename), so a row that does not parse is
@@ -177,6 +180,17 @@ def load_run(run_dir: str | Path) -> RunData:
     done = set(rows["scenario_id"].astype(str)) if "scenario_id" in rows.columns else set()
     pending = [i for i in ids if i not in done]
     return RunData(path, config, rows, expected, source, pending)
+
+
+def _rows_newer_than(path: Path, results: Path, table: pd.DataFrame) -> bool:
+    """Whether ``rows/`` has a row newer than ``results.parquet`` or one it lacks (a --resume or
+    --retry-failed interrupted before it gathered the rows again): then the rows are read."""
+    files = list((path / "rows").glob("*.json"))
+    if not files:
+        return False
+    gathered = results.stat().st_mtime_ns
+    ids = set(table["scenario_id"].astype(str)) if "scenario_id" in table.columns else set()
+    return {f.stem for f in files} != ids or any(f.stat().st_mtime_ns > gathered for f in files)
 
 
 def _options_label(options) -> str:

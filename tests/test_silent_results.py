@@ -287,3 +287,35 @@ def test_a_fallback_predictor_is_recorded_and_an_explicit_one_is_an_error(tmp_pa
     assert row["predictor"] == "constant_velocity"
     with pytest.raises(MbappeError, match="not a readable predictor checkpoint"):
         preflight_planner(make_planner("mbappe", {"predictor": "learned"}))  # asked for: no fallback
+
+
+# -- 6. report and view read rows/ when it is newer than results.parquet ------------------------
+
+
+def test_report_and_view_read_the_rows_of_an_interrupted_resume(tmp_path, capsys):
+    import os
+
+    from test_report import row
+
+    from reports import aggregate
+
+    out = tmp_path / "run"
+    (out / "rows").mkdir(parents=True)
+    old = [row("s1", "changing_lane", "idm", score=0.0, status="failed")]
+    pd.DataFrame.from_records(old).to_parquet(out / "results.parquet")
+    (out / "run.json").write_text(json.dumps({"config": {"planner": "idm", "scenario_ids": ["s1", "s2"]}}))
+    gathered = (out / "results.parquet").stat().st_mtime
+    for scenario_id in ("s1", "s2"):  # --retry-failed reran s1 and ran s2, then was killed
+        path = out / "rows" / f"{scenario_id}.json"
+        path.write_text(json.dumps(row(scenario_id, "changing_lane", "idm", score=1.0)))
+        os.utime(path, (gathered + 5, gathered + 5))
+    run = aggregate.load_run(out)
+    assert run.source == "rows/*.json" and sorted(run.rows["scenario_id"]) == ["s1", "s2"] and not run.pending
+    report = tmp_path / "report"
+    assert main(["report", str(out), "--out", str(report)]) == 0
+    assert pd.read_csv(report / "summary.csv")["Score"].tolist() == [100.0]  # was 0: the old parquet
+    # a finished run (results.parquet gathered after its last row) is still read from the parquet
+    pd.DataFrame.from_records([row(i, "changing_lane", "idm", score=0.5) for i in ("s1", "s2")]).to_parquet(
+        out / "results.parquet")
+    os.utime(out / "results.parquet", (gathered + 10, gathered + 10))
+    assert aggregate.load_run(out).source == "results.parquet"
