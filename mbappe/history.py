@@ -86,12 +86,30 @@ class SimulationHistory:
 
     @classmethod
     def load(cls, directory: str | Path) -> SimulationHistory:
+        """InputFileError naming the file when a table or meta.json is missing or damaged."""
+        from mbappe.errors import InputFileError
+
         directory = Path(directory)
-        meta = json.loads((directory / "meta.json").read_text())
-        tables = {name: pd.read_parquet(directory / f"{name}.parquet") for name in TABLES}
-        for name in OPTIONAL_TABLES:
-            if (directory / f"{name}.parquet").exists():
-                tables[name] = pd.read_parquet(directory / f"{name}.parquet")
+        meta_file = directory / "meta.json"
+        try:
+            meta = json.loads(meta_file.read_text())
+            if not isinstance(meta, dict) or not {"scenario_id", "net_file", "route_edges"} <= set(meta):
+                raise ValueError("not the meta.json of a history")
+        except FileNotFoundError:
+            raise InputFileError(meta_file, "missing (not a stored history)") from None
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise InputFileError(meta_file, f"damaged history record ({_first_line(exc)})") from None
+        tables = {}
+        for name in (*TABLES, *OPTIONAL_TABLES):
+            path = directory / f"{name}.parquet"
+            if name in OPTIONAL_TABLES and not path.exists():
+                continue
+            if not path.exists():
+                raise InputFileError(path, "missing from the stored history")
+            try:
+                tables[name] = pd.read_parquet(path)
+            except Exception as exc:  # noqa: BLE001 - any pyarrow failure is a damaged file
+                raise InputFileError(path, f"damaged history table ({_first_line(exc)})") from None
         return cls(
             scenario_id=meta["scenario_id"], scenario_type=meta["scenario_type"],
             map_id=meta["map_id"], net_file=meta["net_file"],
@@ -99,3 +117,8 @@ class SimulationHistory:
             ego_width=meta["ego_width"], agents_mode=meta.get("agents_mode", "non-reactive"),
             dt=meta.get("dt", 0.1), extra=meta.get("extra", {}), **tables,
         )
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__

@@ -70,6 +70,13 @@ def resolve_planner_class(name: str) -> type:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise MbappeError(f"planner '{name}': cannot import module '{module_name}': {exc}") from exc
+    except SyntaxError as exc:  # a plug-in being written: where, not a traceback
+        raise MbappeError(f"{exc.filename}:{exc.lineno}: planner '{name}': SyntaxError in module "
+                          f"'{module_name}': {exc.msg}") from None
+    except Exception as exc:  # noqa: BLE001 - the module raised while importing
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise MbappeError(f"planner '{name}': importing module '{module_name}' raised "
+                          f"{type(exc).__name__}" + (f": {first}" if first else "")) from None
     try:
         return getattr(module, class_name)
     except AttributeError as exc:

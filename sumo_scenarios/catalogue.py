@@ -379,10 +379,14 @@ def verify_log_file(path: Path) -> None:
     key = (str(path), stat.st_size, stat.st_mtime_ns)
     if key in _VERIFIED:
         return
+    meta = path.parent / "meta.json"
+    if not meta.exists():
+        return  # a hand-written log without meta.json: nothing to check against
     try:
-        expected = json.loads((path.parent / "meta.json").read_text()).get("checksums", {}).get(path.name)
-    except (OSError, ValueError, AttributeError):
-        expected = None  # no or unreadable meta.json: nothing to check against
+        expected = json.loads(meta.read_text()).get("checksums", {}).get(path.name)
+    except (OSError, ValueError, AttributeError) as exc:  # damaged: the checksum cannot be checked
+        raise MbappeError(f"{meta}: unreadable log record ({_first_line(exc)}), so {path.name} cannot be "
+                          f"checked; `mbappe scenarios build` repairs it") from None
     if expected:
         digest = hashlib.sha256()
         with open(path, "rb") as f:

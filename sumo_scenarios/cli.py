@@ -99,12 +99,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     if args.split:
         scenarios = catalogue.load_split(args.split, cache)
     else:
-        import pandas as pd
-
-        path = cache / "catalogue.parquet"
-        if not path.is_file():
-            raise MbappeError(f"{path}: no catalogue (run: mbappe scenarios build --split smoke)")
-        scenarios = catalogue.scenarios_from_frame(pd.read_parquet(path), cache)
+        scenarios = catalogue.scenarios_from_frame(catalogue._read_catalogue(cache), cache)
     if args.type:
         scenarios = [s for s in scenarios if s.scenario_type == args.type]
     if args.map:

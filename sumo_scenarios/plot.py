@@ -40,7 +40,14 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
     cx, cy = (xs.max() + xs.min()) / 2, (ys.max() + ys.min()) / 2
     xmin, xmax, ymin, ymax = cx - half, cx + half, cy - half, cy + half
 
-    net = sumolib.net.readNet(str(scenario.net_file), withInternal=True)
+    try:
+        net = sumolib.net.readNet(str(scenario.net_file), withInternal=True)
+    except Exception as exc:  # noqa: BLE001 - a damaged or foreign file: name it, draw nothing
+        from mbappe.errors import InputFileError
+
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputFileError(scenario.net_file, f"cannot be read as a SUMO network ({first}); "
+                                                f"`mbappe scenarios build` repairs a built map") from None
     fig, ax = plt.subplots(figsize=(8, 8))
     for edge in net.getEdges(withInternal=True):
         function = edge.getFunction()

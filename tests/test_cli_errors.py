@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -265,3 +266,98 @@ def test_option_abbreviations_are_refused(capsys):
     assert "unrecognized arguments: --simul" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["run", "--plan", "idm", "--split", "smoke"])
+
+
+# -- 7. issue 25: tracebacks that are one line now ------------------------------------------------
+
+
+def test_a_binary_scenario_list_is_one_line(cache, tmp_path, capsys):
+    binary = tmp_path / "ids.bin"
+    binary.write_bytes(bytes(range(128, 256)) * 8)
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--scenarios", f"@{binary}")) == 2
+    assert f"{binary}: not a text file of scenario ids" in one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_a_plugin_planner_with_a_syntax_error_is_one_line(cache, tmp_path, capsys, monkeypatch):
+    package = tmp_path / "mypkg_issue25"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "bad.py").write_text("class Planner:\n    def plan(self x):\n        pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "mypkg_issue25.bad:Planner")) == 2
+    line = one_error_line(capsys)
+    assert f"{package / 'bad.py'}:2: planner 'mypkg_issue25.bad:Planner': SyntaxError" in line
+    assert not out.exists()
+
+
+def test_an_unreadable_meta_json_stops_the_run(cache, tmp_path, capsys):
+    meta = cache / "logs" / "log1" / "meta.json"
+    meta.write_bytes(b"\xff\xfe not json")  # the checksums cannot be read: the log cannot be checked
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity")) == 2
+    line = one_error_line(capsys)
+    assert f"{meta}: unreadable log record" in line and "cannot be checked" in line
+    assert not out.exists()
+
+
+def test_list_with_a_corrupt_catalogue_and_no_split_is_one_line(cache, capsys):
+    (cache / "catalogue.parquet").write_bytes(b"PAR1 not really")
+    assert main(["scenarios", "list", "--cache-dir", str(cache)]) == 2
+    assert "catalogue.parquet: the catalogue is corrupt" in one_error_line(capsys)
+
+
+def test_show_plot_on_a_damaged_map_is_one_line(cache, tmp_path, capsys):
+    from sumo_scenarios.catalogue import get_scenario
+
+    net = get_scenario("log0-ego-20", cache).net_file
+    Path(net).write_text("<net><edge id='a'>")  # truncated
+    plot = tmp_path / "x.png"
+    assert main(["scenarios", "show", "log0-ego-20", "--cache-dir", str(cache), "--plot", str(plot)]) == 2
+    assert f"{net}: cannot be read as a SUMO network" in one_error_line(capsys)
+    assert not plot.exists()
+
+
+@pytest.mark.parametrize("extra, expected", [
+    (["--max-samples", "0"], "--max-samples must be >= 1, got 0"),
+    (["--batch-size", "0"], "--batch-size must be >= 1, got 0"),
+    (["--out", "{blocker}/x.pt"], "{blocker}/x.pt: cannot write the checkpoint file"),
+])
+def test_predictor_train_checks_its_options_before_training(cache, tmp_path, capsys, monkeypatch, extra,
+                                                            expected):
+    import mbappe.predictors.train
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    monkeypatch.setattr(mbappe.predictors.train, "train", lambda *a, **k: pytest.fail("trained"))
+    argv = ["predictor", "train", "--split", "smoke", "--cache-dir", str(cache),
+            "--out", str(tmp_path / "c.pt"), *[e.format(blocker=blocker) for e in extra]]
+    assert main(argv) == 2
+    assert expected.format(blocker=blocker) in one_error_line(capsys)
+    assert not (tmp_path / "c.pt").exists()
+
+
+def test_export_and_view_name_a_damaged_history(cache, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "2")) == 0
+    missing = out / "histories" / "log0-ego-20" / "ego.parquet"
+    missing.unlink()
+    damaged = out / "histories" / "log1-ego-20" / "agents.parquet"
+    damaged.write_bytes(b"PAR1 not really")
+    capsys.readouterr()
+    for scenario_id, path, problem in (("log0-ego-20", missing, "missing from the stored history"),
+                                       ("log1-ego-20", damaged, "damaged history table")):
+        export = tmp_path / f"export-{scenario_id}"
+        assert main(["export", "sumo", str(out), scenario_id, "--out", str(export)]) == 2
+        assert f"{path}: {problem}" in one_error_line(capsys)
+        assert not export.exists()
+    site = tmp_path / "site"
+    assert main(["view", str(out), "--out", str(site), "--jobs", "1"]) == 1  # the site, with two notes
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("mbappe: warning: ") for line in err)
+    assert str(missing) in err[0] and str(damaged) in err[1]
+    assert (site / "index.html").exists()
+    page = (site / "scenarios" / "log1-ego-20.html").read_text()
+    assert '"status":"unreadable"' in page.replace(" ", "") and "history unreadable" in page

@@ -48,7 +48,7 @@ def _write_page(task) -> tuple[str, int]:
     html = (_template("scenario.html").replace("__TITLE__", f"{scenario_id} ({page['type']})")
             .replace("__DATA__", to_script_json(page)))
     Path(path).write_text(html)
-    return scenario_id, len(html.encode())
+    return scenario_id, len(html.encode()), page.get("unreadable", [])
 
 
 def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: bool = True,
@@ -97,17 +97,20 @@ def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: b
                      "map": str(first.get("map", "?")), "href": href, "cells": cells})
         tasks.append((scenario_id, page_runs, str(out / href), with_tree))
     sizes: dict[str, int] = {}
+    unreadable: list[str] = []  # histories that could not be read (their replay shows why)
     if jobs > 1 and len(tasks) > 1:
         import multiprocessing as mp
 
         tasks.sort(key=lambda t: str(t[1][0]["row"].get("map", "")) if t[1] else "")  # one map per worker
         with mp.get_context("fork").Pool(jobs) as pool:
-            for scenario_id, size in pool.imap_unordered(_write_page, tasks, chunksize=4):
+            for scenario_id, size, problems in pool.imap_unordered(_write_page, tasks, chunksize=4):
                 sizes[scenario_id] = size
+                unreadable.extend(problems)
     else:
         for task in tasks:
-            scenario_id, size = _write_page(task)
+            scenario_id, size, problems = _write_page(task)
             sizes[scenario_id] = size
+            unreadable.extend(problems)
     summary = aggregate.paper_table(table) if len(table) else pd.DataFrame()
     index = {"configs": configs, "rows": rows, "runs": [str(Path(d)) for d in run_dirs],
              "summary": [{k: (_value(v) if not isinstance(v, str) else v) for k, v in r.items()}
@@ -118,4 +121,5 @@ def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: b
     assets = sum((out / "assets" / n).stat().st_size for n in ASSETS)
     total = sum(sizes.values()) + len(html.encode()) + assets
     return {"index": out / "index.html", "pages": len(sizes), "bytes": total,
-            "largest_page_bytes": max(sizes.values(), default=0), "seconds": time.perf_counter() - started}
+            "largest_page_bytes": max(sizes.values(), default=0), "seconds": time.perf_counter() - started,
+            "unreadable": sorted(unreadable)}

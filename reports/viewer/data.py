@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mbappe.errors import MbappeError
 from mbappe.history import SimulationHistory
 
 MARGIN_M = 40.0  # map and agents kept around the ego's and the expert's paths
@@ -278,12 +279,15 @@ def _tree(table: pd.DataFrame, ticks, origin):
 
 def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = True) -> dict:
     """``runs``: [{"label", "run", "row" (dict), "history_dir" (Path or None)}] of one scenario."""
-    histories = []
-    for run in runs:
+    histories, unreadable = [], {}
+    for i, run in enumerate(runs):
         directory = run.get("history_dir")
         history = None
-        if directory is not None and Path(directory, "meta.json").exists():
-            history = SimulationHistory.load(directory)
+        if directory is not None and Path(directory).is_dir():
+            try:
+                history = SimulationHistory.load(directory)
+            except MbappeError as exc:  # this run's replay is left out, the page and the site go on
+                unreadable[i] = str(exc)
         histories.append(history)
     base = next((h for h in histories if h is not None), None)
     row0 = runs[0]["row"] if runs else {}
@@ -313,7 +317,7 @@ def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = Tru
             d = np.hypot(xy[::5, None, 0] - sample[None, :, 0], xy[::5, None, 1] - sample[None, :, 1])
             return bool((d <= AGENT_RADIUS_M).any())
 
-    for run, history in zip(runs, histories, strict=True):
+    for i, (run, history) in enumerate(zip(runs, histories, strict=True)):
         row = run["row"]
         entry = {"label": run["label"], "run": run["run"], "status": str(row.get("status", "ok")),
                  "error": str(row.get("error", "") or ""), "score": _finite(row.get("score")),
@@ -321,6 +325,9 @@ def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = Tru
                  "failures": {short: _finite(row.get(key)) for short, key in FAILURE_KEYS.items()},
                  "details": {k: (row.get(k) if isinstance(row.get(k), str) else _finite(row.get(k)))
                              for k in DETAIL_KEYS if k in row}}
+        if i in unreadable:
+            entry.update(status="unreadable", error=f"history unreadable: {unreadable[i]}")
+            page.setdefault("unreadable", []).append(unreadable[i])
         if history is not None:
             ego = history.ego.sort_values("tick")
             entry["ego"] = {"x": _delta(_dm(ego["x"] - origin[0])), "y": _delta(_dm(ego["y"] - origin[1])),

@@ -38,6 +38,8 @@ def read_scenario_ids(items) -> list[str]:
             lines = path.read_text().splitlines()
         except OSError as exc:
             raise MbappeError(f"{path}: cannot read the scenario list ({exc.strerror})") from None
+        except UnicodeDecodeError:
+            raise MbappeError(f"{path}: not a text file of scenario ids (one per line)") from None
         ids.extend(line.split("#", 1)[0].strip() for line in lines)
     return [i for i in dict.fromkeys(ids) if i]
 

@@ -51,11 +51,19 @@ def _sources(scenarios):
 
 
 def _train(args) -> int:
+    from mbappe.paths import writable_file
     from mbappe.predictors.train import split_logs, train
     from sumo_scenarios.catalogue import load_split
 
     if args.epochs < 1:
         raise MbappeError(f"--epochs must be >= 1, got {args.epochs}")
+    for option in ("max_samples", "batch_size", "stride", "egos_per_step", "threads"):
+        value = getattr(args, option)
+        if value is not None and value < 1:
+            raise MbappeError(f"--{option.replace('_', '-')} must be >= 1, got {value}")
+    if not args.lr > 0 or args.lr == float("inf"):
+        raise MbappeError(f"--lr must be a positive number, got {args.lr}")
+    writable_file(args.out, "checkpoint")  # before the training, not after it
     sources = list(_sources(load_split(args.split, args.cache_dir)).values())
     train_logs, held_out = split_logs(sources)
     print(f"{len(train_logs)} training logs, {len(held_out)} held out: "

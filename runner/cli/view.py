@@ -4,6 +4,7 @@ index of every scenario and an animated replay per scenario (``reports/viewer``)
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from mbappe.errors import MbappeError
@@ -39,4 +40,6 @@ def handle(args: argparse.Namespace) -> int:
         raise MbappeError(f"none of the scenarios {', '.join(args.scenario)} is in these runs")
     print(f"viewer: {result['index']} ({result['pages']} scenario pages, {result['bytes'] / 1e6:.1f} MB, "
           f"largest page {result['largest_page_bytes'] / 1e3:.0f} kB, {result['seconds']:.1f} s)")
-    return 0
+    for problem in result["unreadable"]:  # the site is whole; these replays are shown as unreadable
+        print(f"mbappe: warning: {problem} (its replay is shown as unreadable)", file=sys.stderr)
+    return 1 if result["unreadable"] else 0

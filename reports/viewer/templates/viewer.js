@@ -71,7 +71,8 @@
   var summary = [frames + " frames at " + Math.round(1 / S.dt) + " Hz"];
   runs.forEach(function (r) {
     summary.push("<span style='color:" + r.colour + "'>■</span> " + esc(r.label) + ": " +
-      (r.status !== "ok" ? "<b>failed</b> (" + esc(r.error) + ")" : "score " + (r.score === null ? "?" : (100 * r.score).toFixed(1))));
+      (r.status === "unreadable" ? "<b>unreadable</b> (" + esc(r.error) + ")" :
+       r.status !== "ok" ? "<b>failed</b> (" + esc(r.error) + ")" : "score " + (r.score === null ? "?" : (100 * r.score).toFixed(1))));
   });
   $("summary").innerHTML = summary.join(" &nbsp; | &nbsp; ");
   var layers = {};
@@ -92,7 +93,8 @@
       var canvas = document.createElement("canvas"); canvas.width = width; canvas.height = 480;
       div.appendChild(canvas);
       var fails = document.createElement("div"); fails.className = "fails";
-      var text = run.status !== "ok" ? "<b>run failed:</b> " + esc(run.error) + " " : "";
+      var text = run.status === "unreadable" ? "<b>" + esc(run.error) + "</b> " :
+        run.status !== "ok" ? "<b>run failed:</b> " + esc(run.error) + " " : "";
       Object.keys(run.failures).forEach(function (m) {
         var t = run.failures[m];
         if (t !== null) text += "<button data-t='" + Math.round(t / S.dt) + "'>" + m + " at " + t.toFixed(1) + " s</button>";
