@@ -104,7 +104,8 @@
   var summary = [frames + " frames at " + Math.round(1 / S.dt) + " Hz"];
   runs.forEach(function (r) {
     summary.push("<span style='color:" + r.colour + "'>■</span> " + esc(r.label) + ": " +
-      (r.status !== "ok" ? "<b>failed</b> (" + esc(r.error) + ")" : "score " + (r.score === null ? "?" : (100 * r.score).toFixed(1))));
+      (r.status === "unreadable" ? "<b>unreadable</b> (" + esc(r.error) + ")" :
+       r.status !== "ok" ? "<b>failed</b> (" + esc(r.error) + ")" : "score " + (r.score === null ? "?" : (100 * r.score).toFixed(1))));
   });
   $("summary").innerHTML = summary.join(" &nbsp; | &nbsp; ");
   var layers = {};
@@ -153,7 +154,9 @@
       div.appendChild(canvas);
       var fails = document.createElement("div"); fails.className = "fails";
       var text = "";
-      if (run.status !== "ok") {
+      if (run.status === "unreadable") {
+        text = "<b>" + esc(run.error) + "</b> ";
+      } else if (run.status !== "ok") {
         text = "<b>run failed</b>" + (run.ticks !== null && run.ticks !== undefined ? " at tick " + run.ticks : "") + ": " + esc(run.error) +
           (run.x ? " <span class='note'>(showing the " + run.x.length + " recorded ticks before the failure; a failed run has no metrics and counts 0 in each)</span>"
                  : " <span class='note'>(no history stored: the run failed before it saved one)</span>") + " ";
