@@ -54,8 +54,18 @@ def scenario_task(scenario, spec) -> dict[str, Any]:
         files = {p.name: p.read_bytes() for p in sorted(history.iterdir()) if p.is_file()} \
             if history.is_dir() else {}
         return {"row": row_path(Path(tmp), scenario.scenario_id).read_bytes(), "history": files,
-                "node": socket.gethostname(), "pid": os.getpid(), "rss_kb_before": rss_before,
-                "rss_kb_after": rss_kb()}
+                "node": socket.gethostname(), "node_id": _ray_node_id(), "pid": os.getpid(),
+                "rss_kb_before": rss_before, "rss_kb_after": rss_kb()}
+
+
+def _ray_node_id() -> str:
+    """The Ray node the task ran on (several nodes may share one host name)."""
+    try:
+        import ray
+
+        return ray.get_runtime_context().get_node_id()
+    except Exception:  # noqa: BLE001 - outside a Ray task (tests call scenario_task directly)
+        return ""
 
 
 def _write_result(out: Path, scenario_id: str, result: dict[str, Any]) -> None:
@@ -154,11 +164,12 @@ class RayTasks:
                         row["error"] = (f"WorkerDied: the Ray task was lost: {type(exc).__name__}: "
                                         f"{_first_line(exc)}")
                         result = {"row": json.dumps(json_safe(row), indent=1).encode(), "history": {},
-                                  "node": "", "pid": 0, "rss_kb_before": 0, "rss_kb_after": 0}
+                                  "node": "", "node_id": "", "pid": 0, "rss_kb_before": 0, "rss_kb_after": 0}
                     _write_result(out, scenario.scenario_id, result)
                     with open(log, "a") as f:
                         f.write(json.dumps({"scenario_id": scenario.scenario_id, "node": result["node"],
-                                            "pid": result["pid"], "rss_kb_before": result["rss_kb_before"],
+                                            "node_id": result["node_id"], "pid": result["pid"],
+                                            "rss_kb_before": result["rss_kb_before"],
                                             "rss_kb_after": result["rss_kb_after"],
                                             "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                           time.gmtime())}) + "\n")
