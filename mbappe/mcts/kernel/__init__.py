@@ -5,7 +5,7 @@ one expansion that evaluates ~21 children x 10 poses (169 x 10 without the node 
 against the drivable raster, the centreline grid and every agent at the matching time. In numpy
 each expansion is ~40 small array calls; at ~5 us of call overhead each, 256 expansions alone
 cost ~50 ms, above the 30 ms budget before any arithmetic. Compiled, the whole search is one call
-with no per-node Python overhead (measured in docs/mbappe.md).
+with no per-node Python overhead (measured in docs/experiments/2026-12-12-first-build.md).
 
 Layout: a flat tree of preallocated arrays (struct of arrays, ``layout.Nodes``). Node 0 is the
 root; the children of a node are contiguous (``first_child`` .. ``first_child + num_children``).
