@@ -8,7 +8,16 @@ from pathlib import Path
 import pytest
 
 from mbappe.mcts.config import PRESETS, MctsConfig, option_help
-from mbappe.mcts.options_doc import BEGIN, END, main, planner_options, replace_table, rows, table, table_in
+from mbappe.planners.options_doc import (
+    BEGIN,
+    END,
+    main,
+    planner_options,
+    replace_table,
+    rows,
+    table,
+    table_in,
+)
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "mbappe.md"
 
@@ -18,7 +27,7 @@ def test_the_options_table_in_docs_mbappe_is_the_generated_one():
     assert text.count(BEGIN) == 1 and text.count(END) == 1
     assert table_in(text) == table(), (
         "docs/mbappe.md's options table is not what the code gives: "
-        "run python -m mbappe.mcts.options_doc --write docs/mbappe.md"
+        "run python -m mbappe.planners.options_doc --write docs/mbappe.md"
     )
 
 

@@ -2,7 +2,7 @@
 
 ``MctsConfig.from_options(**kwargs)`` takes what ``mbappe run --planner-opt key=value`` gives.
 Each field's one-line help is its ``metadata["help"]`` (``option_help()``); the options table of
-docs/mbappe.md is generated from them and the presets (``python -m mbappe.mcts.options_doc``).
+docs/mbappe.md is generated from them and the presets (``python -m mbappe.planners.options_doc``).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ PRESETS_NAMES = ("default", "paper", "reference")
 
 
 def _option(default, help_text: str):
-    """A field with its one-line help (``metadata["help"]``): ``python -m mbappe.mcts.options_doc``
+    """A field with its one-line help (``metadata["help"]``): ``python -m mbappe.planners.options_doc``
     prints the options table of docs/mbappe.md from these."""
     return field(default=default, metadata={"help": help_text})
 

@@ -75,7 +75,7 @@ FALLBACK_PREDICTOR = "constant_velocity"
 
 # The planner's own options (MbappePlanner's keyword arguments; every other --planner-opt is a
 # field of MctsConfig): their one-line help, for the options table of docs/mbappe.md
-# (python -m mbappe.mcts.options_doc).
+# (python -m mbappe.planners.options_doc).
 PLANNER_OPTION_HELP = {
     "predictor": "any predictor name (`constant_velocity`, `lane_following`, `oracle`, `learned`, a dotted "
                  "path); unset: `learned` (the paper's MBAPPE is Urban Driver + MCTS), which falls back to "
