@@ -18,7 +18,7 @@ echo "   (mbappe scenarios build --split val14, see README)."
 
 echo
 step_started=$SECONDS
-echo "== compiling the MCTS search (numba, ~20 s the first time, cached afterwards)..."
+echo "== compiling the MCTS search (numba: about a minute the first time, cached afterwards)..."
 python -c "from mbappe.mcts.warmup import warm_up; warm_up()"
 echo "   done in $((SECONDS - step_started)) s"
 
@@ -33,23 +33,22 @@ run_planner() {
     local step_started=$SECONDS rc=0
     echo "== closed loop: $planner on smoke (perfect tracking, non-reactive agents, 2 workers)..."
     mkdir -p "$out"
+    # the progress bar and any error (stderr) stay on screen; the summary (stdout) goes to the log
     mbappe run --planner "$planner" --split smoke --controller perfect --workers 2 --out "$folder" \
-        --no-progress "$@" >"$folder.log" 2>&1 || rc=$?
+        "$@" >"$folder.log" || rc=$?
     # exit 1: the batch finished but some scenario failed (a result, listed in the report)
     if [ "$rc" -gt 1 ]; then
-        cat "$folder.log" >&2
         echo "error: mbappe run --planner $planner failed (exit $rc)" >&2
         exit "$rc"
     fi
     grep '^failed ' "$folder.log" || true
-    # the run's JSON summary has the mean score on a 0-1 scale: say it x100, like the report
     python - "$folder.log" <<'PY' || true
 import json, sys
 line = [l for l in open(sys.argv[1]) if l.startswith("{")][-1]
 s = json.loads(line)
-score = s.get("mean_score")
+score = s.get("mean_score_x100")
 print(f"   {s.get('ok')} ok, {s.get('failed')} failed, mean score "
-      + (f"{100 * score:.1f} (x100, failed scenarios count 0)" if score is not None else "n/a"))
+      + (f"{score:.1f} (x100, failed scenarios count 0)" if score is not None else "n/a"))
 PY
     echo "   done in $((SECONDS - step_started)) s (log: $folder.log)"
 }
@@ -70,5 +69,5 @@ echo "  report: $out/report/report.md (and report.html, plots: score_by_type.png
 echo "  viewer: $(pwd)/$out/viewer/index.html  (open it in a browser, no server needed)"
 echo "Next, on MBAPPE's lowest-scoring smoke scenario ($example):"
 echo "  mbappe scenarios show $example --plot scene.png        # the scenario"
-echo "  mbappe explain --scenario $example --tick 30 --out explain/   # MBAPPE's tree at one tick"
+echo "  mbappe explain --scenario $example --tick 30 --controller perfect --out explain/   # MBAPPE's tree at one tick"
 echo "  mbappe export sumo $out/mbappe $example --out export/   # replay it in sumo-gui"

@@ -120,7 +120,7 @@ def handle(args: argparse.Namespace) -> int:
     summary = {"out": str(out), "scenarios": len(results), "ok": ok, "failed": len(failed)}
     if "score" in results.columns:
         scores = results["score"].where(results["status"] == "ok", 0.0).astype(float).fillna(0.0)
-        summary["mean_score"] = round(float(scores.mean()), 4)
+        summary["mean_score_x100"] = round(100 * float(scores.mean()), 2)  # as the reports say it
     print(json.dumps(summary))
     for row in failed.itertuples():
         print(f"failed {row.scenario_id}: {row.error}")
