@@ -436,3 +436,71 @@ def test_report_html_is_styled_keeps_the_header_and_links_replays(site, runs, tm
         assert f"scenarios/{scenario_id}.html" in text
     assert "index.html" in text
     assert f"scenarios/{ids[0]}.html" in files["markdown"].read_text()
+
+
+TIMELINE_KEYS = {"lead_gap_m", "ttc_s", "progress_m", "lane_offset_m", "da_outside_m", "speed", "lon_accel",
+                 "lat_accel", "lon_jerk", "yaw_rate", "yaw_accel"}
+
+
+def test_timeline_series_are_what_the_metrics_threshold(site):
+    """The page carries, per run and tick, the series the metrics threshold (failure_details with
+    series=True): the first TTC frame under 0.95 s is the row's TTC failure, the last progress
+    value the row's ego_progress_m, the largest distance outside the drivable area its
+    max_da_violation_m."""
+    out, _, ids = site
+    checked = 0
+    for scenario_id in ids:
+        data = _page_data(_scenario_page(out, scenario_id))
+        assert data["expert_progress"] and data["expert_progress"][0] == 0.0
+        for run in data["runs"]:
+            if run["status"] != "ok":
+                continue
+            series, details = run["why"]["series"], run["details"]
+            assert {len(v) for v in series.values()} == {len(run["ego"]["x"])}
+            ttc = [v if v is not None else np.inf for v in series["ttc_s"]]
+            first = next((k for k, v in enumerate(ttc) if v <= 0.95), None)
+            expected = run["failures"]["TTC"]
+            assert (first is None) == (expected is None)
+            if first is not None:
+                assert first * data["dt"] == pytest.approx(expected)
+                checked += 1
+            assert series["progress_m"][-1] == pytest.approx(details["ego_progress_m"], abs=0.05)
+            assert max(series["da_outside_m"]) == pytest.approx(details["max_da_violation_m"], abs=0.005)
+            assert any(v is not None for v in series["lead_gap_m"])  # both fixtures have a lead car
+    assert checked, "a fixture run fails TTC (constant velocity behind the braking lead)"
+
+
+@needs_chromium
+def test_timelines_draw_the_ttc_bound_and_a_click_seeks(site):
+    """Issue 26: timelines of the lead distance, TTC, progress against the expert's, lane offset,
+    distance outside the drivable area and the comfort signals, with nuPlan's thresholds drawn
+    and a cursor at the tick; a click on a timeline goes to that moment."""
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    with Browser(size=(1280, 900)) as b:
+        b.open(_scenario_page(out, ids[0]), "t=30")
+        drawn = {t["key"]: t for t in b.eval("VIEWER.timelines()")}
+        assert TIMELINE_KEYS <= set(drawn), set(drawn)
+        ttc = drawn["ttc_s"]
+        assert [bound["value"] for bound in ttc["bounds"]] == [0.95]
+        assert drawn["da_outside_m"]["bounds"][0]["value"] == 0.3
+        assert [bound["value"] for bound in drawn["lon_accel"]["bounds"]] == [-4.05, 2.40]
+        row = ttc["bounds"][0]["y"]
+        red = b.eval("(function () { var c = document.querySelector(\"canvas[data-timeline='ttc_s']\");"
+                     f" var d = c.getContext('2d').getImageData(0, {row}, c.width, 1).data, n = 0;"
+                     " for (var i = 0; i < d.length; i += 4)"
+                     " if (d[i] > 180 && d[i + 1] < 90 && d[i + 2] < 90) n++; return n; })()")
+        assert red > 0.4 * (ttc["width"] - ttc["left"] - ttc["right"]), red  # the dashed bound line
+        span = ttc["width"] - ttc["left"] - ttc["right"]
+        assert ttc["cursor"] == pytest.approx(ttc["left"] + 30 / 150 * span)  # the cursor at tick 30
+        rect = b.eval("(function () { var c = document.querySelector(\"canvas[data-timeline='ttc_s']\");"
+                      " c.scrollIntoView({block: 'center'}); var r = c.getBoundingClientRect();"
+                      " return {left: r.left, top: r.top, width: r.width, height: r.height}; })()")
+        scale = rect["width"] / ttc["width"]
+        b.click(rect["left"] + (ttc["left"] + 100 / 150 * span) * scale, rect["top"] + rect["height"] / 2)
+        assert b.eval("VIEWER.tick") == 100
+        assert "t=100" in b.eval("location.hash")
+        cursor = {t["key"]: t for t in b.eval("VIEWER.timelines()")}["lead_gap_m"]["cursor"]
+        assert cursor == pytest.approx(ttc["left"] + 100 / 150 * span)  # every cursor follows
+

@@ -212,14 +212,22 @@ def evaluate(history, road_map=None) -> dict[str, float | str]:
                            dt=history.dt)
 
 
-def failure_details(history, road_map=None) -> dict:
+def failure_details(history, road_map=None, series: bool = False) -> dict:
     """Where and with whom the metrics fail, for the run viewer (``mbappe view``), computed as
     ``evaluate`` computes them: ``collisions`` (every collision: other party's id, frame, class,
     at fault), ``ttc`` (the first frame under the bound and the object it is measured to) and
     ``comfort`` (every stretch of frames a signal is out of bounds,
-    ``reports.metrics.comfort.failure_episodes``)."""
-    from .collisions import time_to_collision_with_agents
+    ``reports.metrics.comfort.failure_episodes``).
+
+    ``series=True`` adds ``series``: per frame of the ego, the quantities the metrics threshold,
+    from the same helpers: ``ttc_s`` (inf where nothing is hit within the horizon),
+    ``lead_gap_m`` (``collisions.lead_gap``, NaN without a lead), ``progress_m`` and
+    ``expert_progress_m`` (along the expert route, ``map_metrics.route_progress``; absent without
+    a route), ``lane_offset_m`` (signed offset from the centre lane's centreline, NaN off lane)
+    and ``da_outside_m`` (``map_metrics.distance_outside_drivable_area``)."""
+    from .collisions import lead_gap, time_to_collision_with_agents
     from .comfort import failure_episodes
+    from .map_metrics import centre_on_lanes, distance_outside_drivable_area, route_progress
 
     if road_map is None:
         from mbappe.map.roadmap import RoadMap
@@ -240,5 +248,15 @@ def failure_details(history, road_map=None) -> dict:
         frame = int(failing[0])
         out["ttc"] = {"frame": frame, "ttc_s": float(ttc[frame]),
                       "id": str(tracks.ids[party[frame]]) if party[frame] >= 0 else None}
+    if series:
+        gap, _ = lead_gap(ego_t, tracks)
+        _, offset = centre_on_lanes(road_map, ego_t, lanes)
+        out["series"] = {"ttc_s": ttc, "lead_gap_m": gap, "lane_offset_m": offset,
+                         "da_outside_m": distance_outside_drivable_area(road_map, lanes)}
+        expert = expert_over_ego_ticks(history.ego, history.expert)
+        expert_t = ego_track(expert, history.ego_length, history.ego_width, history.dt, what="expert") if (
+            expert is not None and len(expert) >= 2) else None
+        progress = route_progress(road_map, ego_t, expert_t, history.route_edges)
+        if progress is not None:
+            out["series"]["progress_m"], out["series"]["expert_progress_m"] = progress
     return out
-

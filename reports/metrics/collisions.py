@@ -169,3 +169,30 @@ def time_to_collision_with_agents(ego: EgoTrack, agents: AgentTracks, lanes: Lan
             party[event["frame"]] = int(np.flatnonzero(agents.ids == event["id"])[0]) if (
                 agents.ids == event["id"]).any() else -1
     return ttc, party
+
+
+LEAD_RANGE_M = 80.0  # m: farther than this, no lead
+
+
+def lead_gap(ego: EgoTrack, agents: AgentTracks) -> tuple[np.ndarray, np.ndarray]:
+    """(gap, index), each (F,): the bumper-to-bumper gap (m) to the nearest object ahead whose
+    centre lies in the ego's corridor (a straight strip along its heading, as wide as the two
+    boxes' half widths together; static objects included), and its index in ``agents``; NaN and
+    -1 where none within ``LEAD_RANGE_M``. Centre-based: the object's heading is ignored."""
+    num_frames = ego.num_frames
+    gap = np.full(num_frames, np.nan)
+    index = np.full(num_frames, -1, dtype=np.int64)
+    if agents.num_agents == 0:
+        return gap, index
+    c, s = np.cos(ego.heading)[None, :], np.sin(ego.heading)[None, :]
+    dx, dy = agents.x - ego.x[None, :], agents.y - ego.y[None, :]
+    ahead, side = dx * c + dy * s, -dx * s + dy * c
+    between = ahead - 0.5 * (ego.length + agents.length)
+    lead = agents.valid & (ahead > 0) & (np.abs(side) < 0.5 * (ego.width + agents.width)) & (
+        between < LEAD_RANGE_M)
+    between = np.where(lead, between, np.inf)
+    best = np.argmin(between, axis=0)
+    frames = np.flatnonzero(lead.any(axis=0))
+    gap[frames] = np.maximum(0.0, between[best[frames], frames])
+    index[frames] = best[frames]
+    return gap, index

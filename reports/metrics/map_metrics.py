@@ -33,11 +33,16 @@ class DrivableArea:
     first_failure_s: float
 
 
-def drivable_area_compliance(road_map, ego: EgoTrack, lanes: LaneContext) -> DrivableArea:
-    # The ego centre's lane polygon lies inside the drivable area, so the distance to the
-    # drivable area is the smaller of nuPlan's two distances (own lane, nearest drivable polygon).
+def distance_outside_drivable_area(road_map, lanes: LaneContext) -> np.ndarray:
+    """(F,) the largest distance of an ego corner outside the drivable area, 0 inside: what DAC
+    compares with its 0.3 m tolerance. The ego centre's lane polygon lies inside the drivable
+    area, so this is the smaller of nuPlan's two distances (own lane, nearest drivable polygon)."""
     distance = road_map.distance_outside(lanes.corners.reshape(-1, 2))
-    per_frame = distance.reshape(-1, 4).max(axis=1)
+    return distance.reshape(-1, 4).max(axis=1)
+
+
+def drivable_area_compliance(road_map, ego: EgoTrack, lanes: LaneContext) -> DrivableArea:
+    per_frame = distance_outside_drivable_area(road_map, lanes)
     failing = per_frame > DAC_TOLERANCE
     return DrivableArea(0.0 if failing.any() else 1.0, float(per_frame.max()), _first_time(ego, failing))
 
@@ -49,13 +54,23 @@ class DrivingDirection:
     first_failure_s: float  # first frame whose window reaches 2 m backward
 
 
-def centre_progress_along_lanes(road_map, ego: EgoTrack, lanes: LaneContext) -> np.ndarray:
-    """(F,) per-frame progress of the centre along its lane's centreline; 0 on lane changes or off lane."""
+def centre_on_lanes(road_map, ego: EgoTrack, lanes: LaneContext) -> tuple[np.ndarray, np.ndarray]:
+    """(s, lateral), each (F,): the ego centre projected on its lane's centreline (arc length, and
+    the signed offset from the centreline, left positive); NaN off lane."""
     s = np.full(ego.num_frames, np.nan)
+    lateral = np.full(ego.num_frames, np.nan)
     centre_lane = lanes.centre_lane
     for lane_id in np.unique(centre_lane[centre_lane != ""]):
         frames = np.flatnonzero(centre_lane == lane_id)
-        s[frames] = road_map.project_on_lane(str(lane_id), ego.centres[frames]).s
+        projection = road_map.project_on_lane(str(lane_id), ego.centres[frames])
+        s[frames], lateral[frames] = projection.s, projection.lateral
+    return s, lateral
+
+
+def centre_progress_along_lanes(road_map, ego: EgoTrack, lanes: LaneContext) -> np.ndarray:
+    """(F,) per-frame progress of the centre along its lane's centreline; 0 on lane changes or off lane."""
+    s, _ = centre_on_lanes(road_map, ego, lanes)
+    centre_lane = lanes.centre_lane
     progress = np.zeros(ego.num_frames)
     same_lane = (centre_lane[1:] == centre_lane[:-1]) & (centre_lane[1:] != "")
     progress[1:] = np.where(same_lane, np.diff(s), 0.0)
@@ -137,3 +152,16 @@ def ego_progress_along_expert_route(road_map, ego: EgoTrack, expert: EgoTrack | 
     else:
         ratio = min(1.0, max(ego_progress, EP_MIN_PROGRESS) / max(expert_progress, EP_MIN_PROGRESS))
     return Progress(float(ratio), ego_progress, expert_progress, True)
+
+
+def route_progress(road_map, ego: EgoTrack, expert: EgoTrack | None,
+                   route_edges) -> tuple[np.ndarray, np.ndarray] | None:
+    """(ego, expert): the progress (m) along the expert route's centreline since the first frame,
+    per frame, as EP measures it (its last values are ``ego_progress_m``, ``expert_progress_m``);
+    None where EP has no route (ratio 1)."""
+    line = expert_route_polyline(road_map, route_edges, expert)
+    if line is None:
+        return None
+    s_ego, _ = project_on_polyline(ego.centres, line)
+    s_expert, _ = project_on_polyline(expert.centres, line)
+    return s_ego - s_ego[0], s_expert - s_expert[0]

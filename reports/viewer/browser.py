@@ -192,6 +192,11 @@ class Browser:
             self.send("Input.dispatchKeyEvent", type="char", text=" ", **common)
         self.send("Input.dispatchKeyEvent", type="keyUp", **common)
 
+    def click(self, x: float, y: float) -> None:
+        """A real left click at (x, y) CSS pixels of the viewport (scroll the target into view first)."""
+        for kind in ("mousePressed", "mouseReleased"):
+            self.send("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+
     def screenshot(self, png: str | Path, full_page: bool = False) -> Path:
         import base64
 

@@ -291,7 +291,7 @@ def _failure_details(history: SimulationHistory, road_map, ticks) -> dict:
     indices of the page's ticks."""
     from reports.metrics import failure_details
 
-    details = failure_details(history, road_map)
+    details = failure_details(history, road_map, series=True)
     ego_ticks = history.ego.sort_values("tick")["tick"].to_numpy(np.int64)
 
     def col(frame):
@@ -301,7 +301,20 @@ def _failure_details(history: SimulationHistory, road_map, ticks) -> dict:
            "ttc": {**details["ttc"], "frame": col(details["ttc"]["frame"])} if details["ttc"] else None,
            "comfort": [{"signal": e["signal"], "frame": col(e["frame"]), "last": col(e["last"]),
                         "peak": round(e["peak"], 2), "edge": e["edge"]} for e in details["comfort"]]}
+    out["series"] = {name: _rounded(values, SERIES_DIGITS[name])
+                     for name, values in details.get("series", {}).items()}
     return out
+
+
+# the metric series of the timelines (``failure_details(..., series=True)``): per ego frame, rounded
+# to these decimals (JSON numbers: shorter than float32's 7 digits), None where not finite
+SERIES_DIGITS = {"ttc_s": 2, "lead_gap_m": 1, "lane_offset_m": 2, "da_outside_m": 2, "progress_m": 1,
+                 "expert_progress_m": 1}
+
+
+def _rounded(values, digits: int) -> list:
+    values = np.asarray(values, dtype=float)
+    return [round(float(v), digits) if math.isfinite(v) else None for v in values]
 
 
 def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = True,
@@ -384,6 +397,11 @@ def scenario_page_data(scenario_id: str, runs: list[dict], with_tree: bool = Tru
                 entry["why"] = None
                 entry["why_error"] = f"{type(exc).__name__}: {exc}"
         page["runs"].append(entry)
+    # the expert's progress along its route is the same for every run (over its own ticks): once
+    expert_progress = [r["why"]["series"].pop("expert_progress_m") for r in page["runs"]
+                       if r.get("why") and "expert_progress_m" in r["why"].get("series", {})]
+    if expert_progress:
+        page["expert_progress"] = max(expert_progress, key=len)
     return page
 
 

@@ -416,47 +416,86 @@
   }
 
   // --- timelines ------------------------------------------------------------------------------
+  // one shared canvas per quantity, every run in its colour; "series": failure_details(series=True)
+  // (what the metrics threshold, per frame), "signals": speed and the comfort signals as smoothed by
+  // the comfort metric. bounds: nuPlan's thresholds, dashed red.
+  var TIMELINES = [
+    {key: "lead_gap_m", src: "series", lo: 0, label: "distance to the lead vehicle, bumper to bumper (m; nearest object in a straight corridor ahead; gap: none within 80 m)"},
+    {key: "ttc_s", src: "series", lo: 0, hi: 3, bounds: [0.95], boundLabel: "TTC bound 0.95 s",
+     label: "time to collision (s; gap: nothing hit within the 3 s horizon)"},
+    {key: "progress_m", src: "series", lo: 0, expert: "expert_progress", label: "progress along the expert route (m; dashed green: the expert)"},
+    {key: "lane_offset_m", src: "series", label: "lateral offset from the lane centre (m, left +; gap: off every lane)"},
+    {key: "da_outside_m", src: "series", lo: 0, hi: 0.5, bounds: [0.3], boundLabel: "DAC tolerance 0.3 m",
+     label: "distance outside the drivable area, worst corner (m)"}
+  ].concat(SIGNALS.map(function (sig) {
+    return {key: sig[0], src: "signals", label: sig[1], bounds: BOUNDS[sig[0]], expert: sig[0] === "speed" ? "expert_speed" : null,
+            boundLabel: BOUNDS[sig[0]] ? "comfort bound" : null};
+  }));
+  var TL = {left: 60, right: 10, top: 16, bottom: 14, width: 1240, height: 96};
+  function seriesOf(run, tl) {
+    if (tl.src === "series") return run.why && run.why.series ? run.why.series[tl.key] : null;
+    return run.signals[tl.key];
+  }
   var timelines = [];
-  SIGNALS.forEach(function (sig) {
-    var any = runs.some(function (r) { return r.signals[sig[0]] && r.signals[sig[0]].length; });
+  TIMELINES.forEach(function (spec) {
+    var any = runs.some(function (r) { var s = seriesOf(r, spec); return s && s.length; });
     if (!any) return;
-    var c = document.createElement("canvas"); c.width = 1240; c.height = 110;
+    var c = document.createElement("canvas"); c.width = TL.width; c.height = TL.height;
+    c.setAttribute("data-timeline", spec.key); c.title = spec.label + " (click: go to that moment)";
     $("timelines").appendChild(c);
     c.addEventListener("click", function (e) {
-      var r = c.getBoundingClientRect();
-      seek(Math.round(((e.clientX - r.left) * c.width / r.width - 60) / (c.width - 70) * (frames - 1)));
+      var r = c.getBoundingClientRect(), x = (e.clientX - r.left) * c.width / r.width;
+      seek(Math.round((x - TL.left) / (c.width - TL.left - TL.right) * (frames - 1)));
     });
-    timelines.push({key: sig[0], label: sig[1], canvas: c, ctx: c.getContext("2d")});
+    timelines.push({spec: spec, key: spec.key, canvas: c, ctx: c.getContext("2d"), drawn: null});
   });
   function drawTimeline(tl, t) {
-    var ctx = tl.ctx, w = tl.canvas.width, h = tl.canvas.height, left = 60, right = 10, top = 16, bottom = 14;
+    var spec = tl.spec, ctx = tl.ctx, w = tl.canvas.width, h = tl.canvas.height;
+    var left = TL.left, right = TL.right, top = TL.top, bottom = TL.bottom;
     ctx.fillStyle = "#fff"; ctx.fillRect(0, 0, w, h);
     var lo = Infinity, hi = -Infinity, series = [];
-    runs.forEach(function (r) { var s = r.signals[tl.key]; if (s) { series.push([r, s]); s.forEach(function (v) { lo = Math.min(lo, v); hi = Math.max(hi, v); }); } });
-    if (tl.key === "speed" && S.expert_speed) { S.expert_speed.forEach(function (v) { lo = Math.min(lo, v); hi = Math.max(hi, v); }); }
-    var bound = BOUNDS[tl.key];
-    if (bound) { lo = Math.min(lo, bound[0] * 1.1); hi = Math.max(hi, bound[1] * 1.1); }
-    if (!(hi > lo)) { hi = lo + 1; }
+    function extend(s) { s.forEach(function (v) { if (v !== null) { lo = Math.min(lo, v); hi = Math.max(hi, v); } }); }
+    runs.forEach(function (r) { var s = seriesOf(r, spec); if (s && s.length) { series.push([r, s]); extend(s); } });
+    var ref = spec.expert && S[spec.expert];
+    if (ref) extend(ref);
+    var bound = spec.bounds;
+    if (bound) { lo = Math.min(lo, Math.min.apply(null, bound) * 1.1); hi = Math.max(hi, Math.max.apply(null, bound) * 1.1); }
+    if (spec.lo !== undefined) lo = Math.min(spec.lo, lo === Infinity ? spec.lo : lo);
+    if (spec.hi !== undefined) hi = Math.max(spec.hi, hi === -Infinity ? spec.hi : hi);
+    if (!(hi > lo)) { if (lo === Infinity) { lo = 0; } hi = lo + 1; }
     function tx(k) { return left + k / Math.max(1, frames - 1) * (w - left - right); }
     function ty(val) { return top + (hi - val) / (hi - lo) * (h - top - bottom); }
-    ctx.strokeStyle = "#eee"; ctx.beginPath(); ctx.moveTo(left, ty(0)); ctx.lineTo(w - right, ty(0)); ctx.stroke();
-    ctx.fillStyle = "#333"; ctx.font = "11px sans-serif"; ctx.fillText(tl.label, left, 11);
-    ctx.fillText(hi.toFixed(1), 4, top + 8); ctx.fillText(lo.toFixed(1), 4, h - bottom);
+    function path(s) {  // null: a gap in the line
+      ctx.beginPath(); var pen = false;
+      s.forEach(function (val, k) {
+        if (val === null) { pen = false; return; }
+        if (!pen) { ctx.moveTo(tx(k), ty(val)); pen = true; } else ctx.lineTo(tx(k), ty(val));
+      });
+      ctx.stroke();
+      s.forEach(function (val, k) {  // lone points (between two gaps) as dots
+        if (val !== null && (k === 0 || s[k - 1] === null) && (k === s.length - 1 || s[k + 1] === null)) {
+          ctx.fillStyle = ctx.strokeStyle; ctx.fillRect(tx(k) - 1, ty(val) - 1, 2, 2);
+        }
+      });
+    }
+    if (lo < 0 && hi > 0) { ctx.strokeStyle = "#eee"; ctx.beginPath(); ctx.moveTo(left, ty(0)); ctx.lineTo(w - right, ty(0)); ctx.stroke(); }
+    ctx.fillStyle = "#333"; ctx.font = "11px sans-serif"; ctx.fillText(spec.label, left, 11);
+    ctx.fillText(hi.toFixed(hi - lo < 2 ? 2 : 1), 4, top + 8); ctx.fillText(lo.toFixed(hi - lo < 2 ? 2 : 1), 4, h - bottom);
+    var drawn = {key: spec.key, lo: lo, hi: hi, bounds: [], left: left, right: right, width: w};
     if (bound) {
-      ctx.setLineDash([5, 4]); ctx.strokeStyle = "#d62728";
-      bound.forEach(function (b) { ctx.beginPath(); ctx.moveTo(left, ty(b)); ctx.lineTo(w - right, ty(b)); ctx.stroke(); });
+      ctx.setLineDash([5, 4]); ctx.strokeStyle = "#d62728"; ctx.lineWidth = 1;
+      bound.forEach(function (b) {
+        var y = Math.round(ty(b)) + 0.5;
+        ctx.beginPath(); ctx.moveTo(left, y); ctx.lineTo(w - right, y); ctx.stroke();
+        drawn.bounds.push({value: b, y: y - 0.5});
+      });
       ctx.setLineDash([]);
+      if (spec.boundLabel) { ctx.fillStyle = "#d62728"; ctx.fillText(spec.boundLabel, w - right - 130, ty(bound[bound.length - 1]) - 3); }
     }
-    if (tl.key === "speed" && S.expert_speed) {
-      ctx.strokeStyle = "rgba(44,160,44,0.9)"; ctx.setLineDash([4, 3]); ctx.beginPath();
-      S.expert_speed.forEach(function (val, k) { if (k === 0) ctx.moveTo(tx(k), ty(val)); else ctx.lineTo(tx(k), ty(val)); });
-      ctx.stroke(); ctx.setLineDash([]);
-    }
+    if (ref) { ctx.strokeStyle = "rgba(44,160,44,0.9)"; ctx.lineWidth = 1.5; ctx.setLineDash([4, 3]); path(ref); ctx.setLineDash([]); }
     series.forEach(function (p) {
-      var r = p[0], s = p[1];
-      ctx.strokeStyle = r.colour; ctx.lineWidth = 1.5; ctx.beginPath();
-      s.forEach(function (val, k) { if (k === 0) ctx.moveTo(tx(k), ty(val)); else ctx.lineTo(tx(k), ty(val)); });
-      ctx.stroke(); ctx.lineWidth = 1;
+      var r = p[0];
+      ctx.strokeStyle = r.colour; ctx.lineWidth = 1.5; path(p[1]); ctx.lineWidth = 1;
       Object.keys(r.failures).forEach(function (m) {
         var ft = r.failures[m];
         if (ft === null) return;
@@ -465,8 +504,10 @@
         ctx.fillStyle = r.colour; ctx.fillText(m, tx(k) + 2, top + 9 + 10 * r.i);
       });
     });
-    ctx.strokeStyle = "#000"; ctx.beginPath(); ctx.moveTo(tx(t), top - 4); ctx.lineTo(tx(t), h - bottom + 2); ctx.stroke();
+    ctx.strokeStyle = "#000"; ctx.lineWidth = 1.5; ctx.beginPath(); ctx.moveTo(tx(t), top - 4); ctx.lineTo(tx(t), h - bottom + 2); ctx.stroke(); ctx.lineWidth = 1;
+    drawn.cursor = tx(t);
     ctx.fillStyle = "#555"; ctx.fillText("0 s", left, h - 2); ctx.fillText(((frames - 1) * S.dt).toFixed(1) + " s", w - right - 30, h - 2);
+    tl.drawn = drawn;
   }
 
   // --- controls -------------------------------------------------------------------------------
@@ -540,12 +581,14 @@
   var start = applyHash();
   buildPanels();
   seek(start === null ? 0 : start);
+  window.VIEWER_FIRST_DRAW_MS = performance.now();  // since navigation start: the load time in docs/viewer.md
   autoplay(P);
   window.VIEWER = {frames: frames, seek: seek, runs: runs.length, get tick() { return tick; },
                    get playing() { return !!timer; }, get shown() { return shown.slice(); },
                    panels: function () { return panels.map(function (p) { var r = p.div.getBoundingClientRect(); return {label: p.run.label, colour: p.run.colour, left: r.left, top: r.top, width: r.width, canvas: p.canvas.width}; }); },
                    pixels: function (k) { var p = panels[k], img = p.ctx.getImageData(0, 0, p.canvas.width, p.canvas.height).data; return Array.prototype.slice.call(img); },
                    layer: function (name, on) { document.querySelector("#layers input[data-layer='" + name + "']").checked = on; layers[name] = on; drawAll(); },
+                   timelines: function () { return timelines.map(function (tl) { return tl.drawn; }); },
                    marks: function () { return runs.map(function (r) { return r.marks; }); },
                    parties: function () { partiesDrawn = 0; drawAll(); return partiesDrawn; }};
 
