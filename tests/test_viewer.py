@@ -504,3 +504,41 @@ def test_timelines_draw_the_ttc_bound_and_a_click_seeks(site):
         cursor = {t["key"]: t for t in b.eval("VIEWER.timelines()")}["lead_gap_m"]["cursor"]
         assert cursor == pytest.approx(ttc["left"] + 100 / 150 * span)  # every cursor follows
 
+
+@needs_chromium
+def test_the_index_has_a_sortable_delta_column(site):
+    """Issue 26: with several configurations, the index shows per scenario each one's score minus
+    the first configuration's (Δ); a click on its header sorts by it, a second click reverses."""
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    text = (out / "index.html").read_text()
+    index = json.loads(re.search(r"window\.INDEX = (.*);</script>", text).group(1))
+    first, *others = index["configs"]
+    expected = {}
+    for row in index["rows"]:
+        base = row["cells"][first]["score"]
+        expected[row["id"]] = [None if base is None or row["cells"][c]["score"] is None
+                               else round(100 * (row["cells"][c]["score"] - base), 1) for c in others]
+    with Browser(size=(1280, 900)) as b:
+        b.open(out / "index.html")
+        heads = b.eval("Array.prototype.map.call(document.querySelectorAll('#scenarios thead th[data-col]'),"
+                       " function (t) { return [t.textContent, +t.getAttribute('data-col'), t.title]; })")
+        deltas = [(col, title) for label, col, title in heads if label == "Δ"]
+        assert len(deltas) == len(others) == 2
+        assert all(title.startswith("Δ:") for _, title in deltas)
+
+        def table():
+            return b.eval("Array.prototype.map.call(document.querySelectorAll('#scenarios tbody tr'),"
+                          " function (tr) { return Array.prototype.map.call(tr.children,"
+                          " function (td) { return td.textContent; }); })")
+
+        for row in table():
+            got = [None if row[col] == "" else float(row[col]) for col, _ in deltas]
+            assert got == expected[row[0]], (row, expected)
+        assert b.eval("document.documentElement.scrollWidth") <= 1280  # still fits with the Δ columns
+        col = deltas[0][0]
+        for direction in (1, -1):
+            b.eval(f"document.querySelector(\"#scenarios thead th[data-col='{col}']\").click()")
+            values = [float(r[col]) for r in table() if r[col] != ""]
+            assert values == sorted(values, reverse=direction < 0), values

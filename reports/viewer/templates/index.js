@@ -14,6 +14,7 @@
     C: "C: ego is comfortable (accelerations, jerk, yaw rate and acceleration in bounds, weight 2)",
     CR: "CR: share of scenarios with an at-fault collision (x100)", DA: "DA: share of scenarios failing drivable area compliance (x100)",
     Score: "Score: nuPlan closed-loop score (x100): the multipliers times the weighted mean of EP, TTC, SLC, C",
+    "Δ": "Δ: this configuration's score minus the first configuration's, per scenario (x100; empty where either has no score)",
     fails: "the metrics below 1 in this scenario (tick 'every metric' for one column each)",
     n: "n: scenarios", ok: "ok: scenarios that ran to the end", failed: "failed: scenarios whose run failed (they count 0)"};
   var COLOURS = D.colours || {};
@@ -53,13 +54,14 @@
     columns = [{key: "id", label: "scenario", l: true}, {key: "type", label: "type", l: true}, {key: "map", label: "map", l: true}];
     D.configs.forEach(function (c, ci) {
       columns.push({key: "score", config: c, label: "Score", ci: ci});
+      if (ci > 0) columns.push({key: "delta", config: c, label: "Δ", ci: ci});  // minus the first configuration
       if (all) METRICS.forEach(function (m) { columns.push({key: m, config: c, label: m, ci: ci}); });
       else columns.push({key: "fails", config: c, label: "fails", ci: ci, l: true});
     });
     columns.push({key: "errors", label: "errors", l: true});
     var per = all ? 1 + METRICS.length : 2;
     var head = "<tr><th class='l' colspan='3'></th>";
-    D.configs.forEach(function (c) { head += "<th colspan='" + per + "' class='l cfg' title='" + esc(c) + "'>" + swatch(c) + esc(c) + "</th>"; });
+    D.configs.forEach(function (c, ci) { head += "<th colspan='" + (per + (ci > 0 ? 1 : 0)) + "' class='l cfg' title='" + esc(c) + "'>" + swatch(c) + esc(c) + "</th>"; });
     head += "<th></th></tr><tr>";
     columns.forEach(function (col, i) { head += th(col.label, " data-col='" + i + "' class='" + (col.l ? "l" : "") + "'"); });
     document.querySelector("#scenarios thead").innerHTML = head + "</tr>";
@@ -73,6 +75,12 @@
     }
     var cell = row.cells[col.config];
     if (!cell) return null;
+    if (col.key === "delta") {
+      var base = row.cells[D.configs[0]];
+      if (!base || base.score === null || cell.score === null) return null;
+      var d = cell.score - base.score;
+      return Math.abs(d) < 1e-9 ? 0 : d;
+    }
     if (col.key === "fails") return cell.status !== "ok" ? "run failed" : METRICS.filter(function (m) { return cell.m[m] !== null && cell.m[m] < 1; }).join(" ");
     return col.key === "score" ? cell.score : cell.m[col.key];
   }
@@ -117,6 +125,8 @@
         else if (col.key === "errors") h += "<td class='err' title='" + esc(v) + "'>" + esc(v) + "</td>";
         else if (col.key === "fails") h += "<td class='l fl'>" + esc(v) + "</td>";
         else if (col.l) h += "<td class='l " + col.key + "' title='" + esc(v) + "'>" + esc(v) + "</td>";
+        else if (col.key === "delta") h += "<td class='delta " + (v === null ? "" : v < -1e-9 ? "neg" : v > 1e-9 ? "pos" : "") + "'>" +
+          (v === null ? "" : (v > 1e-9 ? "+" : "") + fmt(v, 1)) + "</td>";
         else h += "<td class='" + cls(v) + "'>" + fmt(v, col.key === "score" ? 1 : 0) + "</td>";
       });
       html.push(h + "</tr>");
@@ -137,6 +147,7 @@
   ["f-type", "f-config", "f-failed", "f-da", "f-cr", "f-ttc", "f-c", "f-below"].forEach(function (id) { $(id).addEventListener("change", render); });
   $("f-all").addEventListener("change", function () { sortKey = null; buildColumns(); render(); });
   $("f-text").addEventListener("input", render);
+  if (D.configs.length > 1) $("delta-note").textContent = " Δ: the configuration's score minus " + D.configs[0] + "'s (the first run folder), per scenario; click it to sort by the difference.";
   var shown = render();
   var selftest = {ok: window.VIEWER_ERRORS.length === 0, rows: document.querySelectorAll("#scenarios tbody tr").length,
                   scenarios: D.rows.length, shown: shown, configs: D.configs.length, errors: window.VIEWER_ERRORS};
