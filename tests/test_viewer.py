@@ -542,3 +542,28 @@ def test_the_index_has_a_sortable_delta_column(site):
             b.eval(f"document.querySelector(\"#scenarios thead th[data-col='{col}']\").click()")
             values = [float(r[col]) for r in table() if r[col] != ""]
             assert values == sorted(values, reverse=direction < 0), values
+
+
+def test_video_writes_a_gif_of_the_runs(runs, tmp_path, capsys):
+    """Issue 26: mbappe view RUN... --video ID writes OUT/<ID>.gif (matplotlib + pillow, no
+    ffmpeg): one frame per --video-every ticks of the runs' own histories (here the failed run's
+    41 ticks: a short history), at --fps, --video-size pixels."""
+    from PIL import Image
+
+    from runner.cli.main import main
+
+    dirs, ids = runs
+    out = tmp_path / "gif"
+    code = main(["view", dirs[2], "--video", ids[0], "--out", str(out), "--video-every", "5", "--fps", "5",
+                 "--video-size", "400x300"])
+    assert code == 0
+    gif = out / f"{ids[0]}.gif"
+    assert f"video: {gif} (9 frames at 5 fps" in capsys.readouterr().out
+    with Image.open(gif) as image:
+        assert image.format == "GIF" and image.size == (400, 300)
+        assert image.n_frames == 9  # ticks 0, 5, ..., 40
+        assert image.info["duration"] == 200
+    assert not (out / "index.html").exists()  # --video writes the GIF, not the site
+    assert main(["view", dirs[0], "--video", "no-such-id", "--out", str(out)]) == 2
+    assert "no-such-id is in none of these runs" in capsys.readouterr().err
+    assert main(["view", dirs[0], "--video", ids[0], "--out", str(out), "--video-size", "big"]) == 2

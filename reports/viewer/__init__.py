@@ -53,6 +53,34 @@ def _write_page(task) -> tuple[str, int]:
     return scenario_id, len(html.encode()), page.get("unreadable", [])
 
 
+def _page_runs(scenario_id: str, group: pd.DataFrame, configs: list[str], paths: dict) -> list[dict]:
+    """The runs of one scenario in the order of ``configs`` (``group``: its rows indexed by config)."""
+    out = []
+    for config in configs:
+        if config not in group.index:
+            continue
+        row = group.loc[config]
+        if isinstance(row, pd.DataFrame):
+            row = row.iloc[0]
+        record = row.to_dict()
+        history_dir = paths[record["run"]] / "histories" / scenario_id
+        out.append({"label": config, "run": str(record["run"]), "row": record,
+                    "history_dir": history_dir if history_dir.exists() else None})
+    return out
+
+
+def load_scenario_runs(run_dirs: list[str], scenario_id: str) -> tuple[list[dict], dict[str, str]]:
+    """(the runs of one scenario as ``scenario_page_data`` takes them, {label: colour})."""
+    from reports import aggregate
+
+    runs = aggregate.name_runs([aggregate.load_run(d) for d in run_dirs])
+    table = aggregate.combine_runs(runs)
+    configs = list(dict.fromkeys(table["config"])) if len(table) else []
+    group = table[table["scenario_id"].astype(str) == scenario_id].set_index("config")
+    return (_page_runs(scenario_id, group, configs, {run.name: run.path for run in runs}),
+            config_colours(configs))
+
+
 def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: bool = True,
                scenarios: list[str] | None = None) -> dict:
     """Write the site; returns {"index": path, "pages": n, "bytes": total, "seconds": wall,
@@ -76,17 +104,9 @@ def build_site(run_dirs: list[str], out: str | Path, jobs: int = 1, with_tree: b
     for scenario_id, group in table.groupby("scenario_id", sort=True):
         scenario_id = str(scenario_id)
         group = group.set_index("config")
-        page_runs, cells = [], {}
-        for config in configs:
-            if config not in group.index:
-                continue
-            row = group.loc[config]
-            if isinstance(row, pd.DataFrame):
-                row = row.iloc[0]
-            record = row.to_dict()
-            history_dir = paths[record["run"]] / "histories" / scenario_id
-            page_runs.append({"label": config, "run": str(record["run"]), "row": record,
-                              "history_dir": history_dir if history_dir.exists() else None})
+        page_runs, cells = _page_runs(scenario_id, group, configs, paths), {}
+        for run in page_runs:
+            config, record = run["label"], run["row"]
             cells[config] = {
                 "score": _value(record.get("score")), "status": str(record.get("status", "ok")),
                 "error": str(record.get("error", "") or "") if str(record.get("status")) != "ok" else "",

@@ -24,6 +24,15 @@ def register(subparsers) -> None:
                         help="only this scenario (repeatable)")
     parser.add_argument("--no-tree", action="store_true",
                         help="leave out MBAPPE's tree even when the run stored it (MBAPPE_RECORD_TREE=1)")
+    parser.add_argument("--video", action="append", default=[], metavar="ID",
+                        help="write OUT/<ID>.gif, the bird's-eye replay of the runs side by side, instead of "
+                             "the site (repeatable)")
+    parser.add_argument("--fps", type=float, default=10.0,
+                        help="GIF frames per second (default 10: real time)")
+    parser.add_argument("--video-size", default="960x480", metavar="WxH",
+                        help="GIF size in px (default 960x480)")
+    parser.add_argument("--video-every", type=int, default=1, metavar="N",
+                        help="GIF: every N-th tick (default 1)")
     parser.set_defaults(func=handle)
 
 
@@ -34,6 +43,8 @@ def handle(args: argparse.Namespace) -> int:
         if not Path(run_dir).is_dir():
             raise MbappeError(f"{run_dir}: not a run folder")
     out = Path(args.out) if args.out else Path(args.run_dirs[0]) / "viewer"
+    if args.video:
+        return _videos(args, out)
     result = build_site(args.run_dirs, out, jobs=max(1, args.jobs), with_tree=not args.no_tree,
                         scenarios=args.scenario or None)
     if args.scenario and result["pages"] == 0:
@@ -43,3 +54,20 @@ def handle(args: argparse.Namespace) -> int:
     for problem in result["unreadable"]:  # the site is whole; these replays are shown as unreadable
         print(f"mbappe: warning: {problem} (its replay is shown as unreadable)", file=sys.stderr)
     return 1 if result["unreadable"] else 0
+
+
+def _videos(args: argparse.Namespace, out: Path) -> int:
+    from reports.viewer.video import write_gif
+
+    try:
+        width, height = (int(v) for v in args.video_size.lower().split("x"))
+    except ValueError:
+        raise MbappeError(f"--video-size {args.video_size}: expected WxH in pixels, e.g. 960x480") from None
+    if width < 100 or height < 100 or args.fps <= 0 or args.video_every < 1:
+        raise MbappeError("--video-size needs at least 100x100 px, --fps > 0 and --video-every >= 1")
+    for scenario_id in args.video:
+        result = write_gif(args.run_dirs, scenario_id, out, fps=args.fps, size=(width, height),
+                           every=args.video_every)
+        print(f"video: {result['path']} ({result['frames']} frames at {args.fps:g} fps, "
+              f"{result['bytes'] / 1e6:.2f} MB, {result['seconds']:.1f} s)")
+    return 0
