@@ -125,8 +125,11 @@
         else if (col.key === "errors") h += "<td class='err' title='" + esc(v) + "'>" + esc(v) + "</td>";
         else if (col.key === "fails") h += "<td class='l fl'>" + esc(v) + "</td>";
         else if (col.l) h += "<td class='l " + col.key + "' title='" + esc(v) + "'>" + esc(v) + "</td>";
-        else if (col.key === "delta") h += "<td class='delta " + (v === null ? "" : v < -1e-9 ? "neg" : v > 1e-9 ? "pos" : "") + "'>" +
-          (v === null ? "" : (v > 1e-9 ? "+" : "") + fmt(v, 1)) + "</td>";
+        else if (col.key === "delta") {  // under 0.05 points reads 0.0 (no "-0.0"), uncoloured
+          var small = v === null || Math.abs(100 * v) < 0.05;
+          h += "<td class='delta " + (small ? "" : v < 0 ? "neg" : "pos") + "'>" +
+            (v === null ? "" : small ? "0.0" : (v > 0 ? "+" : "") + fmt(v, 1)) + "</td>";
+        }
         else h += "<td class='" + cls(v) + "'>" + fmt(v, col.key === "score" ? 1 : 0) + "</td>";
       });
       html.push(h + "</tr>");
