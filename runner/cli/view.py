@@ -16,7 +16,8 @@ def register(subparsers) -> None:
         description="Write a self-contained static site (open index.html from disk, no server): an index of "
                     "every scenario of the runs (type, map, score and metrics per planner; sortable, "
                     "filterable) and one page per scenario with an animated bird's-eye replay of every "
-                    "planner side by side, first-failure markers and comfort timelines.")
+                    "planner side by side, first-failure markers and timelines of the metrics' quantities "
+                    "(with --video: a GIF of one scenario instead).")
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
     parser.add_argument("--out", help="output folder (default: RUN_DIR/viewer of the first run)")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
