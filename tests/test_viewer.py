@@ -436,3 +436,134 @@ def test_report_html_is_styled_keeps_the_header_and_links_replays(site, runs, tm
         assert f"scenarios/{scenario_id}.html" in text
     assert "index.html" in text
     assert f"scenarios/{ids[0]}.html" in files["markdown"].read_text()
+
+
+TIMELINE_KEYS = {"lead_gap_m", "ttc_s", "progress_m", "lane_offset_m", "da_outside_m", "speed", "lon_accel",
+                 "lat_accel", "lon_jerk", "yaw_rate", "yaw_accel"}
+
+
+def test_timeline_series_are_what_the_metrics_threshold(site):
+    """The page carries, per run and tick, the series the metrics threshold (failure_details with
+    series=True): the first TTC frame under 0.95 s is the row's TTC failure, the last progress
+    value the row's ego_progress_m, the largest distance outside the drivable area its
+    max_da_violation_m."""
+    out, _, ids = site
+    checked = 0
+    for scenario_id in ids:
+        data = _page_data(_scenario_page(out, scenario_id))
+        assert data["expert_progress"] and data["expert_progress"][0] == 0.0
+        for run in data["runs"]:
+            if run["status"] != "ok":
+                continue
+            series, details = run["why"]["series"], run["details"]
+            assert {len(v) for v in series.values()} == {len(run["ego"]["x"])}
+            ttc = [v if v is not None else np.inf for v in series["ttc_s"]]
+            first = next((k for k, v in enumerate(ttc) if v <= 0.95), None)
+            expected = run["failures"]["TTC"]
+            assert (first is None) == (expected is None)
+            if first is not None:
+                assert first * data["dt"] == pytest.approx(expected)
+                checked += 1
+            assert series["progress_m"][-1] == pytest.approx(details["ego_progress_m"], abs=0.05)
+            assert max(series["da_outside_m"]) == pytest.approx(details["max_da_violation_m"], abs=0.005)
+            assert any(v is not None for v in series["lead_gap_m"])  # both fixtures have a lead car
+    assert checked, "a fixture run fails TTC (constant velocity behind the braking lead)"
+
+
+@needs_chromium
+def test_timelines_draw_the_ttc_bound_and_a_click_seeks(site):
+    """Issue 26: timelines of the lead distance, TTC, progress against the expert's, lane offset,
+    distance outside the drivable area and the comfort signals, with nuPlan's thresholds drawn
+    and a cursor at the tick; a click on a timeline goes to that moment."""
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    with Browser(size=(1280, 900)) as b:
+        b.open(_scenario_page(out, ids[0]), "t=30")
+        drawn = {t["key"]: t for t in b.eval("VIEWER.timelines()")}
+        assert TIMELINE_KEYS <= set(drawn), set(drawn)
+        ttc = drawn["ttc_s"]
+        assert [bound["value"] for bound in ttc["bounds"]] == [0.95]
+        assert drawn["da_outside_m"]["bounds"][0]["value"] == 0.3
+        assert [bound["value"] for bound in drawn["lon_accel"]["bounds"]] == [-4.05, 2.40]
+        row = ttc["bounds"][0]["y"]
+        red = b.eval("(function () { var c = document.querySelector(\"canvas[data-timeline='ttc_s']\");"
+                     f" var d = c.getContext('2d').getImageData(0, {row}, c.width, 1).data, n = 0;"
+                     " for (var i = 0; i < d.length; i += 4)"
+                     " if (d[i] > 180 && d[i + 1] < 90 && d[i + 2] < 90) n++; return n; })()")
+        assert red > 0.4 * (ttc["width"] - ttc["left"] - ttc["right"]), red  # the dashed bound line
+        span = ttc["width"] - ttc["left"] - ttc["right"]
+        assert ttc["cursor"] == pytest.approx(ttc["left"] + 30 / 150 * span)  # the cursor at tick 30
+        rect = b.eval("(function () { var c = document.querySelector(\"canvas[data-timeline='ttc_s']\");"
+                      " c.scrollIntoView({block: 'center'}); var r = c.getBoundingClientRect();"
+                      " return {left: r.left, top: r.top, width: r.width, height: r.height}; })()")
+        scale = rect["width"] / ttc["width"]
+        b.click(rect["left"] + (ttc["left"] + 100 / 150 * span) * scale, rect["top"] + rect["height"] / 2)
+        assert b.eval("VIEWER.tick") == 100
+        assert "t=100" in b.eval("location.hash")
+        cursor = {t["key"]: t for t in b.eval("VIEWER.timelines()")}["lead_gap_m"]["cursor"]
+        assert cursor == pytest.approx(ttc["left"] + 100 / 150 * span)  # every cursor follows
+
+
+@needs_chromium
+def test_the_index_has_a_sortable_delta_column(site):
+    """Issue 26: with several configurations, the index shows per scenario each one's score minus
+    the first configuration's (Δ); a click on its header sorts by it, a second click reverses."""
+    from reports.viewer.browser import Browser
+
+    out, _, ids = site
+    text = (out / "index.html").read_text()
+    index = json.loads(re.search(r"window\.INDEX = (.*);</script>", text).group(1))
+    first, *others = index["configs"]
+    expected = {}
+    for row in index["rows"]:
+        base = row["cells"][first]["score"]
+        expected[row["id"]] = [None if base is None or row["cells"][c]["score"] is None
+                               else round(100 * (row["cells"][c]["score"] - base), 1) for c in others]
+    with Browser(size=(1280, 900)) as b:
+        b.open(out / "index.html")
+        heads = b.eval("Array.prototype.map.call(document.querySelectorAll('#scenarios thead th[data-col]'),"
+                       " function (t) { return [t.textContent, +t.getAttribute('data-col'), t.title]; })")
+        deltas = [(col, title) for label, col, title in heads if label == "Δ"]
+        assert len(deltas) == len(others) == 2
+        assert all(title.startswith("Δ:") for _, title in deltas)
+
+        def table():
+            return b.eval("Array.prototype.map.call(document.querySelectorAll('#scenarios tbody tr'),"
+                          " function (tr) { return Array.prototype.map.call(tr.children,"
+                          " function (td) { return td.textContent; }); })")
+
+        for row in table():
+            got = [None if row[col] == "" else float(row[col]) for col, _ in deltas]
+            assert got == expected[row[0]], (row, expected)
+        assert b.eval("document.documentElement.scrollWidth") <= 1280  # still fits with the Δ columns
+        col = deltas[0][0]
+        for direction in (1, -1):
+            b.eval(f"document.querySelector(\"#scenarios thead th[data-col='{col}']\").click()")
+            values = [float(r[col]) for r in table() if r[col] != ""]
+            assert values == sorted(values, reverse=direction < 0), values
+
+
+def test_video_writes_a_gif_of_the_runs(runs, tmp_path, capsys):
+    """Issue 26: mbappe view RUN... --video ID writes OUT/<ID>.gif (matplotlib + pillow, no
+    ffmpeg): one frame per --video-every ticks of the runs' own histories (here the failed run's
+    41 ticks: a short history), at --fps, --video-size pixels."""
+    from PIL import Image
+
+    from runner.cli.main import main
+
+    dirs, ids = runs
+    out = tmp_path / "gif"
+    code = main(["view", dirs[2], "--video", ids[0], "--out", str(out), "--video-every", "5", "--fps", "5",
+                 "--video-size", "400x300"])
+    assert code == 0
+    gif = out / f"{ids[0]}.gif"
+    assert f"video: {gif} (9 frames at 5 fps" in capsys.readouterr().out
+    with Image.open(gif) as image:
+        assert image.format == "GIF" and image.size == (400, 300)
+        assert image.n_frames == 9  # ticks 0, 5, ..., 40
+        assert image.info["duration"] == 200
+    assert not (out / "index.html").exists()  # --video writes the GIF, not the site
+    assert main(["view", dirs[0], "--video", "no-such-id", "--out", str(out)]) == 2
+    assert "no-such-id is in none of these runs" in capsys.readouterr().err
+    assert main(["view", dirs[0], "--video", ids[0], "--out", str(out), "--video-size", "big"]) == 2
