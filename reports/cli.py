@@ -39,23 +39,35 @@ def _metres(frame: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def _replay_links(frame: pd.DataFrame, out: Path, viewer: Path | None) -> pd.DataFrame:
+def _replay_links(frame: pd.DataFrame, out: Path, viewer: Path | None,
+                  table: pd.DataFrame | None = None) -> pd.DataFrame:
     """``scenario_id`` as a markdown link to its page of the run viewer site ``viewer`` (``mbappe
-    view --out``), relative to the report folder; unchanged where the site has no such page."""
+    view --out``), relative to the report folder, opened at the row's first failure
+    (``#t=<seconds>s``, the earliest ``*_first_failure_s`` of that row in ``table``, the whole
+    table of rows, by config and scenario); unchanged where the site has no such page."""
     if viewer is None or frame.empty or "scenario_id" not in frame:
         return frame
+    import math
     import os
 
     from .viewer import _safe_name
 
-    def link(scenario_id):
+    source = frame if table is None else table
+    firsts = source[[c for c in source.columns if c.endswith("_first_failure_s")]].min(axis=1)
+    keys = [k for k in ("config", "scenario_id") if k in frame.columns and k in source.columns]
+    first = dict(zip(map(tuple, source[keys].astype(str).to_numpy()), firsts, strict=True))
+
+    def link(row):
+        scenario_id = row["scenario_id"]
         page = Path(viewer) / "scenarios" / f"{_safe_name(str(scenario_id))}.html"
         if not page.exists():
             return scenario_id
-        return f"[{scenario_id}]({Path(os.path.relpath(page.resolve(), out.resolve())).as_posix()})"
+        when = first.get(tuple(str(row[k]) for k in keys))
+        moment = f"#t={when:.1f}s" if when is not None and math.isfinite(when) else ""
+        return f"[{scenario_id}]({Path(os.path.relpath(page.resolve(), out.resolve())).as_posix()}{moment})"
 
     frame = frame.copy()
-    frame["scenario_id"] = frame["scenario_id"].map(link)
+    frame["scenario_id"] = frame.apply(link, axis=1)
     return frame
 
 
@@ -124,8 +136,8 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
            "mean and max of the scenario maxima, share of scenarios that ever exceed 1 m, and the largest "
            "distance to the expert's path (cross-track).\n", _markdown(_metres(tracking))]
           if not tracking.empty else []),
-        f"## Failed scenarios ({len(failed)})\n", _markdown(_replay_links(failed, out, viewer)),
-        f"## Scenarios below 1 ({len(imperfect)})\n", _markdown(_replay_links(imperfect, out, viewer)),
+        f"## Failed scenarios ({len(failed)})\n", _markdown(_replay_links(failed, out, viewer, table)),
+        f"## Scenarios below 1 ({len(imperfect)})\n", _markdown(_replay_links(imperfect, out, viewer, table)),
     ]
     if "score_plot" in files:
         sections += ["## Plots\n", f"![score per {by}]({files['score_plot'].name})\n",

@@ -436,6 +436,14 @@ def test_report_html_is_styled_keeps_the_header_and_links_replays(site, runs, tm
         assert f"scenarios/{scenario_id}.html" in text
     assert "index.html" in text
     assert f"scenarios/{ids[0]}.html" in files["markdown"].read_text()
+    # a row of the failed or imperfect tables opens its replay at its first failure
+    table = pd.read_csv(files["scenarios_csv"])
+    firsts = table[[c for c in table.columns if c.endswith("_first_failure_s")]].min(axis=1)
+    failing = table.assign(first=firsts).dropna(subset=["first"])
+    assert len(failing), "the fixture runs hold a failing scenario"
+    markdown = files["markdown"].read_text()
+    assert any(f"scenarios/{row.scenario_id}.html#t={row.first:.1f}s)" in markdown
+               for row in failing.itertuples())
 
 
 TIMELINE_KEYS = {"lead_gap_m", "ttc_s", "progress_m", "lane_offset_m", "da_outside_m", "speed", "lon_accel",
