@@ -53,3 +53,26 @@ def test_write_explanation_files(straight_net, tmp_path):
         png = paths[key].read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert np.isfinite([n["Q"] for n in data["nodes"]]).all()
+
+
+def test_explain_says_why_a_tree_is_small():
+    """A one-simulation tree (every root child collides) was shown without a word of why."""
+    from types import SimpleNamespace
+
+    from mbappe.mcts.search import CAUSE_COLLISION, CAUSE_OFFROAD
+    from runner.cli.explain import tree_summary
+
+    causes = np.array([0, CAUSE_COLLISION, CAUSE_COLLISION, CAUSE_OFFROAD], dtype=np.int8)
+    small = SimpleNamespace(parent=np.array([-1, 0, 0, 0]), first_child=np.array([1, -1, -1, -1]),
+                            num_children=np.array([3, 0, 0, 0]), cause=causes, simulations=1,
+                            chosen=np.array([1]))
+    line = tree_summary(small)
+    assert line.startswith("tree: 4 nodes, 1 simulations") and "2 collision, 1 offroad" in line
+    leaf = SimpleNamespace(parent=np.array([-1]), first_child=np.array([-1]), num_children=np.array([0]),
+                           cause=np.array([CAUSE_COLLISION], dtype=np.int8),
+                           simulations=0, chosen=np.array([]))
+    assert "never expanded" in tree_summary(leaf) and "collision" in tree_summary(leaf)
+    grown = SimpleNamespace(parent=np.zeros(10), first_child=np.array([1] + [-1] * 9),
+                            num_children=np.array([3] + [0] * 9), cause=np.zeros(10, np.int8), simulations=9,
+                            chosen=np.array([1, 4]))
+    assert "small because" not in tree_summary(grown)

@@ -44,6 +44,28 @@ def register(subparsers) -> None:
     parser.set_defaults(func=handle)
 
 
+def tree_summary(tree) -> str:
+    """One line on the tree's size, and why it is small when it is (a root whose children all
+    end at once, a root that is itself in a failure, a search stopped early)."""
+    from collections import Counter
+
+    from mbappe.mcts.search import CAUSE_NAMES
+
+    nodes = len(tree.parent)
+    line = f"tree: {nodes} nodes, {tree.simulations} simulations, chosen path {len(tree.chosen)} decisions"
+    if nodes > 1 and tree.num_children[0] and nodes > 1 + tree.num_children[0]:
+        return line
+    children = range(int(tree.first_child[0]), int(tree.first_child[0]) + int(tree.num_children[0]))
+    causes = Counter(CAUSE_NAMES[int(tree.cause[c])] or "open" for c in children)
+    if not tree.num_children[0]:
+        why = ("the root was never expanded: its state is terminal"
+               f" ({CAUSE_NAMES[int(tree.cause[0])] or 'no cause recorded'})")
+    else:
+        why = "every child of the root ends a branch at once: " + ", ".join(
+            f"{n} {cause}" for cause, n in causes.most_common())
+    return f"{line}; small because {why}"
+
+
 def handle(args: argparse.Namespace) -> int:
     from mbappe.explain import write_explanation
     from mbappe.paths import writable_dir
@@ -69,6 +91,7 @@ def handle(args: argparse.Namespace) -> int:
             planner, args.out, stem=f"tick{args.tick}", meta=meta, visited_only=args.visited_only
         )
         print(json.dumps({k: str(v) for k, v in paths.items()}))
+        print(tree_summary(planner.last_tree))
         return 0
     scenario = get_scenario(args.scenario, cache_dir=args.cache_dir)
     if args.replay:
@@ -99,4 +122,5 @@ def handle(args: argparse.Namespace) -> int:
         planner, args.out, stem=f"tick{args.tick}", meta=meta, visited_only=args.visited_only
     )
     print(json.dumps({k: str(v) for k, v in paths.items()}))
+    print(tree_summary(planner.last_tree))
     return 0
