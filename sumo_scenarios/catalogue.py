@@ -330,12 +330,19 @@ def load_split(split: str, cache_dir=None) -> list[Scenario]:
     """The scenarios of a built split, in split-file order."""
     cache = resolve_cache(cache_dir)
     path = cache / "splits" / f"{split}.txt"
+    if path.exists() and not path.is_file():
+        raise MbappeError(f"{path}: the split file is a folder; `mbappe scenarios build --split {split}` "
+                          f"rewrites it")
     if not path.is_file():
         if split not in schema.SPLITS:
             raise MbappeError(f"unknown split '{split}' (known: {', '.join(schema.SPLITS)})")
         raise MbappeError(f"split '{split}' is not built in {cache} "
                           f"(run: mbappe scenarios build --split {split})")
-    ids = [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    try:
+        ids = [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MbappeError(f"{path}: not a readable split file of scenario ids ({_first_line(exc)}); "
+                          f"`mbappe scenarios build --split {split}` rewrites it") from None
     df = _read_catalogue(cache).set_index("scenario_id", drop=False)
     missing = [i for i in ids if i not in df.index]
     if missing:  # another build may have mined them meanwhile: regather (read only) once
@@ -399,11 +406,45 @@ def verify_log_file(path: Path) -> None:
 
 
 def verify_logs(scenarios: Iterable[Scenario]) -> None:
-    """Check the log files of every scenario's log once (what ``mbappe run`` does in the parent, so
-    a damaged cache stops the run before any worker starts)."""
+    """Check the log files of every scenario's log once, and that its map's files are there (what
+    ``mbappe run`` does in the parent, so a damaged cache stops the run before any worker starts)."""
+    scenarios = list(scenarios)
     for folder in sorted({s.log_dir for s in scenarios}):
         for name in ("objects.parquet", "lights.parquet", "agents.parquet"):
+            if not (folder / name).is_file():
+                raise MbappeError(f"{folder / name}: missing from the cached log; `mbappe scenarios build` "
+                                  f"repairs it")
             verify_log_file(folder / name)
+    for scenario in {s.map_id: s for s in scenarios}.values():
+        verify_map(Path(scenario.cache_dir) / "maps" / scenario.map_id, scenario.net_file)
+
+
+def verify_map(folder: Path, net: Path) -> None:
+    """MbappeError naming the file when the map's network is missing, or a file its meta.json
+    lists a checksum for is missing or differs (a map without meta.json, hand-written, is only
+    checked for its network)."""
+    if not net.is_file():
+        raise MbappeError(f"{net}: missing from the cached map; `mbappe scenarios build` repairs it")
+    meta = folder / "meta.json"
+    if not meta.exists():
+        return
+    try:
+        checksums = json.loads(meta.read_text()).get("checksums", {})
+        items = list(checksums.items())
+    except (OSError, ValueError, AttributeError) as exc:
+        raise MbappeError(f"{meta}: unreadable map record ({_first_line(exc)}), so {net.name} cannot be "
+                          f"checked; `mbappe scenarios build` repairs it") from None
+    for name, expected in items:
+        path = folder / name
+        if not path.is_file():
+            raise MbappeError(f"{path}: missing from the cached map; `mbappe scenarios build` repairs it")
+        key = (str(path), path.stat().st_size, path.stat().st_mtime_ns)
+        if key in _VERIFIED:
+            continue
+        if hashlib.sha256(path.read_bytes()).hexdigest() != expected:
+            raise MbappeError(f"{path}: checksum does not match {meta} (the cached map is damaged); "
+                              f"`mbappe scenarios build` repairs it")
+        _VERIFIED.add(key)
 
 
 def load_log_window(scenario: Scenario, history_steps: int = HISTORY_STEPS) -> tuple[pd.DataFrame,

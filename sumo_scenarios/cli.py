@@ -77,6 +77,8 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     if args.split not in SPLITS:
         raise MbappeError(f"unknown split '{args.split}' (known: {', '.join(SPLITS)})")
+    if args.jobs < 1:
+        raise MbappeError(f"--jobs must be at least 1, got {args.jobs}")
     writable_dir(resolve_cache(args.cache_dir), "cache")
     t0 = time.perf_counter()
     scenarios = build_split(args.split, args.cache_dir, jobs=args.jobs, progress=True)
@@ -104,6 +106,10 @@ def cmd_list(args: argparse.Namespace) -> int:
     if args.type:
         scenarios = [s for s in scenarios if s.scenario_type == args.type]
     if args.map:
+        known = sorted(set(catalogue._read_catalogue(cache)["map_id"].astype(str)))
+        if args.map not in known:  # a typo is not an empty list
+            raise MbappeError(f"unknown map '{args.map}' in {cache / 'catalogue.parquet'} "
+                              f"(known: {', '.join(known[:20])}{', ...' if len(known) > 20 else ''})")
         scenarios = [s for s in scenarios if s.map_id == args.map]
     rows = _rows(scenarios)
     try:

@@ -361,3 +361,84 @@ def test_export_and_view_name_a_damaged_history(cache, tmp_path, capsys):
     assert (site / "index.html").exists()
     page = (site / "scenarios" / "log1-ego-20.html").read_text()
     assert '"status":"unreadable"' in page.replace(" ", "") and "history unreadable" in page
+
+
+# -- 8. issue 25: the bad-input audit (python -m runner.faults.audit) ---------------------------------
+
+
+def test_build_jobs_must_be_positive(tmp_path, capsys):
+    cache = tmp_path / "c"
+    assert main(["scenarios", "build", "--split", "smoke", "--jobs", "0", "--cache-dir", str(cache)]) == 2
+    assert "--jobs must be at least 1, got 0" in one_error_line(capsys)
+    assert not cache.exists()
+
+
+def test_list_with_an_unknown_map_is_an_error_not_an_empty_list(cache, capsys):
+    assert main(["scenarios", "list", "--map", "nosuch", "--cache-dir", str(cache)]) == 2
+    assert "unknown map 'nosuch'" in one_error_line(capsys)
+
+
+@pytest.mark.parametrize("damage", ["binary", "folder"])
+def test_a_damaged_split_file_is_one_line(cache, capsys, damage):
+    split = cache / "splits" / "smoke.txt"
+    split.unlink()
+    if damage == "binary":
+        split.write_bytes(bytes(range(128, 256)) * 8)
+    else:
+        split.mkdir()
+    assert main(["scenarios", "list", "--split", "smoke", "--cache-dir", str(cache)]) == 2
+    line = one_error_line(capsys)
+    assert f"{split}: " in line and "mbappe scenarios build --split smoke" in line
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "nan", "inf"])
+def test_planner_timeout_must_be_a_positive_number(cache, tmp_path, capsys, value):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--planner-timeout", value)) == 2
+    assert "--planner-timeout must be a positive number of seconds" in one_error_line(capsys)
+    assert not out.exists()
+    study = ["study", "prior-ablation", "--split", "smoke", "--cache-dir", str(cache), "--out", str(out),
+             "--planner-timeout", value, "--no-progress"]
+    assert main(study) == 2
+    assert "--planner-timeout must be a positive number of seconds" in one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_a_planner_option_of_the_wrong_type_stops_the_run(cache, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "idm", "--planner-opt", "target_speed=fast")) == 2
+    line = one_error_line(capsys)
+    assert "planner 'idm': bad options" in line and "fast" in line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("missing", ["lights", "net"])
+def test_a_missing_cache_file_stops_the_run_before_any_worker(cache, tmp_path, capsys, missing):
+    from sumo_scenarios.catalogue import get_scenario
+
+    scenario = get_scenario("log0-ego-20", cache)
+    path = scenario.log_dir / "lights.parquet" if missing == "lights" else scenario.net_file
+    path.unlink()
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1")) == 2
+    assert f"{path}: missing from the cached" in one_error_line(capsys)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("damage", ["truncated", "unreadable meta.json"])
+def test_a_damaged_map_stops_the_run_before_any_worker(cache, tmp_path, capsys, damage):
+    from sumo_scenarios.catalogue import get_scenario
+
+    net = get_scenario("log0-ego-20", cache).net_file
+    meta = net.parent / "meta.json"
+    meta.write_text(json.dumps({"checksums": {net.name: hashlib.sha256(net.read_bytes()).hexdigest()}}))
+    if damage == "truncated":
+        net.write_bytes(net.read_bytes()[:500])
+    else:
+        meta.write_bytes(b"\xff\xfe not json")
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1")) == 2
+    line = one_error_line(capsys)
+    assert (f"{net}: checksum does not match" in line if damage == "truncated"
+            else f"{meta}: unreadable map record" in line)
+    assert not out.exists()

@@ -85,7 +85,7 @@ class IDMPlanner:
                  accel_max: float = 1.0, decel_max: float = 3.0, exponent: float = 4.0,
                  horizon: int = PLAN_STEPS, lateral_margin: float = 0.3, lookahead: float = 120.0,
                  replan_distance: float = 4.0):
-        self.target_speed = target_speed
+        self.target_speed = None if target_speed is None else float(target_speed)
         self.min_gap, self.headway = float(min_gap), float(headway)
         self.accel_max, self.decel_max, self.exponent = float(accel_max), float(decel_max), float(exponent)
         self.horizon, self.lateral_margin = int(horizon), float(lateral_margin)

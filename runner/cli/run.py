@@ -64,6 +64,19 @@ def add_run_limits(add) -> None:
     add("--no-progress", action="store_true", help="no progress bar")
 
 
+def check_run_limits(args: argparse.Namespace) -> None:
+    """The numbers shared by ``run`` and ``study``, checked before anything is read or written."""
+    import math
+
+    if args.max_ticks is not None and args.max_ticks < 1:
+        raise MbappeError(f"--max-ticks must be at least 1, got {args.max_ticks}")
+    if args.workers < 1:
+        raise MbappeError(f"--workers must be at least 1, got {args.workers}")
+    timeout = args.planner_timeout
+    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
+        raise MbappeError(f"--planner-timeout must be a positive number of seconds, got {timeout}")
+
+
 def handle(args: argparse.Namespace) -> int:
     """Exit codes: 0 every scenario ok, 1 some failed (each printed with its error), 2 a user
     error before anything ran (nothing written)."""
@@ -74,10 +87,7 @@ def handle(args: argparse.Namespace) -> int:
     from runner.loop.closed_loop import RunConfig
     from sumo_scenarios.catalogue import load_split
 
-    if args.max_ticks is not None and args.max_ticks < 1:
-        raise MbappeError(f"--max-ticks must be at least 1, got {args.max_ticks}")
-    if args.workers < 1:
-        raise MbappeError(f"--workers must be at least 1, got {args.workers}")
+    check_run_limits(args)
     if args.address and args.backend != "ray":
         raise MbappeError("--address is for --backend ray")
     if args.backend == "ray":

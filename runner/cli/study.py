@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from mbappe.errors import MbappeError
-from runner.cli.run import add_run_limits, add_selection_options
+from runner.cli.run import add_run_limits, add_selection_options, check_run_limits
 
 # What makes two invocations the same study (checked by --resume): the scenario selection and the
 # run settings every configuration shares (and the --mbappe-opt options, recorded only when given).
@@ -193,10 +193,7 @@ def handle(args: argparse.Namespace) -> int:
         return dry_run(study, configs, args)
     if args.report_only:
         return report_only(study, args)
-    if args.max_ticks is not None and args.max_ticks < 1:
-        raise MbappeError(f"--max-ticks must be at least 1, got {args.max_ticks}")
-    if args.workers < 1:
-        raise MbappeError(f"--workers must be at least 1, got {args.workers}")
+    check_run_limits(args)
     for config in configs:  # every planner builds (and loads its predictor) before anything runs
         check_config(config)
 
