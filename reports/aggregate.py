@@ -151,10 +151,15 @@ def load_run(run_dir: str | Path) -> RunData:
     results = path / "results.parquet"
     rows = None
     if results.exists():
+        if not results.is_file():  # pandas would read a folder as an empty dataset
+            raise InputFileError(results, "is a folder, not the run's table of rows")
         try:
             rows = pd.read_parquet(results)
         except Exception as exc:  # noqa: BLE001 - any pyarrow failure is a corrupt file for the user
             raise InputFileError(results, f"cannot be read ({exc})") from exc
+        missing = [c for c in ("scenario_id", "status") if c not in rows.columns]
+        if missing:
+            raise InputFileError(results, f"is not a table of result rows (no {', '.join(missing)} column)")
         source = "results.parquet"
         if _rows_newer_than(path, results, rows):  # an interrupted --resume: rows/ holds the truth
             rows = None

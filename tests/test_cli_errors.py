@@ -442,3 +442,74 @@ def test_a_damaged_map_stops_the_run_before_any_worker(cache, tmp_path, capsys, 
     assert (f"{net}: checksum does not match" in line if damage == "truncated"
             else f"{meta}: unreadable map record" in line)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("damage", ["folder", "no columns"])
+def test_a_results_parquet_that_is_no_table_of_rows_is_named(cache, tmp_path, capsys, damage):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1")) == 0
+    results = out / "results.parquet"
+    results.unlink()
+    if damage == "folder":
+        results.mkdir()
+    else:
+        pd.DataFrame({"a": [1]}).to_parquet(results)
+    capsys.readouterr()
+    report = tmp_path / "report"
+    assert main(["report", str(out), "--out", str(report)]) == 2
+    assert f"{results}: is " in one_error_line(capsys)
+    assert not report.exists()
+
+
+@pytest.mark.parametrize("option, value", [("--rtol", "-1"), ("--atol", "nan"), ("--rtol", "inf")])
+def test_compare_tolerances_must_be_finite_and_non_negative(tmp_path, capsys, option, value):
+    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), option, value]) == 2
+    assert f"{option} must be a finite number >= 0, got {value}" in one_error_line(capsys)
+
+
+def test_compare_names_a_damaged_history_table(cache, tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(run(cache, a, "--planner", "constant_velocity", "--limit", "1")) == 0
+    assert main(run(cache, b, "--planner", "constant_velocity", "--limit", "1")) == 0
+    ego = b / "histories" / "log0-ego-20" / "ego.parquet"
+    ego.write_bytes(ego.read_bytes()[:100])
+    capsys.readouterr()
+    assert main(["compare", str(a), str(b)]) == 1
+    out = capsys.readouterr().out
+    assert f"log0-ego-20 history ego.parquet differs ({ego}: damaged history table" in out
+
+
+def test_explain_checks_the_predictor_before_the_closed_loop(cache, tmp_path, capsys):
+    bad = tmp_path / "random.pt"
+    bad.write_bytes(np.random.default_rng(0).bytes(4096))
+    out = tmp_path / "explain"
+    argv = ["explain", "--scenario", "log0-ego-20", "--tick", "0", "--out", str(out), "--cache-dir",
+            str(cache), "--planner-opt", f"predictor_checkpoint={bad}"]
+    assert main(argv) == 2
+    assert f"{bad}: not a readable predictor checkpoint" in one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_view_checks_its_sources_before_writing(cache, tmp_path, capsys):
+    good = tmp_path / "run"
+    assert main(run(cache, good, "--planner", "constant_velocity", "--limit", "1")) == 0
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    site = tmp_path / "site"
+    capsys.readouterr()
+    for argv, expected in (([str(folder)], f"{folder}: has no results.parquet"),
+                           ([str(good), "--jobs", "0"], "--jobs must be at least 1, got 0"),
+                           ([str(good), "--scenario", "no-such-id"], "none of the scenarios no-such-id")):
+        assert main(["view", *argv, "--out", str(site)]) == 2, argv
+        assert expected in one_error_line(capsys)
+        assert not site.exists()
+
+
+def test_predictor_eval_refuses_an_ignored_checkpoint_and_no_scenarios(cache, tmp_path, capsys):
+    bad = tmp_path / "random.pt"
+    bad.write_bytes(b"x")
+    base = ["predictor", "eval", "--split", "smoke", "--cache-dir", str(cache)]
+    assert main([*base, "--predictors", "constant_velocity", "--checkpoint", str(bad)]) == 2
+    assert f"--checkpoint {bad}: only read by the learned predictor" in one_error_line(capsys)
+    assert main([*base, "--max-scenarios", "0"]) == 2
+    assert "--max-scenarios must be >= 1, got 0" in one_error_line(capsys)

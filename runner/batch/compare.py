@@ -86,5 +86,21 @@ def compare_runs(a, b, ignore: tuple[str, ...] = (), common_only: bool = False, 
                 fa = folder_a / "histories" / scenario_id / f"{table}.parquet"
                 fb = folder_b / "histories" / scenario_id / f"{table}.parquet"
                 if fa.exists() != fb.exists() or (fa.exists() and fa.read_bytes() != fb.read_bytes()):
-                    problems.append(f"{scenario_id} history {table}.parquet differs")
+                    damaged = [f"{f}: {why}" for f in (fa, fb) for why in [_unreadable(f)] if why]
+                    problems.append(f"{scenario_id} history {table}.parquet differs"
+                                    + (f" ({'; '.join(damaged)})" if damaged else ""))
     return problems
+
+
+def _unreadable(path: Path) -> str | None:
+    """Why a history table cannot be read (missing, damaged), or None."""
+    if not path.exists():
+        return "missing"
+    try:
+        import pyarrow.parquet as pq
+
+        pq.read_metadata(path)
+    except Exception as exc:  # noqa: BLE001 - any reader failure: a damaged file
+        text = str(exc).strip()
+        return f"damaged history table ({text.splitlines()[0] if text else type(exc).__name__})"
+    return None

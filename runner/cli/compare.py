@@ -6,10 +6,16 @@ from __future__ import annotations
 import argparse
 import json
 
+from mbappe.errors import MbappeError
+
 
 def handle(args: argparse.Namespace) -> int:
     from runner.batch.compare import compare_runs, load_rows
 
+    for option in ("rtol", "atol"):  # nan would make every number unequal, a negative one too
+        value = getattr(args, option)
+        if not value >= 0 or value == float("inf"):
+            raise MbappeError(f"--{option} must be a finite number >= 0, got {value}")
     a, b = args.run_a, args.run_b
     problems = compare_runs(a, b, tuple(args.ignore), common_only=args.common,
                             rtol=args.rtol, atol=args.atol)

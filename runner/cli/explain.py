@@ -47,8 +47,7 @@ def register(subparsers) -> None:
 def handle(args: argparse.Namespace) -> int:
     from mbappe.explain import write_explanation
     from mbappe.paths import writable_dir
-    from mbappe.planners.mbappe_planner import MbappePlanner
-    from mbappe.planning import parse_options
+    from mbappe.planning import make_planner, parse_options, preflight_planner
     from sumo_scenarios.catalogue import get_scenario
 
     if args.tick < 0:
@@ -56,7 +55,8 @@ def handle(args: argparse.Namespace) -> int:
     writable_dir(args.out, "explain output", create=False)  # before the closed loop runs
     options = parse_options(args.planner_opt)
     options.setdefault("seed", args.seed)
-    planner = MbappePlanner(**options)
+    planner = make_planner("mbappe", options)
+    preflight_planner(planner)  # a bad predictor or checkpoint: one line, before the closed loop
     if args.hand_built is not None:
         from mbappe.mcts import scenes
         from runner.bench.planner import BOLOGNA_NET, hand_built_observations
@@ -90,7 +90,16 @@ def handle(args: argparse.Namespace) -> int:
             max_ticks=args.tick + 1,
             planner_options=options,
         )
-        run_scenario(scenario, planner, config)
+        from runner.loop.closed_loop import PlannerFailure
+        from runner.loop.sim import SumoError
+
+        try:
+            run_scenario(scenario, planner, config)
+        except (PlannerFailure, SumoError) as exc:
+            if isinstance(exc.__cause__, MbappeError):
+                raise exc.__cause__ from None
+            raise MbappeError(f"scenario {args.scenario}: the closed loop stopped before tick {args.tick}: "
+                              f"{exc}") from None
     if planner.last_tree is None or planner.last_observation.tick != args.tick:
         got = None if planner.last_observation is None else planner.last_observation.tick
         raise MbappeError(f"scenario {args.scenario}: tick {args.tick} was not reached (last tick {got})")

@@ -87,6 +87,13 @@ def _eval(args) -> int:
     from sumo_scenarios.catalogue import load_split
 
     names = [n.strip() for n in args.predictors.split(",") if n.strip()]
+    if not names:
+        raise MbappeError(f"--predictors {args.predictors!r}: no predictor named")
+    if args.checkpoint and "learned" not in names:  # it would be ignored without a word
+        raise MbappeError(f"--checkpoint {args.checkpoint}: only read by the learned predictor, "
+                          f"which --predictors {args.predictors} leaves out")
+    if args.max_scenarios is not None and args.max_scenarios < 1:
+        raise MbappeError(f"--max-scenarios must be >= 1, got {args.max_scenarios}")
     scenarios = load_split(args.split, args.cache_dir)
     trained_on: set[str] = set()
     if "learned" in names:

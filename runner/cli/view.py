@@ -30,9 +30,7 @@ def register(subparsers) -> None:
 def handle(args: argparse.Namespace) -> int:
     from reports.viewer import build_site
 
-    for run_dir in args.run_dirs:
-        if not Path(run_dir).is_dir():
-            raise MbappeError(f"{run_dir}: not a run folder")
+    check_sources(args)
     out = Path(args.out) if args.out else Path(args.run_dirs[0]) / "viewer"
     result = build_site(args.run_dirs, out, jobs=max(1, args.jobs), with_tree=not args.no_tree,
                         scenarios=args.scenario or None)
@@ -43,3 +41,16 @@ def handle(args: argparse.Namespace) -> int:
     for problem in result["unreadable"]:  # the site is whole; these replays are shown as unreadable
         print(f"mbappe: warning: {problem} (its replay is shown as unreadable)", file=sys.stderr)
     return 1 if result["unreadable"] else 0
+
+
+def check_sources(args: argparse.Namespace) -> None:
+    """Before anything is written: --jobs, every RUN_DIR a run (a folder that is none, a damaged
+    results table or row: named), and --scenario ids that the runs hold."""
+    from reports.aggregate import load_sources
+
+    if args.jobs < 1:
+        raise MbappeError(f"--jobs must be at least 1, got {args.jobs}")
+    runs = load_sources(args.run_dirs)
+    ids = {str(i) for run in runs if "scenario_id" in run.rows for i in run.rows["scenario_id"]}
+    if args.scenario and not ids & set(args.scenario):
+        raise MbappeError(f"none of the scenarios {', '.join(args.scenario)} is in these runs")
