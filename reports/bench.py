@@ -73,6 +73,12 @@ def measure(num_agents: int = 200, repeats: int = 5, seed: int = 0) -> dict:
 
 
 def _handle(args: argparse.Namespace) -> int:
+    from mbappe.errors import MbappeError
+
+    if args.agents < 0:
+        raise MbappeError(f"--agents must be >= 0, got {args.agents}")
+    if args.repeats < 1:
+        raise MbappeError(f"--repeats must be >= 1, got {args.repeats}")
     result = measure(args.agents, args.repeats, args.seed)
     if args.format == "json":
         print(json.dumps(result))

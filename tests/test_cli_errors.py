@@ -505,6 +505,39 @@ def test_view_checks_its_sources_before_writing(cache, tmp_path, capsys):
         assert not site.exists()
 
 
+@pytest.mark.parametrize("option, value", [("--agents", "-1"), ("--repeats", "0")])
+def test_bench_metrics_checks_its_numbers(capsys, option, value):
+    assert main(["bench", "metrics", option, value]) == 2
+    assert f"{option} must be >= " in one_error_line(capsys)
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["bench", "harness", "--split", "smoke", "--repeat", "0"], "--repeat must be at least 1, got 0"),
+    (["bench", "planner", "--split", "smoke", "--simulations", "0"],
+     "--simulations must be at least 1, got 0"),
+    (["bench", "predictor", "--agents", "abc"], "--agents 'abc': expected comma-separated agent counts"),
+    (["bench", "predictor", "--repeats", "0"], "--repeats must be at least 1, got 0"),
+    (["bench", "predictor", "--predictors", "constant_velocity", "--checkpoint", "x.pt"],
+     "--checkpoint x.pt: only read by the learned predictor"),
+])
+def test_bench_options_are_checked_before_timing(cache, capsys, argv, expected):
+    assert main([*argv, "--cache-dir", str(cache)] if argv[1] != "predictor" else argv) == 2
+    assert expected in one_error_line(capsys)
+
+
+def test_study_resume_needs_a_study(cache, tmp_path, capsys):
+    out = tmp_path / "study"
+    argv = ["study", "prior-ablation", "--split", "smoke", "--limit", "1", "--cache-dir", str(cache), "--out",
+            str(out), "--resume", "--no-progress"]
+    assert main(argv) == 2
+    assert f"{out}: does not exist: there is no study to resume" in one_error_line(capsys)
+    assert not out.exists()
+    out.mkdir()
+    assert main(argv) == 2
+    assert f"{out}: holds no study.json" in one_error_line(capsys)
+    assert list(out.iterdir()) == []
+
+
 def test_predictor_eval_refuses_an_ignored_checkpoint_and_no_scenarios(cache, tmp_path, capsys):
     bad = tmp_path / "random.pt"
     bad.write_bytes(b"x")
@@ -513,3 +546,24 @@ def test_predictor_eval_refuses_an_ignored_checkpoint_and_no_scenarios(cache, tm
     assert f"--checkpoint {bad}: only read by the learned predictor" in one_error_line(capsys)
     assert main([*base, "--max-scenarios", "0"]) == 2
     assert "--max-scenarios must be >= 1, got 0" in one_error_line(capsys)
+
+
+# The audit's cheapest cases, through its own code path (subprocesses, fixtures, checks), so the
+# script cannot rot: python -m runner.faults.audit runs them all (docs/runner.md).
+AUDIT_SAMPLE = ["build-unknown-split", "list-no-catalogue", "list-unknown-map", "import-missing-file",
+                "run-workers-0", "report-no-sources", "compare-two-non-run-folders",
+                "bench-metrics-repeats-0"]
+
+
+def test_the_audit_script_runs_a_sample_of_its_cases(cache, tmp_path):
+    from runner.faults.audit import CASES, markdown, run_audit
+
+    assert len(CASES) >= 45 and len({c.name for c in CASES}) == len(CASES)
+    commands = {"scenarios", "run", "report", "explain", "compare", "view", "export", "predictor", "study",
+                "bench"}
+    assert {c.command.split()[0] for c in CASES} >= commands
+    results = run_audit(tmp_path / "audit", cache, AUDIT_SAMPLE, progress=False)
+    assert sorted(r["case"] for r in results) == sorted(AUDIT_SAMPLE)
+    assert [(r["case"], r["problems"]) for r in results if not r["ok"]] == []
+    assert all(r["code"] == 2 and r["answer"].startswith("mbappe") for r in results)
+    assert f"{len(AUDIT_SAMPLE)} cases, {len(AUDIT_SAMPLE)} pass, 0 tracebacks" in markdown(results)

@@ -137,15 +137,18 @@ def time_split_run(scenarios, workers: int, out: str | None) -> dict:
 
 
 def handle(args: argparse.Namespace) -> int:
+    from mbappe.errors import MbappeError
     from sumo_scenarios.catalogue import get_scenario, load_split
 
+    if args.repeat < 1:
+        raise MbappeError(f"--repeat must be at least 1, got {args.repeat}")
     scenarios = load_split(args.split, cache_dir=args.cache_dir)
     if args.scenario:
         scenario, rows = get_scenario(args.scenario, cache_dir=args.cache_dir), None
     else:
         scenario, rows = busiest_scenario(scenarios)
     report: dict = {"split": args.split}
-    for _ in range(max(args.repeat, 1)):
+    for _ in range(args.repeat):
         report["tick"] = time_ticks(scenario, args.agents, args.controller)
     report["tick"]["window_object_rows"] = rows
     if args.split_run:

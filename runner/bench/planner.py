@@ -253,6 +253,8 @@ def handle(args: argparse.Namespace) -> int:
             raise MbappeError(f"--cpu {args.cpu}: cannot pin the process ({exc})") from exc
     if args.ticks < 1:
         raise MbappeError(f"--ticks must be at least 1, got {args.ticks}")
+    if args.simulations < 1:
+        raise MbappeError(f"--simulations must be at least 1, got {args.simulations}")
     options = parse_options(args.planner_opt)
     if args.planner == "mbappe":
         options["simulations"] = args.simulations

@@ -81,8 +81,19 @@ def _bench(args) -> int:
     from mbappe.predictors.base import make_predictor
     from mbappe.types import PlannerContext, Trajectory, VehicleParameters
 
-    counts = [int(c) for c in args.agents.split(",") if c.strip()]
+    try:
+        counts = [int(c) for c in args.agents.split(",") if c.strip()]
+    except ValueError:
+        counts = []
+    if not counts or min(counts) < 0:
+        raise MbappeError(f"--agents {args.agents!r}: expected comma-separated agent counts >= 0, "
+                          f"e.g. 1,10,30")
+    if args.repeats < 1:
+        raise MbappeError(f"--repeats must be at least 1, got {args.repeats}")
     names = [n.strip() for n in args.predictors.split(",") if n.strip()]
+    if args.checkpoint and "learned" not in names:  # it would be ignored without a word
+        raise MbappeError(f"--checkpoint {args.checkpoint}: only read by the learned predictor, "
+                          f"which --predictors {args.predictors} leaves out")
     with tempfile.TemporaryDirectory() as tmp:
         net = args.net or _grid_net(Path(tmp))
         road_map = RoadMap.load(net)

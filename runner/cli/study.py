@@ -213,6 +213,9 @@ def handle(args: argparse.Namespace) -> int:
     ids = [s.scenario_id for s in scenarios]
     out = Path(args.out) if args.out else default_out(args)
     settings = _settings(args)
+    if args.resume and not (out / "study.json").is_file():  # else --resume would start a new study
+        state = "holds no study.json" if out.exists() else "does not exist"
+        raise MbappeError(f"{out}: {state}: there is no study to resume")
     if is_run_folder(out):
         raise MbappeError(f"{out}: a run folder (run.json or rows/), not a study folder: choose another "
                           f"--out (a study keeps one run folder per configuration inside its own)")
