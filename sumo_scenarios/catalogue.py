@@ -294,6 +294,8 @@ def write_split(cache_dir: Path, split: str, scenarios: list[Scenario]) -> Path:
 
 def _read_catalogue(cache: Path) -> pd.DataFrame:
     path = cache / "catalogue.parquet"
+    if path.exists() and not path.is_file():
+        raise MbappeError(f"{path}: is a folder, not the catalogue; `mbappe scenarios build` repairs it")
     if not path.is_file():
         raise MbappeError(f"{path}: no catalogue (run: mbappe scenarios build --split smoke)")
     try:

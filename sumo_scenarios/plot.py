@@ -40,6 +40,11 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
     cx, cy = (xs.max() + xs.min()) / 2, (ys.max() + ys.min()) / 2
     xmin, xmax, ymin, ymax = cx - half, cx + half, cy - half, cy + half
 
+    if not Path(scenario.net_file).is_file():
+        from mbappe.errors import InputFileError
+
+        state = "is a folder, not a network" if Path(scenario.net_file).exists() else "missing from the cache"
+        raise InputFileError(scenario.net_file, f"{state}; `mbappe scenarios build` repairs a built map")
     try:
         net = sumolib.net.readNet(str(scenario.net_file), withInternal=True)
     except Exception as exc:  # noqa: BLE001 - a damaged or foreign file: name it, draw nothing

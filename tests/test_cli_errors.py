@@ -548,6 +548,43 @@ def test_predictor_eval_refuses_an_ignored_checkpoint_and_no_scenarios(cache, tm
     assert "--max-scenarios must be >= 1, got 0" in one_error_line(capsys)
 
 
+
+def test_a_folder_or_a_missing_file_in_place_of_a_cache_file_says_so(cache, tmp_path, capsys):
+    from sumo_scenarios.catalogue import get_scenario
+
+    net = get_scenario("log0-ego-20", cache).net_file
+    net.unlink()
+    plot = tmp_path / "x.png"
+    assert main(["scenarios", "show", "log0-ego-20", "--cache-dir", str(cache), "--plot", str(plot)]) == 2
+    assert f"{net}: missing from the cache" in one_error_line(capsys)
+    assert not plot.exists()
+    (cache / "catalogue.parquet").unlink()
+    (cache / "catalogue.parquet").mkdir()
+    assert main(["scenarios", "list", "--cache-dir", str(cache)]) == 2
+    assert f"{cache / 'catalogue.parquet'}: is a folder, not the catalogue" in one_error_line(capsys)
+
+
+def test_output_paths_of_view_export_and_eval_are_checked_first(cache, tmp_path, capsys, monkeypatch):
+    import mbappe.predictors.evaluate
+
+    good = tmp_path / "run"
+    assert main(run(cache, good, "--planner", "constant_velocity", "--limit", "1")) == 0
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    folder = tmp_path / "t.csv"
+    folder.mkdir()
+    monkeypatch.setattr(mbappe.predictors.evaluate, "evaluate", lambda *a, **k: pytest.fail("evaluated"))
+    capsys.readouterr()
+    for argv, expected in (
+            (["view", str(good), "--out", str(blocker)], f"{blocker}: cannot write the viewer folder"),
+            (["export", "sumo", str(good), "log0-ego-20", "--out", str(blocker)],
+             f"{blocker}: cannot write the export folder"),
+            (["predictor", "eval", "--split", "smoke", "--cache-dir", str(cache), "--predictors",
+              "constant_velocity", "--csv", str(folder)], f"{folder}: the CSV file is a folder")):
+        assert main(argv) == 2, argv
+        assert expected in one_error_line(capsys)
+    assert blocker.read_text() == "x"
+
 # The audit's cheapest cases, through its own code path (subprocesses, fixtures, checks), so the
 # script cannot rot: python -m runner.faults.audit runs them all (docs/runner.md).
 AUDIT_SAMPLE = ["build-unknown-split", "list-no-catalogue", "list-unknown-map", "import-missing-file",

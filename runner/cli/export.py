@@ -25,8 +25,10 @@ def register(subparsers) -> None:
 
 
 def handle_sumo(args: argparse.Namespace) -> int:
+    from mbappe.paths import writable_dir
     from runner.export.sumo import export_sumo
 
+    writable_dir(args.out, "export", create=False)  # a file in its place: one line naming it
     files = export_sumo(args.run_dir, args.scenario_id, args.out)
     print(json.dumps({k: str(v) for k, v in files.items()}))
     print(f"exact replay in sumo-gui: python {files['script']}   (--nogui --check: compare every position)")

@@ -94,6 +94,10 @@ def _eval(args) -> int:
                           f"which --predictors {args.predictors} leaves out")
     if args.max_scenarios is not None and args.max_scenarios < 1:
         raise MbappeError(f"--max-scenarios must be >= 1, got {args.max_scenarios}")
+    if args.csv:  # checked before the evaluation, not after it
+        from mbappe.paths import writable_file
+
+        writable_file(args.csv, "CSV")
     scenarios = load_split(args.split, args.cache_dir)
     trained_on: set[str] = set()
     if "learned" in names:

@@ -51,6 +51,9 @@ def check_sources(args: argparse.Namespace) -> None:
     if args.jobs < 1:
         raise MbappeError(f"--jobs must be at least 1, got {args.jobs}")
     runs = load_sources(args.run_dirs)
+    from mbappe.paths import writable_dir
+
+    writable_dir(Path(args.out) if args.out else Path(args.run_dirs[0]) / "viewer", "viewer", create=False)
     ids = {str(i) for run in runs if "scenario_id" in run.rows for i in run.rows["scenario_id"]}
     if args.scenario and not ids & set(args.scenario):
         raise MbappeError(f"none of the scenarios {', '.join(args.scenario)} is in these runs")

@@ -1630,15 +1630,11 @@ def run_case(item: Case, fixtures: Fixtures, work: Path, timeout: float = 300.0)
         problems.append("traceback")
     if code != item.code:
         problems.append(f"exit {code}, expected {item.code}")
-    answer = (
-        error_line(err)
-        if item.code == 2
-        else (
-            error_line(err)
-            if code == 2
-            else next((x for x in out.splitlines() if x.startswith("failed")), error_line(err))
-        )
-    )
+    answer = error_line(err)
+    if item.code != 2 and code != 2:  # exit 0/1: the output line that names what the case looks for
+        lines = [x for x in (out + "\n" + err).splitlines() if x.strip()]
+        named = [x for x in lines if call.names and call.names[0] in x]
+        answer = (named or [x for x in lines if x.startswith("failed")] or [answer])[0]
     if item.code == 2 and ": error: " not in answer:
         problems.append("no error line")
     text = answer if item.code == 2 else out + "\n" + err
