@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 TRACEBACK = "Traceback (most recent call last)"
-SEED_BYTES = bytes(range(256))
 RANDOM = hashlib.sha256(b"audit").digest() * 128  # 4 KiB of bytes that are no format at all
 
 
@@ -1731,12 +1730,17 @@ def totals(results: list[dict]) -> dict:
     }
 
 
+ANSWER_CHARS = 240  # of each answer in the table (audit.json keeps it whole)
+
+
 def markdown(results: list[dict], root: Path | None = None) -> str:
     """The table of docs/runner.md: case, command, exit code, the one-line answer."""
     lines = ["| case | command | exit | answer |", "|---|---|---|---|"]
     for r in results:
         command = shorten(" ".join(r["argv"]), r, root)
         answer = shorten(r["answer"], r, root)
+        if len(answer) > ANSWER_CHARS:  # pyarrow's and torch's messages run on; the start says it
+            answer = answer[: ANSWER_CHARS - 4].rstrip() + " ..."
         if not r["ok"]:
             answer = f"FAIL ({'; '.join(r['problems'])}): {answer}"
         lines.append(f"| {r['case']} | `{_cell(command)}` | {r['code']} | {_cell(answer)} |")
