@@ -361,3 +361,246 @@ def test_export_and_view_name_a_damaged_history(cache, tmp_path, capsys):
     assert (site / "index.html").exists()
     page = (site / "scenarios" / "log1-ego-20.html").read_text()
     assert '"status":"unreadable"' in page.replace(" ", "") and "history unreadable" in page
+
+
+# -- 8. issue 25: the bad-input audit (python -m runner.faults.audit) ---------------------------------
+
+
+def test_build_jobs_must_be_positive(tmp_path, capsys):
+    cache = tmp_path / "c"
+    assert main(["scenarios", "build", "--split", "smoke", "--jobs", "0", "--cache-dir", str(cache)]) == 2
+    assert "--jobs must be at least 1, got 0" in one_error_line(capsys)
+    assert not cache.exists()
+
+
+def test_list_with_an_unknown_map_is_an_error_not_an_empty_list(cache, capsys):
+    assert main(["scenarios", "list", "--map", "nosuch", "--cache-dir", str(cache)]) == 2
+    assert "unknown map 'nosuch'" in one_error_line(capsys)
+
+
+@pytest.mark.parametrize("damage", ["binary", "folder"])
+def test_a_damaged_split_file_is_one_line(cache, capsys, damage):
+    split = cache / "splits" / "smoke.txt"
+    split.unlink()
+    if damage == "binary":
+        split.write_bytes(bytes(range(128, 256)) * 8)
+    else:
+        split.mkdir()
+    assert main(["scenarios", "list", "--split", "smoke", "--cache-dir", str(cache)]) == 2
+    line = one_error_line(capsys)
+    assert f"{split}: " in line and "mbappe scenarios build --split smoke" in line
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "nan", "inf"])
+def test_planner_timeout_must_be_a_positive_number(cache, tmp_path, capsys, value):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--planner-timeout", value)) == 2
+    assert "--planner-timeout must be a positive number of seconds" in one_error_line(capsys)
+    assert not out.exists()
+    study = ["study", "prior-ablation", "--split", "smoke", "--cache-dir", str(cache), "--out", str(out),
+             "--planner-timeout", value, "--no-progress"]
+    assert main(study) == 2
+    assert "--planner-timeout must be a positive number of seconds" in one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_a_planner_option_of_the_wrong_type_stops_the_run(cache, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "idm", "--planner-opt", "target_speed=fast")) == 2
+    line = one_error_line(capsys)
+    assert "planner 'idm': bad options" in line and "fast" in line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("missing", ["lights", "net"])
+def test_a_missing_cache_file_stops_the_run_before_any_worker(cache, tmp_path, capsys, missing):
+    from sumo_scenarios.catalogue import get_scenario
+
+    scenario = get_scenario("log0-ego-20", cache)
+    path = scenario.log_dir / "lights.parquet" if missing == "lights" else scenario.net_file
+    path.unlink()
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1")) == 2
+    assert f"{path}: missing from the cached" in one_error_line(capsys)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("damage", ["truncated", "unreadable meta.json"])
+def test_a_damaged_map_stops_the_run_before_any_worker(cache, tmp_path, capsys, damage):
+    from sumo_scenarios.catalogue import get_scenario
+
+    net = get_scenario("log0-ego-20", cache).net_file
+    meta = net.parent / "meta.json"
+    meta.write_text(json.dumps({"checksums": {net.name: hashlib.sha256(net.read_bytes()).hexdigest()}}))
+    if damage == "truncated":
+        net.write_bytes(net.read_bytes()[:500])
+    else:
+        meta.write_bytes(b"\xff\xfe not json")
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1")) == 2
+    line = one_error_line(capsys)
+    assert (f"{net}: checksum does not match" in line if damage == "truncated"
+            else f"{meta}: unreadable map record" in line)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("damage", ["folder", "no columns"])
+def test_a_results_parquet_that_is_no_table_of_rows_is_named(cache, tmp_path, capsys, damage):
+    out = tmp_path / "run"
+    assert main(run(cache, out, "--planner", "constant_velocity", "--limit", "1")) == 0
+    results = out / "results.parquet"
+    results.unlink()
+    if damage == "folder":
+        results.mkdir()
+    else:
+        pd.DataFrame({"a": [1]}).to_parquet(results)
+    capsys.readouterr()
+    report = tmp_path / "report"
+    assert main(["report", str(out), "--out", str(report)]) == 2
+    assert f"{results}: is " in one_error_line(capsys)
+    assert not report.exists()
+
+
+@pytest.mark.parametrize("option, value", [("--rtol", "-1"), ("--atol", "nan"), ("--rtol", "inf")])
+def test_compare_tolerances_must_be_finite_and_non_negative(tmp_path, capsys, option, value):
+    assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), option, value]) == 2
+    assert f"{option} must be a finite number >= 0, got {value}" in one_error_line(capsys)
+
+
+def test_compare_names_a_damaged_history_table(cache, tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(run(cache, a, "--planner", "constant_velocity", "--limit", "1")) == 0
+    assert main(run(cache, b, "--planner", "constant_velocity", "--limit", "1")) == 0
+    ego = b / "histories" / "log0-ego-20" / "ego.parquet"
+    ego.write_bytes(ego.read_bytes()[:100])
+    capsys.readouterr()
+    assert main(["compare", str(a), str(b)]) == 1
+    out = capsys.readouterr().out
+    assert f"log0-ego-20 history ego.parquet differs ({ego}: damaged history table" in out
+
+
+def test_explain_checks_the_predictor_before_the_closed_loop(cache, tmp_path, capsys):
+    bad = tmp_path / "random.pt"
+    bad.write_bytes(np.random.default_rng(0).bytes(4096))
+    out = tmp_path / "explain"
+    argv = ["explain", "--scenario", "log0-ego-20", "--tick", "0", "--out", str(out), "--cache-dir",
+            str(cache), "--planner-opt", f"predictor_checkpoint={bad}"]
+    assert main(argv) == 2
+    assert f"{bad}: not a readable predictor checkpoint" in one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_view_checks_its_sources_before_writing(cache, tmp_path, capsys):
+    good = tmp_path / "run"
+    assert main(run(cache, good, "--planner", "constant_velocity", "--limit", "1")) == 0
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    site = tmp_path / "site"
+    capsys.readouterr()
+    for argv, expected in (([str(folder)], f"{folder}: has no results.parquet"),
+                           ([str(good), "--jobs", "0"], "--jobs must be at least 1, got 0"),
+                           ([str(good), "--scenario", "no-such-id"], "none of the scenarios no-such-id")):
+        assert main(["view", *argv, "--out", str(site)]) == 2, argv
+        assert expected in one_error_line(capsys)
+        assert not site.exists()
+
+
+@pytest.mark.parametrize("option, value", [("--agents", "-1"), ("--repeats", "0")])
+def test_bench_metrics_checks_its_numbers(capsys, option, value):
+    assert main(["bench", "metrics", option, value]) == 2
+    assert f"{option} must be >= " in one_error_line(capsys)
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["bench", "harness", "--split", "smoke", "--repeat", "0"], "--repeat must be at least 1, got 0"),
+    (["bench", "planner", "--split", "smoke", "--simulations", "0"],
+     "--simulations must be at least 1, got 0"),
+    (["bench", "predictor", "--agents", "abc"], "--agents 'abc': expected comma-separated agent counts"),
+    (["bench", "predictor", "--repeats", "0"], "--repeats must be at least 1, got 0"),
+    (["bench", "predictor", "--predictors", "constant_velocity", "--checkpoint", "x.pt"],
+     "--checkpoint x.pt: only read by the learned predictor"),
+])
+def test_bench_options_are_checked_before_timing(cache, capsys, argv, expected):
+    assert main([*argv, "--cache-dir", str(cache)] if argv[1] != "predictor" else argv) == 2
+    assert expected in one_error_line(capsys)
+
+
+def test_study_resume_needs_a_study(cache, tmp_path, capsys):
+    out = tmp_path / "study"
+    argv = ["study", "prior-ablation", "--split", "smoke", "--limit", "1", "--cache-dir", str(cache), "--out",
+            str(out), "--resume", "--no-progress"]
+    assert main(argv) == 2
+    assert f"{out}: does not exist: there is no study to resume" in one_error_line(capsys)
+    assert not out.exists()
+    out.mkdir()
+    assert main(argv) == 2
+    assert f"{out}: holds no study.json" in one_error_line(capsys)
+    assert list(out.iterdir()) == []
+
+
+def test_predictor_eval_refuses_an_ignored_checkpoint_and_no_scenarios(cache, tmp_path, capsys):
+    bad = tmp_path / "random.pt"
+    bad.write_bytes(b"x")
+    base = ["predictor", "eval", "--split", "smoke", "--cache-dir", str(cache)]
+    assert main([*base, "--predictors", "constant_velocity", "--checkpoint", str(bad)]) == 2
+    assert f"--checkpoint {bad}: only read by the learned predictor" in one_error_line(capsys)
+    assert main([*base, "--max-scenarios", "0"]) == 2
+    assert "--max-scenarios must be >= 1, got 0" in one_error_line(capsys)
+
+
+
+def test_a_folder_or_a_missing_file_in_place_of_a_cache_file_says_so(cache, tmp_path, capsys):
+    from sumo_scenarios.catalogue import get_scenario
+
+    net = get_scenario("log0-ego-20", cache).net_file
+    net.unlink()
+    plot = tmp_path / "x.png"
+    assert main(["scenarios", "show", "log0-ego-20", "--cache-dir", str(cache), "--plot", str(plot)]) == 2
+    assert f"{net}: missing from the cache" in one_error_line(capsys)
+    assert not plot.exists()
+    (cache / "catalogue.parquet").unlink()
+    (cache / "catalogue.parquet").mkdir()
+    assert main(["scenarios", "list", "--cache-dir", str(cache)]) == 2
+    assert f"{cache / 'catalogue.parquet'}: is a folder, not the catalogue" in one_error_line(capsys)
+
+
+def test_output_paths_of_view_export_and_eval_are_checked_first(cache, tmp_path, capsys, monkeypatch):
+    import mbappe.predictors.evaluate
+
+    good = tmp_path / "run"
+    assert main(run(cache, good, "--planner", "constant_velocity", "--limit", "1")) == 0
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    folder = tmp_path / "t.csv"
+    folder.mkdir()
+    monkeypatch.setattr(mbappe.predictors.evaluate, "evaluate", lambda *a, **k: pytest.fail("evaluated"))
+    capsys.readouterr()
+    for argv, expected in (
+            (["view", str(good), "--out", str(blocker)], f"{blocker}: cannot write the viewer folder"),
+            (["export", "sumo", str(good), "log0-ego-20", "--out", str(blocker)],
+             f"{blocker}: cannot write the export folder"),
+            (["predictor", "eval", "--split", "smoke", "--cache-dir", str(cache), "--predictors",
+              "constant_velocity", "--csv", str(folder)], f"{folder}: the CSV file is a folder")):
+        assert main(argv) == 2, argv
+        assert expected in one_error_line(capsys)
+    assert blocker.read_text() == "x"
+
+# The audit's cheapest cases, through its own code path (subprocesses, fixtures, checks), so the
+# script cannot rot: python -m runner.faults.audit runs them all (docs/runner.md).
+AUDIT_SAMPLE = ["build-unknown-split", "list-no-catalogue", "list-unknown-map", "import-missing-file",
+                "run-workers-0", "report-no-sources", "compare-two-non-run-folders",
+                "bench-metrics-repeats-0"]
+
+
+def test_the_audit_script_runs_a_sample_of_its_cases(cache, tmp_path):
+    from runner.faults.audit import CASES, markdown, run_audit
+
+    assert len(CASES) >= 45 and len({c.name for c in CASES}) == len(CASES)
+    commands = {"scenarios", "run", "report", "explain", "compare", "view", "export", "predictor", "study",
+                "bench"}
+    assert {c.command.split()[0] for c in CASES} >= commands
+    results = run_audit(tmp_path / "audit", cache, AUDIT_SAMPLE, progress=False)
+    assert sorted(r["case"] for r in results) == sorted(AUDIT_SAMPLE)
+    assert [(r["case"], r["problems"]) for r in results if not r["ok"]] == []
+    assert all(r["code"] == 2 and r["answer"].startswith("mbappe") for r in results)
+    assert f"{len(AUDIT_SAMPLE)} cases, {len(AUDIT_SAMPLE)} pass, 0 tracebacks" in markdown(results)

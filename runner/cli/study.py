@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from mbappe.errors import MbappeError
-from runner.cli.run import add_run_limits, add_selection_options
+from runner.cli.run import add_run_limits, add_selection_options, check_run_limits
 
 # What makes two invocations the same study (checked by --resume): the scenario selection and the
 # run settings every configuration shares (and the --mbappe-opt options, recorded only when given).
@@ -193,10 +193,7 @@ def handle(args: argparse.Namespace) -> int:
         return dry_run(study, configs, args)
     if args.report_only:
         return report_only(study, args)
-    if args.max_ticks is not None and args.max_ticks < 1:
-        raise MbappeError(f"--max-ticks must be at least 1, got {args.max_ticks}")
-    if args.workers < 1:
-        raise MbappeError(f"--workers must be at least 1, got {args.workers}")
+    check_run_limits(args)
     for config in configs:  # every planner builds (and loads its predictor) before anything runs
         check_config(config)
 
@@ -216,6 +213,9 @@ def handle(args: argparse.Namespace) -> int:
     ids = [s.scenario_id for s in scenarios]
     out = Path(args.out) if args.out else default_out(args)
     settings = _settings(args)
+    if args.resume and not (out / "study.json").is_file():  # else --resume would start a new study
+        state = "holds no study.json" if out.exists() else "does not exist"
+        raise MbappeError(f"{out}: {state}: there is no study to resume")
     if is_run_folder(out):
         raise MbappeError(f"{out}: a run folder (run.json or rows/), not a study folder: choose another "
                           f"--out (a study keeps one run folder per configuration inside its own)")

@@ -40,9 +40,7 @@ def register(subparsers) -> None:
 def handle(args: argparse.Namespace) -> int:
     from reports.viewer import build_site
 
-    for run_dir in args.run_dirs:
-        if not Path(run_dir).is_dir():
-            raise MbappeError(f"{run_dir}: not a run folder")
+    check_sources(args)
     out = Path(args.out) if args.out else Path(args.run_dirs[0]) / "viewer"
     if args.video:
         return _videos(args, out)
@@ -72,3 +70,19 @@ def _videos(args: argparse.Namespace, out: Path) -> int:
         print(f"video: {result['path']} ({result['frames']} frames at {args.fps:g} fps, "
               f"{result['bytes'] / 1e6:.2f} MB, {result['seconds']:.1f} s)")
     return 0
+
+
+def check_sources(args: argparse.Namespace) -> None:
+    """Before anything is written: --jobs, every RUN_DIR a run (a folder that is none, a damaged
+    results table or row: named), and --scenario ids that the runs hold."""
+    from reports.aggregate import load_sources
+
+    if args.jobs < 1:
+        raise MbappeError(f"--jobs must be at least 1, got {args.jobs}")
+    runs = load_sources(args.run_dirs)
+    from mbappe.paths import writable_dir
+
+    writable_dir(Path(args.out) if args.out else Path(args.run_dirs[0]) / "viewer", "viewer", create=False)
+    ids = {str(i) for run in runs if "scenario_id" in run.rows for i in run.rows["scenario_id"]}
+    if args.scenario and not ids & set(args.scenario):
+        raise MbappeError(f"none of the scenarios {', '.join(args.scenario)} is in these runs")
