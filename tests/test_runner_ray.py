@@ -25,7 +25,8 @@ HISTORY_TABLES = ("ego", "agents", "lights", "expert")  # planner.parquet holds 
 @pytest.fixture(scope="module")
 def ray_session():
     """One local Ray instance for the module (RayTasks.run reuses a running one)."""
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning", log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="warning",
+             log_to_driver=False)
     yield
     ray.shutdown()
 

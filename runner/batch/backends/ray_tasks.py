@@ -121,7 +121,9 @@ def connect(address: str | None, workers: int) -> bool:
         if address:
             ray.init(address=address, logging_level="warning", log_to_driver=False)
         else:
-            ray.init(num_cpus=workers, include_dashboard=False, logging_level="warning", log_to_driver=False)
+            # address="local": a new instance here, never a cluster that happens to run on this machine
+            ray.init(address="local", num_cpus=workers, include_dashboard=False, logging_level="warning",
+                     log_to_driver=False)
     except Exception as exc:  # noqa: BLE001 - no cluster there, bad address: the user's input
         raise MbappeError(f"cannot start or reach Ray{f' at {address}' if address else ''}: "
                           f"{_first_line(exc)}") from None
