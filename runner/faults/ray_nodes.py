@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -76,15 +77,20 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ok = True
-    local = subprocess.run(_run_args(args, out / "local", "local"), capture_output=True, text=True)
-    print(json.dumps({"step": "local", "rc": local.returncode, "summary": local.stdout.splitlines()[:1]}),
-          flush=True)
+    if (out / "local" / "results.parquet").exists():  # a finished local run: kept (rerunning costs minutes)
+        print(json.dumps({"step": "local", "reused": str(out / "local")}), flush=True)
+    else:
+        local = subprocess.run(_run_args(args, out / "local", "local"), capture_output=True, text=True)
+        print(json.dumps({"step": "local", "rc": local.returncode, "summary": local.stdout.splitlines()[:1]}),
+              flush=True)
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": args.cpus_per_node})
     try:
         second = cluster.add_node(num_cpus=args.cpus_per_node)
         cluster.wait_for_nodes()
         address = cluster.address
         started = time.perf_counter()
+        shutil.rmtree(out / "ray", ignore_errors=True)
+        shutil.rmtree(out / "ray-lost", ignore_errors=True)
         whole = subprocess.run(_run_args(args, out / "ray", "ray", address), capture_output=True, text=True)
         log = (out / "ray" / "ray_tasks.jsonl").read_text().splitlines()
         nodes = {json.loads(line)["node_id"] for line in log}
