@@ -1237,6 +1237,12 @@ def case_export_out_is_a_file(ctx):
 # -- predictor ------------------------------------------------------------------------------------
 
 
+def TRAIN(ctx, *extra):
+    """``predictor train`` on the fixture cache, writing ``c.pt`` in the case's folder."""
+    return ["predictor", "train", "--split", "smoke", "--cache-dir", str(ctx.cache), *extra,
+            "--out", str(ctx.tmp / "c.pt")]
+
+
 def EVAL(ctx, *extra):
     return [
         "predictor",
@@ -1302,18 +1308,7 @@ def case_eval_csv_is_a_folder(ctx):
 @case("predictor train")
 def case_train_epochs_0(ctx):
     return Call(
-        [
-            "predictor",
-            "train",
-            "--split",
-            "smoke",
-            "--cache-dir",
-            str(ctx.cache),
-            "--epochs",
-            "0",
-            "--out",
-            str(ctx.tmp / "c.pt"),
-        ],
+        TRAIN(ctx, "--epochs", "0"),
         ["--epochs"],
         absent=[ctx.tmp / "c.pt"],
     )
@@ -1322,18 +1317,7 @@ def case_train_epochs_0(ctx):
 @case("predictor train")
 def case_train_lr_nan(ctx):
     return Call(
-        [
-            "predictor",
-            "train",
-            "--split",
-            "smoke",
-            "--cache-dir",
-            str(ctx.cache),
-            "--lr",
-            "nan",
-            "--out",
-            str(ctx.tmp / "c.pt"),
-        ],
+        TRAIN(ctx, "--lr", "nan"),
         ["--lr"],
         absent=[ctx.tmp / "c.pt"],
     )
@@ -1343,16 +1327,7 @@ def case_train_lr_nan(ctx):
 def case_train_out_is_a_folder(ctx):
     (ctx.tmp / "c.pt").mkdir()
     return Call(
-        [
-            "predictor",
-            "train",
-            "--split",
-            "smoke",
-            "--cache-dir",
-            str(ctx.cache),
-            "--out",
-            str(ctx.tmp / "c.pt"),
-        ],
+        TRAIN(ctx),
         [str(ctx.tmp / "c.pt")],
         unchanged=[ctx.tmp / "c.pt"],
     )
