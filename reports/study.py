@@ -149,7 +149,7 @@ def markdown_table(summary: pd.DataFrame, reference: str | None = None) -> str:
 def render(title: str, summary: pd.DataFrame, settings: dict[str, Any], reference: str | None = None,
            notes: tuple[str, ...] | list[str] = (), paper_source: str = "", description: str = "") -> str:
     agents = settings.get("agents", "non-reactive")
-    score_name = "CLS-R" if agents == "reactive" else "CLS-NR"
+    score_name = "CLS-R" if agents.startswith("reactive") else "CLS-NR"
     described = ", ".join(f"{k} {v}" for k, v in settings.items() if v not in (None, "", []))
     lines = [
         f"# {title}\n",
@@ -162,7 +162,7 @@ def render(title: str, summary: pd.DataFrame, settings: dict[str, Any], referenc
         + "\n",
         f"Settings: {described}  ",
         f"Paper numbers: {paper_source or '-'}"
-        + (" (the paper reports CLS-NR; compare CLS-R rows with care)" if agents == "reactive" else "")
+        + (" (the paper reports CLS-NR; compare CLS-R rows with care)" if score_name == "CLS-R" else "")
         + "\n",
         markdown_table(summary, reference),
     ]

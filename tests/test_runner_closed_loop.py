@@ -108,6 +108,21 @@ def test_reactive_follower_brakes_for_a_braking_ego(brake_scenario):
     assert follower["speed"].iloc[-1] < 0.1  # it stopped behind the ego
 
 
+def test_cautious_followers_stop_further_back_than_assertive_ones(brake_scenario):
+    # reactive:cautious / reactive:assertive give every SUMO-driven vehicle that driver profile
+    # (runner.loop.agent_modes.AGENT_PROFILES): minGap 3 m, tau 1.8 s against 1 m, 0.6 s.
+    final = {}
+    for agents in ("reactive:assertive", "reactive", "reactive:cautious"):
+        history = run_scenario(brake_scenario, BrakingPlanner(), RunConfig(controller="perfect", agents=agents))
+        gap = _gap_to_follower(history)
+        follower = history.agents[history.agents["id"] == "f"].sort_values("tick")
+        assert follower["speed"].iloc[-1] < 0.1 and gap.min() > 0.3  # each stops behind the ego
+        final[agents] = gap.iloc[-1]
+        assert history.agents_mode == agents
+    assert final["reactive:assertive"] < final["reactive"] < final["reactive:cautious"]
+    assert final["reactive:cautious"] - final["reactive:assertive"] > 1.5
+
+
 def test_non_reactive_follower_replays_into_the_braking_ego(brake_scenario):
     history = run_scenario(brake_scenario, BrakingPlanner(), RunConfig(controller="perfect"))
     gap = _gap_to_follower(history)

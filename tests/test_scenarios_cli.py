@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 import netfixtures
+import pytest
 
 from runner.cli.main import main
 from sumo_scenarios.build import build_split
@@ -224,3 +225,66 @@ def test_sumocfg_times_in_seconds_or_h_m_s(tmp_path):
     assert (inputs.begin_s, inputs.end_s) == (53990.0, 61000.0)
     Path(cfg).write_text(Path(cfg).read_text().replace('"53990"', '"15:00:00"'))
     assert parse_sumocfg(Path(cfg)).begin_s == 54000.0
+
+
+@pytest.fixture(scope="module")
+def shipped_city_cache(tmp_path_factory):
+    """Both shipped cities imported from the project's own copies, 100 s each (their own names
+    are the real split's map ids, so the imports take others)."""
+    from sumo_scenarios import data
+
+    cache = tmp_path_factory.mktemp("cities") / "cache"
+    outputs = {}
+    for city in ("bologna_acosta", "wildau"):
+        cfg = str(data.SHIPPED[city] / "run.sumocfg")
+        outputs[city] = main(["scenarios", "import", cfg, "--name", f"{city}_short", "--end", "100",
+                              "--cache-dir", str(cache)])
+    return cache, outputs
+
+
+@pytest.mark.parametrize("city", ["bologna_acosta", "wildau"])
+def test_the_shipped_cities_import_from_the_projects_own_copies(shipped_city_cache, city):
+    cache, outputs = shipped_city_cache
+    assert outputs[city] == 0
+    meta = json.loads((cache / "logs" / f"{city}_short.s0" / "meta.json").read_text())
+    begin = {"bologna_acosta": 0.0, "wildau": 53990.0}[city]  # from the configuration's begin
+    assert (meta["begin_s"], meta["end_s"]) == (begin, begin + 100.0)
+    assert meta["stats"]["objects"] > 20
+    scenarios = load_split(f"{city}_short", cache)
+    assert scenarios and all(s.map_id == f"{city}_short" for s in scenarios)
+
+
+def test_a_wildau_scene_with_a_train_runs_closed_loop(shipped_city_cache, tmp_path):
+    # Wildau's regional trains are in the log from its first seconds; moving one in SUMO
+    # (moveToXY) crashed SUMO 1.28 in the next step (every Wildau scenario failed with SIGSEGV):
+    # trains are log-only, the scenario runs and its train is still observed.
+    import pandas as pd
+
+    cache, _ = shipped_city_cache
+    scenario = load_split("wildau_short", cache)[0]
+    objects = pd.read_parquet(cache / "logs" / "wildau_short.s0" / "objects.parquet", columns=["step", "id"])
+    window = objects[(objects["step"] >= scenario.start_step) & (objects["step"] <= scenario.start_step + 30)]
+    assert window["id"].str.startswith("pt_train").any()
+    out = tmp_path / "run"
+    assert main(["run", "--planner", "constant_velocity", "--split", "wildau_short", "--scenarios",
+                 scenario.scenario_id, "--max-ticks", "30", "--cache-dir", str(cache), "--out", str(out),
+                 "--no-progress"]) == 0
+    rows = pd.read_parquet(out / "results.parquet")
+    assert rows["status"].tolist() == ["ok"], rows["error"].tolist()
+
+
+def test_real_and_test14_logs_are_disjoint_windows_of_both_cities():
+    from sumo_scenarios import build
+
+    real = build.split_specs("real")
+    assert {s.map_id for s in real} == {"bologna_acosta", "wildau"}
+    test14 = build.split_specs("test14")
+    val14 = build.split_specs("val14")
+    ids = [{s.log_id for s in specs} for specs in (val14, real, test14)]
+    assert not (ids[0] & ids[2]) and not (ids[1] & ids[2]) and not (ids[0] & ids[1])
+    assert {s.map_id for s in test14} >= {"bologna_acosta", "wildau"} | {s.map_id for s in val14}
+    # a city's windows do not overlap in recorded SUMO time (each later one starts with a fill)
+    for city in ("bologna_acosta", "wildau"):
+        spans = sorted((s.begin_s + s.warmup_s, s.begin_s + s.duration_s)
+                       for s in real + test14 if s.map_id == city)
+        assert len(spans) == 3 and all(a[1] <= b[0] + 20.0 for a, b in zip(spans, spans[1:], strict=False))

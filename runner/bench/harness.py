@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from runner.loop.agent_modes import AGENT_MODES
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("harness",
@@ -24,7 +26,7 @@ def register(subparsers) -> None:
     parser.add_argument("--split", default="val14")
     parser.add_argument("--cache-dir", default=None, metavar="DIR")
     parser.add_argument("--scenario", default=None, metavar="ID", help="this scenario instead of the busiest")
-    parser.add_argument("--agents", choices=["non-reactive", "reactive"], default="non-reactive")
+    parser.add_argument("--agents", choices=AGENT_MODES, default="non-reactive")
     parser.add_argument("--controller", choices=["lqr", "perfect"], default="lqr")
     parser.add_argument("--repeat", type=int, default=1,
                         help="run the scenario N times (figures of the last)")

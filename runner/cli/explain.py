@@ -13,6 +13,7 @@ import argparse
 import json
 
 from mbappe.errors import MbappeError
+from runner.loop.agent_modes import AGENT_MODES
 
 
 def register(subparsers) -> None:
@@ -35,7 +36,7 @@ def register(subparsers) -> None:
     add("--tick", type=int, required=True, metavar="K", help="tick to explain (0 = the first)")
     add("--out", required=True, metavar="DIR", help="output folder")
     add("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="MBAPPE option (repeatable)")
-    add("--agents", choices=["non-reactive", "reactive"], default="non-reactive")
+    add("--agents", choices=AGENT_MODES, default="non-reactive")
     add("--controller", choices=["lqr", "perfect"], default="lqr")
     add("--replay", action="store_true", help="plan along the expert's drive instead of closed loop")
     add("--visited-only", action="store_true", help="JSON: only the visited nodes (and the root)")

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mbappe.errors import MbappeError
 from mbappe.planning import BUILTIN_PLANNERS
+from runner.loop.agent_modes import AGENT_MODES
 
 
 def register(subparsers) -> None:
@@ -49,8 +50,9 @@ def add_selection_options(add) -> None:
     add("--per-type", type=int, default=None, metavar="N",
         help="a stratified subset: N scenarios of each type, drawn with --seed (before --limit)")
     add("--workers", type=int, default=1, metavar="N", help="scenarios run at a time (processes)")
-    add("--agents", choices=["non-reactive", "reactive"], default="non-reactive",
-        help="non-reactive (CLS-NR, default) or reactive (CLS-R)")
+    add("--agents", choices=AGENT_MODES, default="non-reactive",
+        help="non-reactive (CLS-NR, default), reactive (CLS-R: SUMO drives the agents) or "
+             "reactive:assertive / reactive:cautious (reactive with those driver profiles)")
     add("--controller", choices=["lqr", "perfect"], default="lqr")
     add("--seed", type=int, default=0)
 

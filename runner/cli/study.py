@@ -64,7 +64,8 @@ def _mbappe_options(args: argparse.Namespace) -> dict:
 def default_out(args: argparse.Namespace) -> Path:
     subset = f"-pt{args.per_type}" if args.per_type else ""
     extra = "".join(f"-{k}-{v}" for k, v in sorted(_mbappe_options(args).items()))
-    return Path("runs") / (f"study-{args.name}-{args.split}{subset}{extra}-{args.agents}-{args.controller}"
+    agents = args.agents.replace(":", "-")  # reactive:cautious -> reactive-cautious
+    return Path("runs") / (f"study-{args.name}-{args.split}{subset}{extra}-{agents}-{args.controller}"
                            f"-s{args.seed}")
 
 
@@ -83,7 +84,8 @@ def _entries_for(study, agents: str):
 
     entries = []
     for config in study.configs:
-        paper = config.paper_reactive if agents == "reactive" and config.paper_reactive else config.paper
+        reactive = agents.startswith("reactive")
+        paper = config.paper_reactive if reactive and config.paper_reactive else config.paper
         entries.append(StudyEntry(config.name, config.label, config.planner, dict(config.options),
                                   paper.as_dict() if paper else None))
     return entries

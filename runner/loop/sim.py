@@ -17,7 +17,8 @@ Modes:
 Pedestrians are not put into SUMO: they come from the log in both modes (observation, history,
 metrics). Remote-controlling persons (person.moveToXY every tick) crashed SUMO 1.28 (SIGSEGV
 inside simulationStep) on the smoke grid and arterial maps, so reactive vehicles do not yield to
-them; SUMO's pedestrian model is the log's own anyway.
+them; SUMO's pedestrian model is the log's own anyway. Trains (vClass rail*) are log-only too:
+moving one with moveToXY crashes SUMO 1.28 the same way (Wildau's regional trains).
 
 The ego is the SUMO vehicle ``EGO_ID``, moved to its simulated pose every tick (moveToXY
 keepRoute=2, speed mode 0, lane changes off), so reactive agents follow it and yield to it.
@@ -36,12 +37,13 @@ import pandas as pd
 
 from mbappe.errors import MbappeError
 from mbappe.types import DT, AgentKind, EgoState, heading_to_sumo_angle, sumo_angle_to_heading
+from runner.loop.agent_modes import AGENT_MODES, AGENT_PROFILES
 from runner.loop.logdata import ScenarioLog
 
 log = logging.getLogger(__name__)
 
 EGO_ID = "__ego__"
-AGENT_MODES = ("non-reactive", "reactive")
+
 
 
 class SumoError(RuntimeError):
@@ -155,7 +157,7 @@ class SumoSession:
         if agents_mode not in AGENT_MODES:
             raise MbappeError(f"unknown agents mode '{agents_mode}' (choose from {', '.join(AGENT_MODES)})")
         self.log = log_data
-        self.mode = agents_mode
+        self.mode, _, self.profile = agents_mode.partition(":")  # "reactive", "assertive"
         self.seed = int(seed)
         self.work_dir = Path(work_dir) if work_dir is not None else None
         self.tick = -1
@@ -174,6 +176,11 @@ class SumoSession:
         self._vtypes: set[str] = set()
         self._known_vtypes: set[str] = set()
         self.rejected: dict[str, str] = {}  # agent id -> why SUMO refused it (kept log-only)
+        # Trains stay in the log only: moveToXY of a rail vehicle (Wildau's 135 m regional
+        # trains) crashes SUMO 1.28 in its next simulationStep (SIGSEGV); no road user shares
+        # their lanes, so SUMO loses nothing it would simulate.
+        vclass = agents["vclass"].astype(str) if "vclass" in agents else pd.Series(dtype=str)
+        self.log_only: set[str] = set(agents.index[vclass.str.startswith("rail").to_numpy()])
 
     # --- lifecycle ----------------------------------------------------------------------------
     def __enter__(self) -> SumoSession:
@@ -255,6 +262,21 @@ class SumoSession:
             self._vtypes.add(name)
         return name
 
+    def _profiled(self, vtype: str) -> str:
+        """A copy of ``vtype`` with the session's driver profile (``AGENT_PROFILES``)."""
+        import libsumo
+
+        name = f"{vtype}#{self.profile}"
+        if name not in self._vtypes:
+            libsumo.vehicletype.copy(vtype, name)
+            for key, value in AGENT_PROFILES[self.profile].items():
+                if "." in key:
+                    libsumo.vehicletype.setParameter(name, key, f"{value:g}")
+                else:
+                    getattr(libsumo.vehicletype, f"set{key[0].upper()}{key[1:]}")(name, float(value))
+            self._vtypes.add(name)
+        return name
+
     def _info(self, agent_id: str):
         return self._agent_info.loc[agent_id] if agent_id in self._agent_info.index else None
 
@@ -286,6 +308,8 @@ class SumoSession:
         vclass = str(info["vclass"]) if info is not None else ""
         vtype = self._vtype_for(type_id, vclass, int(row.kind), float(row.length), float(row.width))
         route_id = self._new_route_id(agent_id)
+        if driven and self.profile:
+            vtype = self._profiled(vtype)
         libsumo.route.add(route_id, route)
         libsumo.vehicle.add(agent_id, route_id, vtype, depart="now",
                             departSpeed=f"{max(float(row.speed), 0.0)}", departLane="best", departPos="base")
@@ -374,8 +398,8 @@ class SumoSession:
         present = {r.id for r in records}
         for row in records:
             agent_id = row.id
-            if agent_id in self.rejected or row.kind == AgentKind.PEDESTRIAN:
-                continue  # pedestrians: log only (see the module docstring)
+            if agent_id in self.rejected or row.kind == AgentKind.PEDESTRIAN or agent_id in self.log_only:
+                continue  # pedestrians and trains: log only (see the module docstring)
             if agent_id in self._driven or (agent_id in self._released and agent_id not in self._in_sumo):
                 continue  # SUMO drives it, or already drove it to the end of its route
             driven = self.mode == "reactive" and row.kind != AgentKind.STATIC
