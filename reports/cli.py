@@ -71,6 +71,15 @@ def _replay_links(frame: pd.DataFrame, out: Path, viewer: Path | None,
     return frame
 
 
+def _per_map_section(table, by: str, aggregate, paper_columns: list[str]) -> list[str]:
+    """With ``--by type`` over several maps (the real split's cities, test14's maps): the
+    paper columns per map too, so a city's or a map's share of the result is in the same report."""
+    if by != "type" or table.empty or table["map"].nunique() < 2:
+        return []
+    per_map = aggregate.paper_table(table, by="map")
+    return ["## Per map\n", _markdown(per_map[["map", *paper_columns]])]
+
+
 def write_report(run_dirs: list[str], out: Path, by: str = "type",
                  allow_mixed: bool = False, viewer: Path | None = None) -> dict[str, Path]:
     """``viewer``: a run viewer site (``mbappe view --out DIR``): each scenario row links to its replay."""
@@ -131,6 +140,7 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
           if singles else []),
         _markdown(pivot, index=True),
         f"## Per {by}\n", _markdown(grouped[[column, *paper_columns]] if not grouped.empty else grouped),
+        *_per_map_section(table, by, aggregate, paper_columns),
         *([f"## Tracking error of log replay per {by} (m)\n",
            "Distance of the ego's centre to the expert's at the same tick: mean of the scenario means, "
            "mean and max of the scenario maxima, share of scenarios that ever exceed 1 m, and the largest "

@@ -33,7 +33,32 @@ from sumo_scenarios.sumo_inputs import IMPORT_DEMAND, copy_inputs, parse_sumocfg
 # The project's own copy (sumo_scenarios/data/bologna_acosta); MBAPPE_BOLOGNA_SUMOCFG names another.
 BOLOGNA_SUMOCFG = Path(os.environ.get("MBAPPE_BOLOGNA_SUMOCFG", data.BOLOGNA_SUMOCFG))
 BOLOGNA_NAME = "bologna_acosta"
-BOLOGNA_END_S = 1200.0  # the first 20 minutes of the evening-peak hour
+WILDAU_NAME = "wildau"
+
+
+@dataclass(frozen=True)
+class City:
+    """A real SUMO scenario shipped with the project. Its hour of demand is cut into windows of
+    ``window_s`` from ``first_s`` (SUMO time): log k (seed k) records window k, so the logs of
+    one city differ in time of day and in SUMO's randomness."""
+
+    name: str
+    sumocfg: Path
+    first_s: float  # the SUMO time its demand starts
+    window_s: float = 1200.0
+    fill_s: float = 300.0  # SUMO runs this long before a later window, so the network is not empty
+
+    def log_spec(self, k: int) -> ImportLogSpec:
+        if k == 0:  # the configuration's own begin, as an import records it
+            return ImportLogSpec(self.name, 0, self.window_s, begin_s=self.first_s)
+        begin = self.first_s + k * self.window_s - self.fill_s
+        return ImportLogSpec(self.name, k, self.window_s + self.fill_s, begin_s=begin,
+                             warmup_s=self.fill_s + 20.0)
+
+
+# Bologna's demand is one evening-peak hour from t = 0; Wildau's counted flows run 15:00-16:00
+# and its configuration begins at 53,990 s. Windows 0 and 1 of each are the real split (for
+# development), window 2 goes to test14.
 
 
 @dataclass(frozen=True)
@@ -58,10 +83,18 @@ class ImportLogSpec:
     seed: int
     duration_s: float
     begin_s: float = 0.0
+    warmup_s: float = 20.0  # nothing is recorded before begin_s + warmup_s
 
     @property
     def log_id(self) -> str:
         return f"{self.map_id}.s{self.seed}"
+
+
+REAL_CITIES = (City(BOLOGNA_NAME, BOLOGNA_SUMOCFG, 0.0),
+               City(WILDAU_NAME, Path(os.environ.get("MBAPPE_WILDAU_SUMOCFG", data.WILDAU_SUMOCFG)), 53990.0))
+REAL_WINDOWS = (0, 1)
+TEST_WINDOWS = (2,)
+TEST_SYNTHETIC_SEEDS = (3, 4)  # val14 uses 0 (smoke), 1 and 2
 
 
 # Small maps, one log each. arterial_b (three lanes + a turn lane, dense) is the one that gives
@@ -70,8 +103,14 @@ class ImportLogSpec:
 SMOKE_LOGS = [LogSpec(map_id, 0, 480.0 if map_id in ("arterial_b", "bus_stop_a") else 300.0) for map_id in
               ("grid_tls_a", "junctions_a", "arterial_b", "curvy_a", "highway_a", "bus_stop_a")]
 VAL14_LOGS = SMOKE_LOGS + [LogSpec(map_id, seed, 600.0) for map_id in MAP_SPECS for seed in (1, 2)]
-SPLIT_LOGS: dict[str, list] = {"smoke": SMOKE_LOGS, "val14": VAL14_LOGS}
-PER_TYPE = {"smoke": 1, "val14": MAX_PER_TYPE, "real": MAX_PER_TYPE, "full": None}
+REAL_LOGS = [city.log_spec(k) for k in REAL_WINDOWS for city in REAL_CITIES]
+# test14: scenes no planner was developed on: new seeds of every synthetic map, later windows of
+# the cities. For reporting only.
+TEST14_LOGS = ([LogSpec(map_id, seed, 600.0) for map_id in MAP_SPECS for seed in TEST_SYNTHETIC_SEEDS]
+               + [city.log_spec(k) for k in TEST_WINDOWS for city in REAL_CITIES])
+SPLIT_LOGS: dict[str, list] = {"smoke": SMOKE_LOGS, "val14": VAL14_LOGS, "real": REAL_LOGS,
+                               "test14": TEST14_LOGS}
+PER_TYPE = {"smoke": 1, "val14": MAX_PER_TYPE, "real": MAX_PER_TYPE, "test14": MAX_PER_TYPE, "full": None}
 
 
 def is_log_valid(cache_dir: Path, spec) -> bool:
@@ -83,6 +122,8 @@ def is_log_valid(cache_dir: Path, spec) -> bool:
         return False
     begin_s = getattr(spec, "begin_s", 0.0)
     if abs(float(meta.get("begin_s", 0.0)) - begin_s) > 1e-6:
+        return False
+    if abs(float(meta.get("warmup_s", 20.0)) - getattr(spec, "warmup_s", 20.0)) > 1e-6:
         return False
     if abs(float(meta.get("end_s", -1)) - (begin_s + spec.duration_s)) > 1e-6:
         return False
@@ -110,7 +151,7 @@ def ensure_log(cache_dir: str, spec, progress=None) -> list:
                 raise MbappeError(f"{folder}: imported map is missing (run mbappe scenarios import)")
             routes = [folder / f for f in meta["route_files"]]
             record_log(cache, spec.log_id, spec.map_id, folder / "net.net.xml", spec.seed,
-                       spec.begin_s + spec.duration_s, begin_s=spec.begin_s,
+                       spec.begin_s + spec.duration_s, begin_s=spec.begin_s, warmup_s=spec.warmup_s,
                        route_files=routes, additional_files=[folder / f for f in meta["additional_files"]],
                        demand=None if routes else IMPORT_DEMAND,
                        extra_meta={"map_checksums": meta["checksums"]}, progress=progress)
@@ -206,14 +247,12 @@ def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int
     return load_split(split, cache)
 
 
-def split_specs(split: str, cache_dir: Path) -> list:
+def split_specs(split: str, cache_dir: Path | None = None) -> list:
     if split in SPLIT_LOGS:
         return SPLIT_LOGS[split]
-    if split == "real":
-        return [ImportLogSpec(BOLOGNA_NAME, 0, BOLOGNA_END_S)]
     if split == "full":
         seen, out = set(), []
-        for s in SPLIT_LOGS["val14"] + split_specs("real", cache_dir):
+        for s in VAL14_LOGS + REAL_LOGS + TEST14_LOGS:
             if s.log_id not in seen:
                 seen.add(s.log_id)
                 out.append(s)
@@ -225,10 +264,11 @@ def build_split(split: str, cache_dir=None, jobs: int = 1, progress: bool = Fals
     """Build what ``split`` needs into the cache and return its scenarios (see module doc)."""
     cache = resolve_cache(cache_dir)
     specs = split_specs(split, cache)
-    if any(isinstance(s, ImportLogSpec) for s in specs):
-        inputs = parse_sumocfg(BOLOGNA_SUMOCFG)
-        inputs.name = BOLOGNA_NAME
-        copy_inputs(inputs, cache)
+    for city in REAL_CITIES:
+        if any(isinstance(s, ImportLogSpec) and s.map_id == city.name for s in specs):
+            inputs = parse_sumocfg(city.sumocfg)
+            inputs.name = city.name
+            copy_inputs(inputs, cache)
     return build_logs_and_split(cache, specs, split, PER_TYPE[split], jobs=max(1, int(jobs)),
                                 progress=progress)
 

@@ -19,7 +19,7 @@ from sumo_scenarios.sumo_inputs import DEFAULT_END_S, copy_inputs, inputs_for
 
 def builtin_map_ids(cache_dir) -> set[str]:
     """The maps ``mbappe scenarios build`` makes: the synthetic ones and the real split's imports."""
-    return set(MAP_SPECS) | {spec.map_id for spec in build.split_specs("real", Path(cache_dir))}
+    return set(MAP_SPECS) | {city.name for city in build.REAL_CITIES}
 
 
 def check_import_name(name: str, split_name: str | None = None, cache_dir=None) -> None:
@@ -31,8 +31,10 @@ def check_import_name(name: str, split_name: str | None = None, cache_dir=None) 
             raise MbappeError(f"--name {value}: '{value}' is a built-in split ({', '.join(SPLITS)}); "
                               f"importing would replace it: choose another --name")
         if value in builtin_maps:
-            raise MbappeError(f"--name {value}: '{value}' is a built-in map id; importing would replace "
-                              f"that map: choose another --name")
+            hint = (" (a city of the real split: `mbappe scenarios build --split real` builds it)"
+                    if value in {c.name for c in build.REAL_CITIES} else "")
+            raise MbappeError(f"--name {value}: '{value}' is a built-in map id{hint}; importing would "
+                              f"replace that map: choose another --name")
 
 
 def import_scenario(path, name: str | None = None, end_s: float | None = None,

@@ -2,10 +2,12 @@
 
 - ``bologna_acosta/``: the Andrea Costa district of Bologna (network, lights, bus stops, the
   calibrated demand of one evening peak hour), from the SUMO team's ``DLR-TS/sumo-scenarios``;
-  the ``real`` split records its first 20 minutes (``sumo_scenarios.build``).
+  its demand starts at t = 0.
 - ``wildau/``: the town of Wildau (network and counted flows, 15:00-16:00; its ``run.sumocfg``
-  begins at 53,990 s), from SUMO's counting-data tutorial; importable with ``mbappe scenarios
-  import``, in no split yet.
+  begins at 53,990 s), from SUMO's counting-data tutorial.
+
+``sumo_scenarios.build.REAL_CITIES`` cuts each into 20-minute windows: two for the ``real`` split,
+a third for ``test14``.
 
 Both are under the Eclipse Public License 2.0 (the ``LICENSE`` in each folder, with its README),
 unchanged from the source: treat them as read-only inputs (imports copy them into the cache).
