@@ -32,7 +32,8 @@ from mbappe.types import AgentKind, sumo_angle_to_heading
 from sumo_scenarios import schema
 from sumo_scenarios.maps import Demand, MapSpec, replace_dir, sha256_file, sumo_version
 
-RECORDER_VERSION = 7  # 7: cars minGap 2.0, decel 2.5
+RECORDER_VERSION = 8  # 7: cars minGap 2.0, decel 2.5; 8: kinematic headings (kinematic_headings)
+REAR_AXLE_FRACTION = 0.28  # rear axle behind the box centre, x length (VehicleParameters.from_box)
 STATIC_TYPE_PREFIXES = ("parked", "cone")  # vType ids of objects that never move
 FLUSH_STEPS = 300  # convert the Python lists of a chunk of steps to numpy arrays this often
 
@@ -229,6 +230,63 @@ def front_to_centre(x, y, heading, length):
     return x - half * np.cos(heading), y - half * np.sin(heading)
 
 
+def kinematic_headings(step: np.ndarray, code: np.ndarray, x: np.ndarray, y: np.ndarray,
+                       heading: np.ndarray, trail: np.ndarray, moving: np.ndarray,
+                       jump_m: float = 3.0) -> np.ndarray:
+    """Headings of a car whose rear axle follows its box centre ``trail`` metres behind (a
+    tractrix), for states sorted by (step, id): what a bicycle-model vehicle can drive.
+
+    SUMO keeps both bumpers on the lane line and heads the box from back to front, along the
+    centre's direction of motion, so in a turn of radius R the rear axle slides outwards at
+    asin(trail / R) (12 degrees at R = 6 m): a motion no car with fixed rear wheels makes and
+    nuPlan's LQR tracker cannot follow (docs/scenarios.md). Here the centre stays where SUMO put
+    it; only the heading changes, to the direction from the trailing rear axle to the centre
+    (asin(trail / R) behind the centre's direction, as on a real car). A track restarts from
+    SUMO's heading at its first state, after a gap in steps and after a jump (teleport) of more
+    than ``jump_m`` beyond the trail. Only ``moving`` states (vehicles) are changed."""
+    out = np.asarray(heading, dtype=float).copy()
+    if len(step) == 0:
+        return out
+    n = int(code.max()) + 1
+    rear_x, rear_y = np.zeros(n), np.zeros(n)
+    last_step = np.full(n, np.iinfo(np.int64).min // 2, dtype=np.int64)
+    bounds = np.flatnonzero(np.diff(step)) + 1
+    for a, b in zip(np.concatenate([[0], bounds]), np.concatenate([bounds, [len(step)]]), strict=True):
+        idx = np.arange(a, b)[moving[a:b]]
+        if idx.size == 0:
+            continue
+        c = code[idx]
+        dx, dy = x[idx] - rear_x[c], y[idx] - rear_y[c]
+        dist = np.hypot(dx, dy)
+        fresh = (last_step[c] != step[idx] - 1) | (dist > trail[idx] + jump_m)
+        h = out[idx]  # standing still keeps the heading: the centre stays `trail` ahead of the axle
+        h[~fresh] = np.arctan2(dy[~fresh], dx[~fresh])
+        out[idx] = h
+        rear_x[c] = x[idx] - trail[idx] * np.cos(h)
+        rear_y[c] = y[idx] - trail[idx] * np.sin(h)
+        last_step[c] = step[idx]
+    # h_k is the direction the rear axle moved in from step k-1 to k; the heading at step k lies
+    # half a step later (between h_k and h_k+1), else a turn's heading lags by half a step's turn.
+    by_track = np.lexsort((step, code))
+    nxt = np.full(len(step), -1)
+    same = (code[by_track][1:] == code[by_track][:-1]) & (step[by_track][1:] == step[by_track][:-1] + 1)
+    nxt[by_track[:-1][same]] = by_track[1:][same]
+    has_next = moving & (nxt >= 0)
+    has_next[has_next] &= moving[nxt[has_next]]
+    prv = np.full(len(step), -1)
+    prv[by_track[1:][same]] = by_track[:-1][same]
+    last = moving & (nxt < 0) & (prv >= 0)  # a track's last state: half its previous step's turn on
+    last[last] &= moving[prv[last]]
+    centred = out.copy()
+    here, ahead = out[has_next], out[nxt[has_next]]
+    centred[has_next] = here + 0.5 * np.angle(np.exp(1j * (ahead - here)))
+    here, behind = out[last], out[prv[last]]
+    centred[last] = here + 0.5 * np.angle(np.exp(1j * (here - behind)))
+    changed = has_next | last
+    centred[changed] = np.angle(np.exp(1j * centred[changed]))
+    return centred
+
+
 class _Columns:
     """Per-step Python lists, flushed to numpy chunks every FLUSH_STEPS steps."""
 
@@ -407,6 +465,8 @@ def run_sumo_and_record(net_file: Path, route_files, additional_files, seed: int
     kind = agent_df["kind"].to_numpy(np.int8)[codes] if len(ids) else np.zeros(0, np.int8)
     heading = sumo_angle_to_heading(arr["angle"])
     x, y = front_to_centre(arr["x"], arr["y"], heading, length)
+    on_wheels = (kind == int(AgentKind.VEHICLE)) | (kind == int(AgentKind.BICYCLE))
+    heading = kinematic_headings(arr["step"], codes, x, y, heading, REAR_AXLE_FRACTION * length, on_wheels)
     accel = arr["accel"]
     missing = np.isnan(accel)
     if missing.any():  # persons: SUMO gives no acceleration; finite difference of the speed
@@ -476,9 +536,9 @@ LOG_FILES = ("objects.parquet", "agents.parquet", "lights.parquet")
 def record_log(cache_dir: Path, log_id: str, map_id: str, net_file: Path, seed: int, end_s: float,
                route_files=(), additional_files=(), demand: Demand | None = None,
                spec: MapSpec | None = None, extra_meta: dict | None = None, progress=None,
-               begin_s: float = 0.0) -> dict:
+               begin_s: float = 0.0, warmup_s: float = 20.0) -> dict:
     """Record one log of SUMO time ``begin_s`` to ``end_s`` into ``<cache>/logs/<log_id>`` (temp
-    folder + rename; steps stay SUMO time / 0.1 s). Returns meta."""
+    folder + rename; steps stay SUMO time / 0.1 s), nothing in its first ``warmup_s``. Returns meta."""
     final = log_dir(cache_dir, log_id)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{log_id}-", dir=final.parent))
@@ -490,7 +550,8 @@ def record_log(cache_dir: Path, log_id: str, map_id: str, net_file: Path, seed: 
             demand_file.write_text(generate_demand(net_file, demand, seed, end_s, additional_files, begin_s))
             route_files.append(demand_file)
         objects, agents, lights, stats = run_sumo_and_record(
-            net_file, route_files, additional_files, seed, end_s, begin_s=begin_s, progress=progress)
+            net_file, route_files, additional_files, seed, end_s, begin_s=begin_s, warmup_s=warmup_s,
+            progress=progress)
         for name, table in zip(LOG_FILES, (objects, agents, lights), strict=True):
             _write_parquet(table, tmp / name)
         files = list(LOG_FILES) + (["demand.rou.xml"] if demand is not None else [])
@@ -498,7 +559,8 @@ def record_log(cache_dir: Path, log_id: str, map_id: str, net_file: Path, seed: 
         stats["bytes_per_object_state"] = round(sizes["objects.parquet"] / max(stats["object_states"], 1), 3)
         stats["record_seconds"] = round(time.perf_counter() - t0, 3)
         meta = {"log_id": log_id, "map_id": map_id, "seed": int(seed), "begin_s": begin_s, "end_s": end_s,
-                "dt": schema.DT, "sumo_version": sumo_version(), "recorder_version": RECORDER_VERSION,
+                "warmup_s": warmup_s, "dt": schema.DT, "sumo_version": sumo_version(),
+                "recorder_version": RECORDER_VERSION,
                 "net_file": str(net_file), "route_files": [str(p) for p in route_files if p.parent != tmp],
                 "additional_files": [str(p) for p in additional_files],
                 "demand": asdict(demand) if demand is not None else None,

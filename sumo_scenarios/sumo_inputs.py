@@ -18,6 +18,7 @@ from pathlib import Path
 
 from mbappe.errors import InputFileError
 from sumo_scenarios.drivers import DRIVERS_VERSION, humanise_turn_speeds, humanise_vtypes
+from sumo_scenarios.junction_lanes import JUNCTION_LANES_VERSION, smooth_internal_lanes
 from sumo_scenarios.maps import Demand, checksums_ok, read_meta, replace_dir, sha256_file, sumo_version
 
 DETECTOR_TAGS = {"e1Detector", "inductionLoop", "e2Detector", "laneAreaDetector", "e3Detector",
@@ -146,7 +147,7 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
     sources = {"net": sha256_file(inputs.net_file),
                "routes": [sha256_file(p) for p in inputs.route_files],
                "additional": [sha256_file(p) for p in inputs.additional_files],
-               "drivers_version": DRIVERS_VERSION}
+               "drivers_version": DRIVERS_VERSION, "junction_lanes_version": JUNCTION_LANES_VERSION}
     meta = read_meta(final)
     if meta and meta.get("sources") == sources and checksums_ok(final, meta):
         return final
@@ -171,8 +172,10 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
             target = f"inputs/a{k}_{p.name}"
             shutil.copyfile(p, tmp / target)
             additional.append(target)
-        # The network keeps its geometry; its logged drivers drive as people do there: junction
-        # turns at the apex speed of drivers.TURN_LATERAL_ACCEL, car vTypes with HUMAN_CAR.
+        # The network keeps its geometry but for its junction lanes, redrawn as the smooth curves
+        # netconvert computed (junction_lanes); its logged drivers drive as people do there:
+        # junction turns at the apex speed of drivers.TURN_LATERAL_ACCEL, car vTypes with HUMAN_CAR.
+        junction_lanes = smooth_internal_lanes(tmp / "net.net.xml")
         turn_speeds = humanise_turn_speeds(tmp / "net.net.xml")
         humanised = sum(humanise_vtypes(tmp / f) for f in [*routes, *additional])
         files = ["net.net.xml", *routes, *additional]
@@ -181,6 +184,7 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
                 "route_files": routes, "additional_files": additional, "skipped_files": skipped,
                 "begin_s": inputs.begin_s, "end_s": inputs.end_s,
                 "drivers": {"turn_speeds": turn_speeds, "humanised_vtypes": humanised},
+                "junction_lanes": junction_lanes,
                 "checksums": {f: sha256_file(tmp / f) for f in files}}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True))
         replace_dir(tmp, final)

@@ -13,7 +13,13 @@ import pytest
 from mbappe.types import AgentKind
 from sumo_scenarios import schema
 from sumo_scenarios.maps import MAP_SPECS, build_map, is_map_valid
-from sumo_scenarios.record import front_to_centre, generate_demand, read_stopping_places, record_log
+from sumo_scenarios.record import (
+    front_to_centre,
+    generate_demand,
+    kinematic_headings,
+    read_stopping_places,
+    record_log,
+)
 
 
 def test_front_to_centre_moves_half_a_length_back_along_the_heading():
@@ -23,6 +29,48 @@ def test_front_to_centre_moves_half_a_length_back_along_the_heading():
     # Heading north (pi/2), 12 m bus with its front at (5, 20): centre at (5, 14).
     x, y = front_to_centre(np.array([5.0]), np.array([20.0]), np.array([np.pi / 2]), np.array([12.0]))
     assert x[0] == pytest.approx(5.0, abs=1e-9) and y[0] == pytest.approx(14.0)
+
+
+def test_kinematic_headings_make_the_rear_axle_roll_along_the_heading():
+    # A centre driving a circle of radius 6 m at 4 m/s, headed along its tangent as SUMO heads the
+    # chord: the headings lag the centre's direction of motion by asin(b / R) (b = 1.29 m, a 4.6 m
+    # car's rear axle), as a car's do (its centre, ahead of the rear axle, slips into the turn), so
+    # the rear axle rolls on a circle of radius sqrt(R^2 - b^2) with no sideways slip.
+    radius, b, speed = 6.0, 0.28 * 4.6, 4.0
+    t = np.arange(200) * 0.1
+    angle = speed * t / radius
+    x, y = radius * np.sin(angle), radius * (1.0 - np.cos(angle))
+    tangent = angle.copy()
+    n = len(t)
+    heading = kinematic_headings(np.arange(n), np.zeros(n, int), x, y, tangent, np.full(n, b),
+                                 np.ones(n, bool))
+    assert abs(heading[0] - tangent[0]) < 0.05  # a track starts from SUMO's heading
+    late = slice(100, None)
+    lag = np.angle(np.exp(1j * (tangent[late] - heading[late])))
+    np.testing.assert_allclose(lag, np.arcsin(b / radius), atol=0.02)
+    rear = np.stack([x - b * np.cos(heading), y - b * np.sin(heading)], 1)
+    step = np.diff(rear, axis=0)[late.start:]
+    mid = heading[late.start:-1] + 0.5 * np.diff(heading[late.start:])
+    sideways = -step[:, 0] * np.sin(mid) + step[:, 1] * np.cos(mid)
+    assert np.abs(sideways).max() < 1e-3  # the rear axle moves along its heading: no slip
+    # a straight track keeps its heading; standing still keeps the heading it stopped with
+    xs = np.concatenate([np.linspace(0, 20, 50), np.full(20, 20.0)])
+    h = kinematic_headings(np.arange(70), np.zeros(70, int), xs, np.zeros(70), np.zeros(70),
+                           np.full(70, b), np.ones(70, bool))
+    assert np.abs(h).max() < 1e-12
+    stop_x = np.concatenate([x[:100], np.full(20, x[99])])
+    stop_y = np.concatenate([y[:100], np.full(20, y[99])])
+    stopped = kinematic_headings(np.arange(120), np.zeros(120, int), stop_x, stop_y, np.zeros(120),
+                                 np.full(120, b), np.ones(120, bool))
+    assert np.ptp(stopped[101:]) < 1e-12  # stopped in the turn: the heading it stopped with
+    # pedestrians (not moving on wheels) keep SUMO's heading; a gap in steps restarts the track
+    h = kinematic_headings(np.array([0, 1, 5]), np.zeros(3, int), np.array([0.0, 1.0, 2.0]),
+                           np.array([0.0, 0.5, 0.5]), np.array([0.2, 0.2, 0.7]), np.full(3, b),
+                           np.array([True, True, True]))
+    assert h[1] != 0.2 and h[2] == pytest.approx(0.7)
+    h = kinematic_headings(np.array([0, 1]), np.zeros(2, int), np.array([0.0, 1.0]), np.array([0.0, 0.5]),
+                           np.array([0.2, 0.2]), np.full(2, b), np.array([False, False]))
+    assert list(h) == [0.2, 0.2]
 
 
 @pytest.fixture(scope="module")

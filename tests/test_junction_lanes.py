@@ -1,0 +1,73 @@
+"""Junction lanes of imported networks redrawn smooth (sumo_scenarios/junction_lanes.py)."""
+
+from __future__ import annotations
+
+import shutil
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import netfixtures
+import numpy as np
+import sumolib
+
+from sumo_scenarios.junction_lanes import catmull_rom, smooth_internal_lanes
+
+
+def _largest_vertex_turn(points: np.ndarray) -> float:
+    d = np.diff(points, axis=0)
+    h = np.arctan2(d[:, 1], d[:, 0])
+    return float(np.degrees(np.abs(np.angle(np.exp(1j * np.diff(h))))).max())
+
+
+def test_catmull_rom_keeps_the_points_and_continues_the_lanes_either_side():
+    # A quarter circle of radius 6 m as netconvert keeps it: 5 points, 22.5 degree kinks.
+    angle = np.linspace(0, np.pi / 2, 5)
+    points = np.stack([6 * np.sin(angle), 6 * (1 - np.cos(angle))], 1)
+    curve = catmull_rom(points, before=np.array([-2.0, 0.0]), after=np.array([6.0, 8.0]))
+    for p in points:  # every kept point is on the new curve
+        assert np.hypot(*(curve - p).T).min() < 1e-9
+    assert _largest_vertex_turn(points) > 20 and _largest_vertex_turn(curve) < 6
+    radius = np.hypot(curve[:, 0], curve[:, 1] - 6)
+    assert np.abs(radius - 6).max() < 0.05  # close to the circle netconvert sampled
+    step = np.hypot(*np.diff(curve, axis=0).T)
+    assert step.max() <= 0.55
+    # leaves along the incoming direction (+x) and joins the outgoing one (+y)
+    first, last = curve[1] - curve[0], curve[-1] - curve[-2]
+    assert abs(np.arctan2(first[1], first[0])) < np.radians(6)
+    assert abs(np.arctan2(last[1], last[0]) - np.pi / 2) < np.radians(6)
+
+
+def test_only_junction_lane_shapes_change_and_sumo_reads_the_result(tmp_path):
+    net = Path(netfixtures.four_way_junction(tmp_path, lanes=2, name="cross"))
+    smoothed = tmp_path / "smoothed.net.xml"
+    shutil.copyfile(net, smoothed)
+    stats = smooth_internal_lanes(smoothed)
+    assert stats["junction_lanes_redrawn"] > 0 and stats["points_after"] > 2 * stats["points_before"]
+
+    def elements(path):
+        root = ET.parse(path).getroot()
+        out = {}
+        for el in root.iter():
+            key = (el.tag, el.get("id"), el.get("from"), el.get("to"), el.get("fromLane"), el.get("toLane"))
+            out[key] = dict(el.attrib)
+        return out
+
+    before, after = elements(net), elements(smoothed)
+    assert before.keys() == after.keys()
+    changed = {k for k in before if before[k] != after[k]}
+    assert changed and all(k[0] == "lane" and k[1].startswith(":") for k in changed)
+    for k in changed:
+        assert set(before[k]) == set(after[k])
+        assert {a for a in before[k] if before[k][a] != after[k][a]} <= {"shape", "length"}
+    old = sumolib.net.readNet(str(net), withInternal=True)
+    new = sumolib.net.readNet(str(smoothed), withInternal=True)
+    turns_old, turns_new = [], []
+    for edge in new.getEdges(withInternal=True):
+        if edge.getFunction() != "internal":
+            continue
+        for lane in edge.getLanes():
+            if len(lane.getShape()) >= 3:
+                turns_new.append(_largest_vertex_turn(np.array(lane.getShape())))
+                turns_old.append(_largest_vertex_turn(np.array(old.getLane(lane.getID()).getShape())))
+                assert abs(lane.getLength() - old.getLane(lane.getID()).getLength()) < 0.05 * lane.getLength()
+    assert max(turns_new) < max(turns_old)
