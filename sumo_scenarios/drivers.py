@@ -57,7 +57,7 @@ def apex_radius(shape: np.ndarray, window_m: float = CURVATURE_WINDOW_M) -> floa
     return math.inf if kappa < 1e-9 else 1.0 / kappa
 
 
-def _lane_allows_cars(lane: ET.Element) -> bool:
+def lane_allows_cars(lane: ET.Element) -> bool:
     allow, disallow = lane.get("allow"), lane.get("disallow")
     if allow is not None:
         return any(c in allow.split() for c in CAR_VCLASSES) or allow == "all"
@@ -76,7 +76,7 @@ def humanise_turn_speeds(net_file: Path, lateral_accel: float = TURN_LATERAL_ACC
         if edge.get("function") != "internal":
             continue
         for lane in edge.iter("lane"):
-            if not _lane_allows_cars(lane):
+            if not lane_allows_cars(lane):
                 continue
             seen += 1
             pts = np.array([[float(v) for v in p.split(",")[:2]] for p in lane.get("shape", "").split()])

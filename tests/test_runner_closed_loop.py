@@ -113,7 +113,8 @@ def test_cautious_followers_stop_further_back_than_assertive_ones(brake_scenario
     # (runner.loop.agent_modes.AGENT_PROFILES): minGap 3 m, tau 1.8 s against 1 m, 0.6 s.
     final = {}
     for agents in ("reactive:assertive", "reactive", "reactive:cautious"):
-        history = run_scenario(brake_scenario, BrakingPlanner(), RunConfig(controller="perfect", agents=agents))
+        config = RunConfig(controller="perfect", agents=agents)
+        history = run_scenario(brake_scenario, BrakingPlanner(), config)
         gap = _gap_to_follower(history)
         follower = history.agents[history.agents["id"] == "f"].sort_values("tick")
         assert follower["speed"].iloc[-1] < 0.1 and gap.min() > 0.3  # each stops behind the ego

@@ -1,4 +1,8 @@
-"""Junction (internal) lanes of an imported network drawn as smooth curves.
+"""The lanes of an imported network drawn as a car can drive them: smooth junction lanes
+(``smooth_internal_lanes``), rounded bends in the roads (``round_lane_bends``) and bend speeds
+(``cap_bend_speeds``).
+
+*Junction lanes.*
 
 netconvert computes each junction lane as a smooth Bezier curve from the end of the incoming lane
 to the start of the outgoing one, then keeps ``--junctions.internal-link-detail`` points of it (5
@@ -14,10 +18,23 @@ lengths as the running version does (Wildau's netedit-1.8 network lost up to 49 
 and 830 m^2 of one junction). So only the junction lanes' shapes are redrawn here, through the
 points netconvert kept (they lie on its curve): a centripetal Catmull-Rom spline per lane whose
 end tangents continue the lane before and the lane after (so a turn leaves its incoming lane and
-joins its outgoing one without a kink), sampled every ``spacing`` metres. Every other element of
-the network, every id, width, speed and connection, is left as it was; each redrawn lane's
-``length`` becomes its new shape's length (a fraction of a percent longer: the arcs between the
-old vertices).
+joins its outgoing one without a kink), sampled every ``spacing`` metres. Ids, widths,
+connections, junction shapes and every other element stay as they were; each redrawn junction
+lane's ``length`` becomes its new shape's length (a fraction of a percent longer: the arcs
+between the old vertices).
+
+*Bends in the roads.* OpenStreetMap draws a bend in a street as a polyline, so a real network's
+lanes have kinks of 20-60 degrees between straight pieces (Bologna: 23 car lanes, Wildau: 48),
+and SUMO drives through a kink at the lane's full speed with the heading turning in one step: a
+"high lateral acceleration" no car reaches (Bologna's 12.5 m/s through an 86-degree bend in 1 s)
+and an expert the LQR tracker follows with 2.5 m of weave. ``round_lane_bends`` redraws each
+road lane (not a junction lane) with a kink over 3 degrees as the same kind of spline through its
+points, sampled every ``spacing`` metres; the lane keeps its points, its ends and its
+``length``. ``cap_bend_speeds`` then gives each road lane whose tightest
+radius R (over 4 m, as ``drivers.apex_radius`` measures) allows less than its limit the speed
+sqrt(a R) (``drivers.TURN_LATERAL_ACCEL``, 2.5 m/s^2), as junction lanes get: SUMO's drivers
+slow down before the lane, a human's way through a bend (at the cost of the whole lane at that
+speed: SUMO has no speed limit within a lane).
 """
 
 from __future__ import annotations
@@ -28,7 +45,10 @@ from pathlib import Path
 
 import numpy as np
 
-JUNCTION_LANES_VERSION = 1  # bump when the redrawn shapes change (part of an imported map's sources)
+from sumo_scenarios.drivers import TURN_LATERAL_ACCEL, apex_radius, lane_allows_cars
+
+JUNCTION_LANES_VERSION = 2  # bump when the redrawn shapes change (part of an imported map's sources)
+MIN_BEND_DEG = 3.0  # kinks below this stay as they are
 SPACING_M = 0.5  # about what --junctions.internal-link-detail 20 gives on a 10 m turn
 MAX_POINTS = 60
 
@@ -121,3 +141,54 @@ def smooth_internal_lanes(net_file: Path, spacing: float = SPACING_M) -> dict:
     tree.write(net_file, encoding="UTF-8", xml_declaration=True)
     return {"junction_lanes_redrawn": redrawn, "points_before": points_before, "points_after": points_after,
             "spacing_m": spacing}
+
+
+def round_lane_bends(net_file: Path, spacing: float = SPACING_M) -> dict:
+    """Redraw every road lane of ``net_file`` that bends (in place; see the module doc) as the
+    centripetal Catmull-Rom spline through its points, sampled about every ``spacing`` metres."""
+    net_file = Path(net_file)
+    tree = ET.parse(net_file)
+    rounded = lanes_seen = 0
+    for edge in tree.getroot().iter("edge"):
+        if edge.get("function") not in (None, "", "normal"):
+            continue
+        for lane in edge.iter("lane"):
+            if not lane_allows_cars(lane):
+                continue
+            lanes_seen += 1
+            pts = _points(lane.get("shape", ""))
+            if len(pts) < 3:
+                continue
+            d = np.diff(pts, axis=0)
+            turns = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(d[:, 1], d[:, 0])))))
+            if turns.max() < math.radians(MIN_BEND_DEG):
+                continue  # straight, or bends too slight to matter
+            curve = catmull_rom(pts, None, None, spacing)
+            if len(curve) > 4 * MAX_POINTS:
+                curve = catmull_rom(pts, None, None, spacing * len(curve) / (4 * MAX_POINTS))
+            lane.set("shape", _shape(curve))
+            rounded += 1
+    tree.write(net_file, encoding="UTF-8", xml_declaration=True)
+    return {"road_lanes": lanes_seen, "rounded": rounded}
+
+
+def cap_bend_speeds(net_file: Path, lateral_accel: float | None = None) -> dict:
+    """Road lanes (not junction lanes) whose tightest bend allows less than their limit get the
+    speed sqrt(a R) (in place). Junction lanes: ``drivers.humanise_turn_speeds``."""
+    accel = TURN_LATERAL_ACCEL if lateral_accel is None else lateral_accel
+    net_file = Path(net_file)
+    tree = ET.parse(net_file)
+    slowed = 0
+    for edge in tree.getroot().iter("edge"):
+        if edge.get("function") not in (None, "", "normal"):
+            continue
+        for lane in edge.iter("lane"):
+            if not lane_allows_cars(lane):
+                continue
+            radius = apex_radius(_points(lane.get("shape", "")))
+            cap = math.sqrt(accel * radius) if math.isfinite(radius) else math.inf
+            if cap < float(lane.get("speed")) - 1e-3:
+                lane.set("speed", f"{max(cap, 1.0):.2f}")
+                slowed += 1
+    tree.write(net_file, encoding="UTF-8", xml_declaration=True)
+    return {"slowed_road_lanes": slowed, "lateral_accel": accel}
