@@ -575,3 +575,22 @@ def test_video_writes_a_gif_of_the_runs(runs, tmp_path, capsys):
     assert main(["view", dirs[0], "--video", "no-such-id", "--out", str(out)]) == 2
     assert "no-such-id is in none of these runs" in capsys.readouterr().err
     assert main(["view", dirs[0], "--video", ids[0], "--out", str(out), "--video-size", "big"]) == 2
+
+
+def test_gif_marks_the_other_party_the_off_road_ego_and_names_the_failure():
+    # the GIF's failure marks come from the page's failure details, at the ticks they happen
+    from reports.viewer.video import failure_marks
+
+    why = {"collisions": [{"id": "car7", "frame": 30, "class": "stopped_track", "at_fault": True}],
+           "ttc": {"id": "bus2", "frame": 20, "ttc_s": 0.6},
+           "comfort": [{"signal": "lat_accel", "frame": 40, "last": 42, "peak": 5.1, "edge": False}],
+           "series": {"da_outside_m": [0.0] * 50 + [0.45, 0.2] + [None] * 8}}
+    marks = failure_marks(why, 60)
+    assert len(marks) == 60 and marks[19] == {"parties": set(), "off_road": False, "text": ""}
+    assert marks[20]["parties"] == {"bus2"} and marks[20]["text"] == "TTC 0.60 s: bus2"
+    assert marks[30]["parties"] == {"car7"} and marks[29]["parties"] == {"bus2"}  # a mark lasts 1 s
+    assert "collision (at fault): stopped_track car7" in marks[30]["text"]
+    assert marks[40]["parties"] == set() and marks[40]["text"] == "comfort: lat_accel"
+    assert marks[50]["off_road"] and "off the drivable area by 0.45 m" in marks[50]["text"]
+    assert not marks[51]["off_road"]  # 0.2 m is within the 0.3 m tolerance
+    assert failure_marks(None, 3) == [{"parties": set(), "off_road": False, "text": ""}] * 3

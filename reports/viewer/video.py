@@ -4,7 +4,10 @@ runs side by side (matplotlib's animation with the pillow writer: no ffmpeg).
 It draws from the scenario page's data (``data.scenario_page_data``: the same map crop, agents,
 plans and colours as the HTML replay), decoded here: lanes and junctions, the expert's path and
 box (green, dashed), the agents, each run's driven path, plan and ego box; the view follows each
-run's ego."""
+run's ego. Failures are marked at the ticks they happen, as the HTML replay marks them
+(``failure_marks``): the other party of a collision or of the first time-to-collision failure
+outlined red, the ego outlined red while a corner is off the drivable area, and a line under the
+clock naming what fails at that tick."""
 
 from __future__ import annotations
 
@@ -42,7 +45,7 @@ def _box(x, y, heading_rad, length, width) -> np.ndarray:
 def _agents(records: list) -> list[dict]:
     out = []
     for a in records:
-        o = {"kind": a["k"], "l": a["l"], "w": a["w"], "t0": a["t0"]}
+        o = {"id": a.get("id"), "kind": a["k"], "l": a["l"], "w": a["w"], "t0": a["t0"]}
         if isinstance(a["x"], int):  # static: one pose
             o.update(n=a["n"], x=np.full(a["n"], a["x"] / 10.0), y=np.full(a["n"], a["y"] / 10.0),
                      h=np.full(a["n"], float(a["h"])))
@@ -50,6 +53,40 @@ def _agents(records: list) -> list[dict]:
             o.update(n=len(a["x"]), x=_undelta(a["x"]), y=_undelta(a["y"]), h=_undelta(a["h"]) * 10.0)
         out.append(o)
     return out
+
+
+MARK_COLOUR = "#d62728"
+MARK_TICKS = 10  # a collision or TTC mark stays this many ticks (1 s)
+DAC_TOLERANCE_M = 0.3  # reports.metrics.map_metrics.DAC_TOLERANCE
+
+
+def failure_marks(why: dict | None, ticks: int) -> list[dict]:
+    """Per tick of a run: {"parties": ids to outline, "off_road": bool, "text": str}, from the
+    page's failure details (``data._failure_details``)."""
+    marks = [{"parties": set(), "off_road": False, "text": []} for _ in range(ticks)]
+    if not why:
+        return [{"parties": set(), "off_road": False, "text": ""} for _ in range(ticks)]
+    for c in why.get("collisions", []):
+        fault = " (at fault)" if c.get("at_fault") else ""
+        label = f"collision{fault}: {c.get('class', '')} {c.get('id', '')}"
+        for t in range(c["frame"], min(ticks, c["frame"] + MARK_TICKS)):
+            marks[t]["parties"].add(c.get("id"))
+            marks[t]["text"].append(label.strip())
+    ttc = why.get("ttc")
+    if ttc:
+        for t in range(ttc["frame"], min(ticks, ttc["frame"] + MARK_TICKS)):
+            marks[t]["parties"].add(ttc.get("id"))
+            marks[t]["text"].append(f"TTC {ttc.get('ttc_s', 0):.2f} s: {ttc.get('id', '')}")
+    for e in why.get("comfort", []):
+        for t in range(e["frame"], min(ticks, e["last"] + 1)):
+            marks[t]["text"].append(f"comfort: {e['signal']}")
+    outside = (why.get("series") or {}).get("da_outside_m") or []
+    for t, value in enumerate(outside[:ticks]):
+        if value is not None and value > DAC_TOLERANCE_M:
+            marks[t]["off_road"] = True
+            marks[t]["text"].append(f"off the drivable area by {value:.2f} m")
+    return [{"parties": m["parties"] - {None}, "off_road": m["off_road"],
+             "text": "; ".join(dict.fromkeys(m["text"]))} for m in marks]
 
 
 def write_gif(run_dirs: list[str], scenario_id: str, out_dir: str | Path, fps: float = 10.0,
@@ -127,6 +164,9 @@ def write_gif(run_dirs: list[str], scenario_id: str, out_dir: str | Path, fps: f
             "ego": Polygon(np.zeros((4, 2)), closed=True, facecolor=run["colour"], edgecolor="black", lw=1,
                            zorder=9),
             "text": ax.text(0.01, 0.99, "", transform=ax.transAxes, va="top", fontsize=8, zorder=10),
+            "alert": ax.text(0.01, 0.93, "", transform=ax.transAxes, va="top", fontsize=8, color=MARK_COLOUR,
+                             zorder=10),
+            "marks": failure_marks(run.get("why"), len(x)),
         }
         ax.add_collection(state["others"])
         ax.add_patch(state["expert_box"])
@@ -140,14 +180,24 @@ def write_gif(run_dirs: list[str], scenario_id: str, out_dir: str | Path, fps: f
     def draw(t: int):
         for ax, st in artists:
             i = min(t, len(st["x"]) - 1)
-            verts, faces = [], []
+            mark = st["marks"][i] if st["marks"] else {"parties": set(), "off_road": False, "text": ""}
+            verts, faces, edges, widths = [], [], [], []
             for a in st["agents"]:
                 j = t - a["t0"]
                 if 0 <= j < a["n"] and np.isfinite(a["x"][j]):
                     verts.append(_box(a["x"][j], a["y"][j], np.radians(a["h"][j]), a["l"], a["w"]))
                     faces.append(KIND_COLOURS[a["kind"]] if 0 <= a["kind"] < 4 else KIND_COLOURS[0])
+                    party = a["id"] in mark["parties"] and t < len(st["x"])
+                    edges.append(MARK_COLOUR if party else "#333")
+                    widths.append(2.5 if party else 0.5)
             st["others"].set_verts(verts)
             st["others"].set_facecolors(faces)
+            st["others"].set_edgecolors(edges)
+            st["others"].set_linewidths(widths)
+            off_road = mark["off_road"] and t < len(st["x"])
+            st["ego"].set_edgecolor(MARK_COLOUR if off_road else "black")
+            st["ego"].set_linewidth(2.5 if off_road else 1)
+            st["alert"].set_text(mark["text"] if t < len(st["x"]) else "")
             st["trail"].set_data(st["x"][:i + 1], st["y"][:i + 1])
             plan = st["plans"].get(t)
             st["plan"].set_data(*((_undelta(plan[0]), _undelta(plan[1])) if plan else ([], [])))
