@@ -55,6 +55,19 @@ def register(subparsers) -> None:
     cache_arg(im)
     im.set_defaults(func=cmd_import)
 
+    hd = sub.add_parser("select-hard", help="a split of the scenarios a planner finds hardest (Test14-hard's "
+                                            "recipe: per type the lowest-scoring ones the expert solves)")
+    hd.add_argument("planner_run", metavar="PLANNER_RUN",
+                    help="finished run folder of the planner (PDM-Closed)")
+    hd.add_argument("expert_run", metavar="EXPERT_RUN", help="finished log-replay run of the same scenarios")
+    hd.add_argument("--name", default="hard14", help="split name (default hard14)")
+    hd.add_argument("--per-type", type=int, default=20, metavar="N")
+    hd.add_argument("--min-expert", type=float, default=0.8, metavar="SCORE",
+                    help="keep scenarios the expert scores at least this (0-1, default 0.8: solvable)")
+    hd.add_argument("--seed", type=int, default=0, help="breaks ties between equal planner scores")
+    cache_arg(hd)
+    hd.set_defaults(func=cmd_select_hard)
+
 
 def _print_counts(scenarios, out=None) -> None:
     from sumo_scenarios.catalogue import type_counts
@@ -169,4 +182,15 @@ def cmd_import(args: argparse.Namespace) -> int:
     split = scenarios[0].map_id if scenarios else (args.name or "")
     print(f"imported {args.path}: {len(scenarios)} scenarios (split '{split}')")
     _print_counts(scenarios)
+    return 0
+
+
+def cmd_select_hard(args: argparse.Namespace) -> int:
+    from sumo_scenarios.hard import write_hard_split
+
+    path, counts = write_hard_split(args.planner_run, args.expert_run, name=args.name, per_type=args.per_type,
+                                    min_expert=args.min_expert, seed=args.seed, cache_dir=args.cache_dir)
+    chosen = int(counts["chosen"].sum())
+    print(f"split '{args.name}': {chosen} scenarios -> {path} (how: {path.with_suffix('.json')})")
+    print(counts.to_string(index=False))
     return 0
