@@ -4,9 +4,9 @@ SUMO time ``(start_step + tick) * 0.1`` is the scenario's ``tick``. The session 
 before tick 0 so that everything present at tick 0 is inserted by the first ``simulationStep``.
 
 Modes:
-- ``non-reactive`` (default): every tick each logged agent is placed at its logged state
-  (``vehicle.moveToXY`` keepRoute=2 + ``setSpeed``), added on
-  its first appearance and removed when it leaves the log; traffic lights follow the log
+- ``non-reactive`` (default): every tick each logged agent within ``REPLAY_RADIUS_M`` of the ego
+  is placed at its logged state (``vehicle.moveToXY`` keepRoute=2 + ``setSpeed``), added on
+  its first appearance and removed when it leaves the log or that radius; traffic lights follow the log
   (``trafficlight.setRedYellowGreenState``).
 - ``reactive``: vehicles and bicycles are inserted at their exact logged state (lane position,
   speed, logged route and vType) when they appear in the log, then driven by SUMO's models
@@ -43,6 +43,7 @@ from runner.loop.logdata import ScenarioLog
 log = logging.getLogger(__name__)
 
 EGO_ID = "__ego__"
+REPLAY_RADIUS_M = 200.0  # non-reactive: logged agents within this of the ego are put into SUMO
 
 
 
@@ -176,6 +177,7 @@ class SumoSession:
         self._vtypes: set[str] = set()
         self._known_vtypes: set[str] = set()
         self.rejected: dict[str, str] = {}  # agent id -> why SUMO refused it (kept log-only)
+        self._ego_xy: tuple[float, float] | None = None  # the ego's centre as last placed
         # Trains stay in the log only: moveToXY of a rail vehicle (Wildau's 135 m regional
         # trains) crashes SUMO 1.28 in its next simulationStep (SIGSEGV); no road user shares
         # their lanes, so SUMO loses nothing it would simulate.
@@ -329,6 +331,7 @@ class SumoSession:
 
         fx, fy = _front(ego.x, ego.y, ego.heading, length)
         angle = float(heading_to_sumo_angle(ego.heading))
+        self._ego_xy = (float(ego.x), float(ego.y))
         if first:
             self._ego_route = [e for e in route_edges if e]
             if not self._ego_route:
@@ -395,6 +398,12 @@ class SumoSession:
         import libsumo
 
         records = self._records_by_tick.get(tick, [])
+        if self.mode == "non-reactive" and self._ego_xy is not None:
+            # Nothing of a replayed agent is read back from SUMO (observation, history and
+            # metrics take the log's own): only those near the ego are worth a moveToXY. On a
+            # city (Bologna: ~900 objects a tick at 0.12 ms each) this was half of a tick's time.
+            ex, ey = self._ego_xy
+            records = [r for r in records if (r.x - ex) ** 2 + (r.y - ey) ** 2 <= REPLAY_RADIUS_M ** 2]
         present = {r.id for r in records}
         for row in records:
             agent_id = row.id
