@@ -43,7 +43,7 @@ from runner.loop.logdata import ScenarioLog
 log = logging.getLogger(__name__)
 
 EGO_ID = "__ego__"
-REPLAY_RADIUS_M = 200.0  # non-reactive: logged agents within this of the ego are put into SUMO
+REPLAY_RADIUS_M = 100.0  # non-reactive: logged agents within this of the ego are put into SUMO (as observed)
 
 
 
