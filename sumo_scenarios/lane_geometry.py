@@ -25,16 +25,16 @@ between the old vertices).
 
 *Bends in the roads.* OpenStreetMap draws a bend in a street as a polyline, so a real network's
 lanes have kinks of 20-60 degrees between straight pieces (Bologna: 23 car lanes, Wildau: 48),
-and SUMO drives through a kink at the lane's full speed (one Bologna expert took an 86-degree
-bend at 12.5 m/s in 1 s, which the tracker followed with 2.5 m of weave). ``cap_bend_speeds``
-gives each road lane whose tightest radius R over 4 m (``drivers.apex_radius``, which spreads a
-kink between the middles of its two pieces) allows less than its limit the speed sqrt(a R)
-(``drivers.TURN_LATERAL_ACCEL``, 2.5 m/s^2), as junction lanes get: SUMO's drivers slow down
-before the lane (at the cost of the whole lane at that speed: SUMO has no speed limit within a
-lane). The kinks themselves stay: redrawing road lanes as splines was tried and dropped
-(docs/experiments/2026-12-18-real-cities.md): lanes of one edge redrawn one by one no longer
-match where SUMO moves a vehicle from one to the next (jumps over 0.3 m between steps: +56 % in
-Bologna's first window), and it did not lower the expert's drivable-area failures.
+and SUMO drives through a kink at the lane's full speed with the heading turning in one step: a
+"high lateral acceleration" no car reaches (Bologna's 12.5 m/s through an 86-degree bend in 1 s)
+and an expert the LQR tracker follows with 2.5 m of weave. ``round_lane_bends`` redraws each
+road lane (not a junction lane) with a kink over 3 degrees as the same kind of spline through its
+points, sampled every ``spacing`` metres; the lane keeps its points, its ends and its
+``length``. ``cap_bend_speeds`` then gives each road lane whose tightest
+radius R (over 4 m, as ``drivers.apex_radius`` measures) allows less than its limit the speed
+sqrt(a R) (``drivers.TURN_LATERAL_ACCEL``, 2.5 m/s^2), as junction lanes get: SUMO's drivers
+slow down before the lane, a human's way through a bend (at the cost of the whole lane at that
+speed: SUMO has no speed limit within a lane).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ import numpy as np
 
 from sumo_scenarios.drivers import TURN_LATERAL_ACCEL, apex_radius, lane_allows_cars
 
-JUNCTION_LANES_VERSION = 3  # bump when the redrawn shapes change (part of an imported map's sources)
+JUNCTION_LANES_VERSION = 2  # bump when the redrawn shapes change (part of an imported map's sources)
 MIN_BEND_DEG = 3.0  # kinks below this stay as they are
 SPACING_M = 0.5  # about what --junctions.internal-link-detail 20 gives on a 10 m turn
 MAX_POINTS = 60
@@ -141,6 +141,35 @@ def smooth_internal_lanes(net_file: Path, spacing: float = SPACING_M) -> dict:
     tree.write(net_file, encoding="UTF-8", xml_declaration=True)
     return {"junction_lanes_redrawn": redrawn, "points_before": points_before, "points_after": points_after,
             "spacing_m": spacing}
+
+
+def round_lane_bends(net_file: Path, spacing: float = SPACING_M) -> dict:
+    """Redraw every road lane of ``net_file`` that bends (in place; see the module doc) as the
+    centripetal Catmull-Rom spline through its points, sampled about every ``spacing`` metres."""
+    net_file = Path(net_file)
+    tree = ET.parse(net_file)
+    rounded = lanes_seen = 0
+    for edge in tree.getroot().iter("edge"):
+        if edge.get("function") not in (None, "", "normal"):
+            continue
+        for lane in edge.iter("lane"):
+            if not lane_allows_cars(lane):
+                continue
+            lanes_seen += 1
+            pts = _points(lane.get("shape", ""))
+            if len(pts) < 3:
+                continue
+            d = np.diff(pts, axis=0)
+            turns = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(d[:, 1], d[:, 0])))))
+            if turns.max() < math.radians(MIN_BEND_DEG):
+                continue  # straight, or bends too slight to matter
+            curve = catmull_rom(pts, None, None, spacing)
+            if len(curve) > 4 * MAX_POINTS:
+                curve = catmull_rom(pts, None, None, spacing * len(curve) / (4 * MAX_POINTS))
+            lane.set("shape", _shape(curve))
+            rounded += 1
+    tree.write(net_file, encoding="UTF-8", xml_declaration=True)
+    return {"road_lanes": lanes_seen, "rounded": rounded}
 
 
 def cap_bend_speeds(net_file: Path, lateral_accel: float | None = None) -> dict:

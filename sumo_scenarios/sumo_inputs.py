@@ -21,6 +21,7 @@ from sumo_scenarios.drivers import DRIVERS_VERSION, humanise_turn_speeds, humani
 from sumo_scenarios.lane_geometry import (
     JUNCTION_LANES_VERSION,
     cap_bend_speeds,
+    round_lane_bends,
     smooth_internal_lanes,
 )
 from sumo_scenarios.maps import Demand, checksums_ok, read_meta, replace_dir, sha256_file, sumo_version
@@ -177,9 +178,11 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
             shutil.copyfile(p, tmp / target)
             additional.append(target)
         # The network keeps its geometry but for its junction lanes, redrawn as the smooth curves
-        # netconvert computed (lane_geometry); its logged drivers drive as people do there: turns
-        # and bends at the apex speed of drivers.TURN_LATERAL_ACCEL, car vTypes with HUMAN_CAR.
+        # netconvert computed, and the kinks of its roads, rounded (lane_geometry); its logged
+        # drivers drive as people do there: turns and bends at the apex speed of
+        # drivers.TURN_LATERAL_ACCEL, car vTypes with HUMAN_CAR.
         junction_lanes = smooth_internal_lanes(tmp / "net.net.xml")
+        bends = round_lane_bends(tmp / "net.net.xml")
         turn_speeds = humanise_turn_speeds(tmp / "net.net.xml")
         bend_speeds = cap_bend_speeds(tmp / "net.net.xml")
         humanised = sum(humanise_vtypes(tmp / f) for f in [*routes, *additional])
@@ -189,7 +192,8 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
                 "route_files": routes, "additional_files": additional, "skipped_files": skipped,
                 "begin_s": inputs.begin_s, "end_s": inputs.end_s,
                 "drivers": {"turn_speeds": turn_speeds, "humanised_vtypes": humanised},
-                "lane_geometry": {"junction_lanes": junction_lanes, "bend_speeds": bend_speeds},
+                "lane_geometry": {"junction_lanes": junction_lanes, "bends": bends,
+                                  "bend_speeds": bend_speeds},
                 "checksums": {f: sha256_file(tmp / f) for f in files}}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True))
         replace_dir(tmp, final)

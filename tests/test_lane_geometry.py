@@ -8,10 +8,9 @@ from pathlib import Path
 
 import netfixtures
 import numpy as np
-import pytest
 import sumolib
 
-from sumo_scenarios.lane_geometry import cap_bend_speeds, catmull_rom, smooth_internal_lanes
+from sumo_scenarios.lane_geometry import cap_bend_speeds, catmull_rom, round_lane_bends, smooth_internal_lanes
 
 
 def _largest_vertex_turn(points: np.ndarray) -> float:
@@ -74,7 +73,7 @@ def test_only_junction_lane_shapes_change_and_sumo_reads_the_result(tmp_path):
     assert max(turns_new) < max(turns_old)
 
 
-def test_a_kinked_road_lane_is_slowed_a_straight_one_and_a_sidewalk_are_not(tmp_path):
+def test_a_kinked_road_lane_is_rounded_and_slowed_a_straight_one_is_not(tmp_path):
     # Two lanes of 13.9 m/s: one straight, one with a 60-degree kink between 10 m pieces (as
     # OpenStreetMap draws a bend), and a sidewalk with the same kink (not a road lane: untouched).
     kinked = "0.00,0.00 10.00,0.00 15.00,8.66"
@@ -86,10 +85,15 @@ def test_a_kinked_road_lane_is_slowed_a_straight_one_and_a_sidewalk_are_not(tmp_
         '<edge id="b" from="n2" to="n3"><lane id="b_0" index="0" speed="13.90" length="20.00" '
         f'shape="{kinked}"/><lane id="b_1" index="1" allow="pedestrian" speed="2.00" length="20.00" '
         f'shape="{kinked}"/></edge></net>')
+    assert round_lane_bends(net)["rounded"] == 1
     assert cap_bend_speeds(net)["slowed_road_lanes"] == 1
     lanes = {el.get("id"): el for el in ET.parse(net).getroot().iter("lane")}
-    assert lanes["a_0"].get("speed") == "13.90" and lanes["b_1"].get("speed") == "2.00"
-    assert lanes["b_0"].get("shape") == kinked  # the geometry stays
-    # apex_radius spreads a kink between the middles of its two pieces (10 m apart here):
-    # R = 10 / (pi / 3) = 9.5 m, sqrt(2.5 R) = 4.9 m/s
-    assert float(lanes["b_0"].get("speed")) == pytest.approx((2.5 * 10 / (np.pi / 3)) ** 0.5, abs=0.05)
+    assert lanes["a_0"].get("shape") == "0.00,-10.00 20.00,-10.00" and lanes["a_0"].get("speed") == "13.90"
+    assert lanes["b_1"].get("shape") == kinked and lanes["b_1"].get("speed") == "2.00"
+    shape = np.array([[float(v) for v in p.split(",")] for p in lanes["b_0"].get("shape").split()])
+    assert _largest_vertex_turn(shape) < 10  # the 60 degrees spread over the bend
+    for p in ((0.0, 0.0), (10.0, 0.0), (15.0, 8.66)):  # through its points, ends kept
+        assert np.hypot(*(shape - p).T).min() < 1e-6
+    assert lanes["b_0"].get("length") == "20.00"
+    speed = float(lanes["b_0"].get("speed"))
+    assert 3.0 < speed < 8.0  # sqrt(2.5 R) for the bend's tightest radius over 4 m
