@@ -123,9 +123,10 @@ def write_gif(run_dirs: list[str], scenario_id: str, out_dir: str | Path, fps: f
     dpi = 100
     fig, axes = plt.subplots(1, len(runs), figsize=(width / dpi, height / dpi), dpi=dpi, squeeze=False)
     axes = axes[0]
-    fig.subplots_adjust(left=0.005, right=0.995, bottom=0.005, top=0.93, wspace=0.02)
+    top = 1.0 - 36.0 / height  # room for the panel titles and the suptitle at any height
+    fig.subplots_adjust(left=0.005, right=0.995, bottom=0.005, top=top, wspace=0.02)
     panel_px = width * 0.99 / len(runs)
-    view_h = view_m * (height * 0.925) / panel_px  # metres shown vertically (equal aspect)
+    view_h = view_m * (height * (top - 0.005)) / panel_px  # metres shown vertically (equal aspect)
     points_per_m = panel_px / view_m * 72.0 / dpi
     lanes = [(kind, w, _undelta(xs), _undelta(ys)) for kind, w, xs, ys in page["geo"]["lanes"]]
     junctions = [np.stack([_undelta(xs), _undelta(ys)], axis=1) for xs, ys in page["geo"]["junctions"]]
