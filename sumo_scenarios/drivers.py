@@ -66,6 +66,17 @@ def lane_allows_cars(lane: ET.Element) -> bool:
     return True
 
 
+def cap_lane_speed(lane: ET.Element, lateral_accel: float = TURN_LATERAL_ACCEL) -> bool:
+    """Cap a ``<lane>``'s speed at sqrt(a R_apex) (in place); True when it was slowed."""
+    pts = np.array([[float(v) for v in p.split(",")[:2]] for p in lane.get("shape", "").split()])
+    radius = apex_radius(pts)
+    cap = math.sqrt(lateral_accel * radius) if math.isfinite(radius) else math.inf
+    if cap < float(lane.get("speed")) - 1e-3:
+        lane.set("speed", f"{max(cap, 1.0):.2f}")
+        return True
+    return False
+
+
 def humanise_turn_speeds(net_file: Path, lateral_accel: float = TURN_LATERAL_ACCEL) -> dict:
     """Cap the speed of every internal (junction) lane that cars use at sqrt(a R_apex); rewrites
     ``net_file`` in place. Returns counts for the meta (lanes seen, lanes slowed)."""
@@ -79,13 +90,7 @@ def humanise_turn_speeds(net_file: Path, lateral_accel: float = TURN_LATERAL_ACC
             if not lane_allows_cars(lane):
                 continue
             seen += 1
-            pts = np.array([[float(v) for v in p.split(",")[:2]] for p in lane.get("shape", "").split()])
-            radius = apex_radius(pts)
-            cap = math.sqrt(lateral_accel * radius) if math.isfinite(radius) else math.inf
-            speed = float(lane.get("speed"))
-            if cap < speed - 1e-3:
-                lane.set("speed", f"{max(cap, 1.0):.2f}")
-                slowed += 1
+            slowed += cap_lane_speed(lane, lateral_accel)
     tree.write(net_file, encoding="UTF-8", xml_declaration=True)
     return {"internal_car_lanes": seen, "slowed": slowed, "lateral_accel": lateral_accel}
 

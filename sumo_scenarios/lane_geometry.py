@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sumo_scenarios.drivers import TURN_LATERAL_ACCEL, apex_radius, lane_allows_cars
+from sumo_scenarios.drivers import TURN_LATERAL_ACCEL, cap_lane_speed, lane_allows_cars
 
 JUNCTION_LANES_VERSION = 2  # bump when the redrawn shapes change (part of an imported map's sources)
 MIN_BEND_DEG = 3.0  # kinks below this stay as they are
@@ -143,31 +143,33 @@ def smooth_internal_lanes(net_file: Path, spacing: float = SPACING_M) -> dict:
             "spacing_m": spacing}
 
 
+def _road_lanes(root: ET.Element):
+    """The ``<lane>`` elements of road edges (not junction lanes) that cars may use."""
+    for edge in root.iter("edge"):
+        if edge.get("function") in (None, "", "normal"):
+            yield from (lane for lane in edge.iter("lane") if lane_allows_cars(lane))
+
+
 def round_lane_bends(net_file: Path, spacing: float = SPACING_M) -> dict:
     """Redraw every road lane of ``net_file`` that bends (in place; see the module doc) as the
     centripetal Catmull-Rom spline through its points, sampled about every ``spacing`` metres."""
     net_file = Path(net_file)
     tree = ET.parse(net_file)
     rounded = lanes_seen = 0
-    for edge in tree.getroot().iter("edge"):
-        if edge.get("function") not in (None, "", "normal"):
+    for lane in _road_lanes(tree.getroot()):
+        lanes_seen += 1
+        pts = _points(lane.get("shape", ""))
+        if len(pts) < 3:
             continue
-        for lane in edge.iter("lane"):
-            if not lane_allows_cars(lane):
-                continue
-            lanes_seen += 1
-            pts = _points(lane.get("shape", ""))
-            if len(pts) < 3:
-                continue
-            d = np.diff(pts, axis=0)
-            turns = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(d[:, 1], d[:, 0])))))
-            if turns.max() < math.radians(MIN_BEND_DEG):
-                continue  # straight, or bends too slight to matter
-            curve = catmull_rom(pts, None, None, spacing)
-            if len(curve) > 4 * MAX_POINTS:
-                curve = catmull_rom(pts, None, None, spacing * len(curve) / (4 * MAX_POINTS))
-            lane.set("shape", _shape(curve))
-            rounded += 1
+        d = np.diff(pts, axis=0)
+        turns = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(d[:, 1], d[:, 0])))))
+        if turns.max() < math.radians(MIN_BEND_DEG):
+            continue  # straight, or bends too slight to matter
+        curve = catmull_rom(pts, None, None, spacing)
+        if len(curve) > 4 * MAX_POINTS:
+            curve = catmull_rom(pts, None, None, spacing * len(curve) / (4 * MAX_POINTS))
+        lane.set("shape", _shape(curve))
+        rounded += 1
     tree.write(net_file, encoding="UTF-8", xml_declaration=True)
     return {"road_lanes": lanes_seen, "rounded": rounded}
 
@@ -178,17 +180,6 @@ def cap_bend_speeds(net_file: Path, lateral_accel: float | None = None) -> dict:
     accel = TURN_LATERAL_ACCEL if lateral_accel is None else lateral_accel
     net_file = Path(net_file)
     tree = ET.parse(net_file)
-    slowed = 0
-    for edge in tree.getroot().iter("edge"):
-        if edge.get("function") not in (None, "", "normal"):
-            continue
-        for lane in edge.iter("lane"):
-            if not lane_allows_cars(lane):
-                continue
-            radius = apex_radius(_points(lane.get("shape", "")))
-            cap = math.sqrt(accel * radius) if math.isfinite(radius) else math.inf
-            if cap < float(lane.get("speed")) - 1e-3:
-                lane.set("speed", f"{max(cap, 1.0):.2f}")
-                slowed += 1
+    slowed = sum(cap_lane_speed(lane, accel) for lane in _road_lanes(tree.getroot()))
     tree.write(net_file, encoding="UTF-8", xml_declaration=True)
     return {"slowed_road_lanes": slowed, "lateral_accel": accel}
