@@ -180,3 +180,28 @@ def test_hedge_keeps_a_car_angling_into_the_lane_where_its_heading_takes_it(junc
     assert hedged.agent_x[2, 20] == pytest.approx(-30.0 + 16.0 * np.cos(angle))
     assert hedged.agent_cos[2, 20] == pytest.approx(np.cos(angle))
     assert hedged.agent_y[2, 21] == pytest.approx(1.6)  # the forecast again after 2 s
+
+
+def test_slivers_between_route_lane_polygons_stay_route(junction_net, tmp_path, monkeypatch):
+    """Lane polygons drawn one by one need not meet: on the imported cities (internal lanes
+    redrawn smooth) slivers of a few decimetres were left between neighbours and at joints, and a
+    branch through one was off its route, so the tree braked in the middle of a green left turn.
+    Here every lane polygon is shrunk by 0.5 m (gaps up to 1 m where the junction lane meets the
+    roads) and the junction is not route as a whole (the default's ``route_junctions=false``):
+    along the route's lane, straight through the junction, every cell is still route."""
+    import shutil
+
+    import shapely
+
+    net = tmp_path / "junction.net.xml"
+    shutil.copy(junction_net, net)
+    road_map = RoadMap.load(str(net))
+    whole = RoadMap.lane_polygon
+    monkeypatch.setattr(RoadMap, "lane_polygon",
+                        lambda self, lane_id: shapely.buffer(whole(self, lane_id), -0.5))
+    obs = scenes.observation(road_map, (-40.0, -1.6, 0.0, 8.0), ROUTE)
+    prediction = ConstantVelocityPredictor().predict(obs, 80)
+    world = build_world(obs, prediction, obs.route_edges, 0.5, 8.0, False, route_junctions=False)
+    xs = np.arange(-45.0, 45.0, 0.25)
+    off_route = [x for x in xs if bits(world, x, -1.6) != 3]
+    assert off_route == []

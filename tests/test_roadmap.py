@@ -352,3 +352,20 @@ def test_network_without_internal_lanes(tmp_path):
     line = road_map.route_centerline(["west_in", "north_out"], np.array([-50.0, -1.6]))
     np.testing.assert_allclose(line[[0, -1]], [[-50.0, -1.6], [1.6, 100.0]])
     assert road_map.is_drivable(line[1:-1]).all()
+
+
+def test_a_route_that_starts_past_the_junction_the_ego_is_in(junction_net):
+    """A scenario that starts inside a junction lists the edges after it (its route is mined from
+    where the ego goes next). The junction's links into the first edge are on the route, and the
+    centreline starts where the ego is: it started 10 m away, at the edge's start, and the
+    tree, finding the ego off its route, steered across the junction to get back on it."""
+    road_map = RoadMap.load(junction_net)
+    right = next(c for c in road_map.connections_from("west_in_1") if c.direction == "r")
+    inside = road_map.lanes[right.via_lane].shape[1]
+    assert set(road_map.via_chain(right)) <= road_map.route_lanes(["south_out"])
+    line = road_map.route_centerline(["south_out"], inside)
+    np.testing.assert_allclose(line[0], inside, atol=1e-6)
+    np.testing.assert_allclose(line[-1], [-1.6, -100.0])
+    # only links into the route's first edge join it, not the junction's others
+    straight = next(c for c in road_map.connections_from("west_in_1") if c.direction == "s")
+    assert not set(road_map.via_chain(straight)) & road_map.route_lanes(["south_out"])

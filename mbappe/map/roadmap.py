@@ -226,11 +226,13 @@ class RoadMap:
         self.connections = tuple(links)
 
         self._connections_from: dict[str, list[Connection]] = {}
+        self._connections_to: dict[str, list[Connection]] = {}
         self._via_chain: dict[Connection, tuple[str, ...]] = {}
         self._connection_of_internal: dict[str, Connection] = {}
         self._tls_links: dict[str, list[Connection]] = {}
         for conn in self.connections:
             self._connections_from.setdefault(conn.from_lane, []).append(conn)
+            self._connections_to.setdefault(conn.to_lane, []).append(conn)
             chain = []
             current = conn.via_lane
             while current and current not in chain:
@@ -500,14 +502,27 @@ class RoadMap:
         """The internal lanes of a connection, in driving order (empty without internal lanes)."""
         return self._via_chain.get(connection, ())
 
+    def _entry_connections(self, first_lanes) -> list[Connection]:
+        """The links into the route's first edge: a route mined from a start inside a junction
+        lists the edges after it, while nuPlan's route holds the roadblock the ego starts in, so
+        the junction's connectors into the first edge belong to the route."""
+        road = [i for i in sorted(first_lanes)
+                if not (self.lanes[i].is_sidewalk or self.lanes[i].is_crossing)]
+        return [c for lane_id in road for c in self._connections_to.get(lane_id, ())
+                if self._via_chain[c]]
+
     def route_lanes(self, route_edges) -> frozenset[str]:
-        """Every lane of the route's edges plus the internal lanes joining consecutive edges.
-        Internal edges in the route are allowed (their lanes are included)."""
+        """Every lane of the route's edges plus the internal lanes joining consecutive edges and
+        those leading into the first edge (``_entry_connections``). Internal edges in the route
+        are allowed (their lanes are included)."""
         listed = self._check_edges(route_edges)
         lanes: set[str] = set()
         for edge in listed:
             lanes.update(self.edges[edge])
         edges = self._route_road_edges(listed)
+        if edges:
+            for conn in self._entry_connections(self.edges[edges[0]]):
+                lanes.update(self._via_chain[conn])
         for edge, next_edge in zip(edges[:-1], edges[1:], strict=True):
             for lane_id in self.edges[edge]:
                 for conn in self._connections_from.get(lane_id, ()):
@@ -564,6 +579,9 @@ class RoadMap:
                 for conn in self._links_to_next(lane_id, k, usable):
                     for internal in self._via_chain[conn]:
                         internal_target.setdefault(internal, (k + 1, conn))
+        for conn in self._entry_connections(usable[0]):
+            for internal in self._via_chain[conn]:
+                internal_target.setdefault(internal, (0, conn))
         candidates = sorted({i for lanes in usable.values() for i in lanes}) + sorted(internal_target)
         if not candidates:
             return np.zeros((0, 2))

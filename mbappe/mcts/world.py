@@ -206,7 +206,14 @@ class MapIndex:
                 for lane_id in sorted(lanes)
                 if self.road_map.lanes[lane_id].allows_car
             ]
-            raster = self._cache(key, shapely.union_all(polygons) if polygons else None)
+            area = None
+            if polygons:
+                # lane polygons drawn one by one leave slivers between neighbours and at joints
+                # (up to a few decimetres on imported nets): a branch crossing one would be off
+                # its route, so the union is closed (dilated, then eroded) by ROUTE_CLOSING_M
+                area = shapely.union_all(polygons).buffer(ROUTE_CLOSING_M, join_style="mitre")
+                area = area.buffer(-ROUTE_CLOSING_M, join_style="mitre")
+            raster = self._cache(key, area)
         return raster
 
     def route_junctions(self, route_edges: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
@@ -389,6 +396,7 @@ def stop_lanes(observation: Observation, route_lanes: frozenset, ego_polygon) ->
     return tuple(lane for lane in lanes if lane not in green)
 
 
+ROUTE_CLOSING_M = 0.5  # m: fills gaps up to 1 m between a route's lane polygons
 BRAKING_ACCEL = -1.5  # m/s^2: below this an agent counts as braking (brake_growth), not just easing off
 BRAKING_STRETCH_MAX = 10.0  # m: the stretch is a near-term hedge, not a second forecast
 
