@@ -485,3 +485,37 @@ def test_road_lat_accel_holds_a_tight_open_road_curve_at_speed_and_junction_rows
     internal = np.array([any(lane.startswith(":") for lane in found) for found in lanes])
     assert internal.any() and (~internal).any()
     assert np.array_equal(table[:, 4] > 0.5, internal)
+
+
+def _close_paid_twice(tree) -> int:
+    """Nodes that pay the headway / TTC penalty (a non-terminal negative collision term) below an
+    ancestor that already paid it."""
+    count = 0
+    for node in range(1, len(tree.parent)):
+        if tree.cause[node] != 0 or tree.terms[node, 1] >= 0.0:
+            continue
+        ancestor = int(tree.parent[node])
+        while ancestor > 0:
+            if tree.cause[ancestor] == 0 and tree.terms[ancestor, 1] < 0.0:
+                count += 1
+                break
+            ancestor = int(tree.parent[ancestor])
+    return count
+
+
+def test_a_branch_pays_for_being_close_once(straight_net):
+    """nuPlan scores time-to-collision once per scenario. Summed over a branch's segments, the
+    tree's headway / TTC penalty made a hard stop behind a braking lead (close for three
+    segments) worth less than leaving the road (a single failure): on Wildau the ego drove onto
+    the verge and into the lead. With ``close_once`` (the default) a branch pays it on its first
+    close segment only; without it, the branches of the same tree pay it again and again."""
+    road_map = RoadMap.load(straight_net)
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 7.0), ("E0",),
+                             [AgentSpec("car", 20.0 + 2.25 + 8.0 + 2.25, -1.6, 0.0, 4.0, length=4.5)])
+    once = planner_for(road_map, ("E0",))
+    once.plan(obs)
+    assert (once.last_tree.terms[1:, 1] < 0).any()  # the tree does see the lead as close
+    assert _close_paid_twice(once.last_tree) == 0
+    summed = planner_for(road_map, ("E0",), close_once=False)
+    summed.plan(obs)
+    assert _close_paid_twice(summed.last_tree) > 0

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -294,3 +296,46 @@ def test_lateral_growth_widens_the_ego_against_moving_agents_only():
     assert collides(*args, agents, False, 0.0) == 0
     assert collides(*args, agents, False, S.LATERAL_GROWTH_MAX) == S.CAUSE_COLLISION
     assert collides(*args, parked, False, S.LATERAL_GROWTH_MAX) == 0
+
+
+
+def _bending_neighbour(T: int = 12):
+    """A car in the lane to the ego's right (2.6 m centre to centre) at 3 m/s whose forecast bends
+    towards the ego's line after 0.2 s (a turn with its lane, a forecast's wiggle), reaching 1.2 m
+    from it 0.9 s later."""
+    from mbappe.mcts import search as S
+
+    i = np.arange(T)
+    x = 0.9 + 0.3 * (i - 2)
+    y = np.where(i <= 2, -2.6, -2.6 + 1.4 * (i - 2) / 9)
+    heading = np.where(i <= 2, 0.0, math.atan2(1.4 / 9, 0.3))
+    ag_hl = np.full((1, T), 2.25)
+    return S.Agents(
+        x=x[None], y=y[None], cos=np.cos(heading)[None], sin=np.sin(heading)[None],
+        half_length=ag_hl, half_width=np.full(1, 0.9), radius=np.hypot(ag_hl, 0.9),
+        static=np.zeros(1, dtype=np.int8),
+    )
+
+
+def test_ttc_projection_extends_the_agents_straight_as_the_metric_does():
+    """nuPlan's TTC projects the ego and the agents straight at their speeds. The tree's test met
+    the agents' forecast poses instead: the ego (at the origin, heading +x, 4 m/s) projected
+    0.9 s ahead met the forecast of a neighbour bending towards it, which neither the metric nor
+    the cars' lanes say will happen (in a double left turn the neighbour's forecast turns with its
+    lane, the ego's straight line does not: the ego braked for it until the logged traffic behind
+    drove through it)."""
+    from mbappe.mcts.kernel.geometry import collides, collides_projected
+
+    agents = _bending_neighbour()
+    hl, hw = 2.25, 0.9
+    radius = float(np.hypot(hl, hw))
+    ti, ego = 2, (3.6, 0.0, 0.0)
+    assert collides(*ego, ti + 9, hl, hw, radius, agents) == 1  # the forecast's pose 0.9 s on
+    assert collides_projected(*ego, ti, 0.9, 0.1, hl, hw, radius, agents) == 0  # straight: 2.6 m off
+    # a car ahead in the ego's own line, 6 m off at 1 m/s, is met by an ego at 8 m/s within 0.9 s
+    ahead = agents._replace(x=(6.0 + 0.1 * np.arange(12))[None], y=np.zeros((1, 12)),
+                            cos=np.ones((1, 12)), sin=np.zeros((1, 12)))
+    assert collides_projected(8.0 * 0.9, 0.0, 0.0, ti, 0.9, 0.1, hl, hw, radius, ahead) == 1
+    # ... a parked object is the collision test's business, not the TTC's
+    parked = ahead._replace(static=np.ones(1, dtype=np.int8))
+    assert collides_projected(8.0 * 0.9, 0.0, 0.0, ti, 0.9, 0.1, hl, hw, radius, parked) == 0

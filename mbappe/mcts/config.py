@@ -140,6 +140,10 @@ class MctsConfig:
     headway_min_gap: float = _option(2.0, "m, the headway gap's constant part")
     headway_penalty: float = _option(0.0, "reward of a segment that enters that gap behind an agent (0: off)")
     ttc_penalty: float = _option(0.0, "reward of a segment on course to meet an agent within 0.9 s (0: off)")
+    close_once: bool = _option(False, "a branch pays the headway / TTC penalty on its first close segment "
+                                      "only (nuPlan scores TTC once per scenario)")
+    ttc_agents: str = _option("forecast", "the TTC test's agents: `forecast` their forecast poses | "
+                                          "`straight` projected straight at their speed, as nuPlan's metric")
     tail_turn_speed: bool = _option(False, "the tail meets curves too sharp for the speed (must slow down "
                                            "first)")
     stopped_ego_speed: float = _option(-1.0, "m/s: collisions are not counted while the ego is at or below "
@@ -217,6 +221,7 @@ class MctsConfig:
         choice("speed_cap", self.speed_cap, SPEED_CAPS)
         choice("root_centre", self.root_centre, ROOT_CENTRES)
         choice("red_light_wall", self.red_light_wall, ("lane", "junction"))
+        choice("ttc_agents", self.ttc_agents, ("forecast", "straight"))
         choice("preset", self.preset, tuple(PRESETS))
         if self.ramp_steps < 0 or self.ramp_steps > 10 or self.recover_depth < 0:
             raise MbappeError("mbappe planner: ramp_steps must be in 0..10 and recover_depth >= 0")
@@ -318,6 +323,11 @@ PRESETS: dict[str, dict[str, object]] = {
         "yaw_accel_limit": 1.5,
         "headway_penalty": -0.5,
         "ttc_penalty": -1.0,
+        # as the metric: in a turn, the ego's straight projection met the car turning beside it
+        "ttc_agents": "straight",
+        # ... and pays for it once per branch, as the metric (summed per segment, braking hard
+        # behind a stopping lead was worth less than leaving the road)
+        "close_once": True,
         "drivable_check": "corners",
         "drivable_margin": 0.0,  # the 0.5 m raster already tolerates up to ~0.35 m
         "tail_turn_speed": True,

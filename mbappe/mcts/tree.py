@@ -262,6 +262,8 @@ def pack_parameters(
     fp[S.F_HEADWAY_MIN_GAP] = config.headway_min_gap
     fp[S.F_HEADWAY_PENALTY] = config.headway_penalty
     fp[S.F_TTC_PENALTY] = config.ttc_penalty
+    fp[S.F_TTC_STRAIGHT] = float(config.ttc_agents == "straight")
+    fp[S.F_CLOSE_ONCE] = float(config.close_once)
     fp[S.F_TAIL_TURN_SPEED] = float(config.tail_turn_speed)
     fp[S.F_STOPPED_EGO_SPEED] = config.stopped_ego_speed
     fp[S.F_REAR_OK] = float(config.rear_collisions_ok)

@@ -12,10 +12,11 @@ import math
 import numpy as np
 from numba import njit
 
-from mbappe.mcts.kernel.geometry import centreline, collides, off_drivable, raster_bits
+from mbappe.mcts.kernel.geometry import centreline, collides, collides_projected, off_drivable, raster_bits
 from mbappe.mcts.kernel.layout import (
     BACKUP_BEST,
     F_BRAKE_SLACK,
+    F_CLOSE_ONCE,
     F_COLLISION_PENALTY,
     F_DEFAULT_SPEED_LIMIT,
     F_DRIVABLE_MARGIN,
@@ -38,6 +39,7 @@ from mbappe.mcts.kernel.layout import (
     F_STATIC_PENALTY,
     F_STOPPED_EGO_SPEED,
     F_TTC_PENALTY,
+    F_TTC_STRAIGHT,
     F_WHEELBASE,
     I_BACKUP,
     I_DRIVABLE_CORNERS,
@@ -174,6 +176,17 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
         & 1
     ) != 0
     ttc_check = fp[F_TTC_PENALTY] != 0.0
+    ttc_straight = fp[F_TTC_STRAIGHT] > 0.0
+    # nuPlan scores TTC once per scenario: a branch that already paid for being close pays no more
+    # (summed per segment, a hard stop behind a braking lead cost more than leaving the road)
+    close_paid = False
+    if fp[F_CLOSE_ONCE] > 0.0:
+        ancestor = node
+        while ancestor > 0:
+            if nodes.cause[ancestor] == 0 and nodes.terms[ancestor, 1] < 0.0:
+                close_paid = True
+                break
+            ancestor = nodes.parent[ancestor]
     rear_ok = fp[F_REAR_OK] > 0.0
     dhl = max(0.0, hl - fp[F_DRIVABLE_MARGIN])
     dhw = max(0.0, hw - fp[F_DRIVABLE_MARGIN])
@@ -248,7 +261,12 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                     travel = vs * 0.3 * k
                     px = cx + travel * math.cos(yaw)
                     py = cy + travel * math.sin(yaw)
-                    if collides(px, py, yaw, tk, hl, hw, ego_radius, agents, rear_ok) == 1:
+                    if ttc_straight:
+                        met = collides_projected(px, py, yaw, ti, 0.3 * k, dt, hl, hw, ego_radius, agents,
+                                                 rear_ok)
+                    else:
+                        met = collides(px, py, yaw, tk, hl, hw, ego_radius, agents, rear_ok)
+                    if met == 1:
                         close = True
                         break
             if not off_road:
@@ -282,7 +300,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
         centre_term = -0.5 * sum_sin / steps - 0.5 * sum_dist / steps
         if fp[F_SPEED_PENALTY] > 0.0 and v_top > speed_limit:
             centre_term -= fp[F_SPEED_PENALTY] * (v_top - speed_limit) / speed_limit
-        if close and hit == 0:
+        if close and hit == 0 and not close_paid:
             # too close to a moving agent ahead, or on course to meet one within 0.9 s (not terminal)
             collision_term = min(fp[F_HEADWAY_PENALTY], fp[F_TTC_PENALTY])
         nodes.terms[c, 0] = progress

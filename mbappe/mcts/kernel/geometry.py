@@ -176,6 +176,54 @@ def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0
 
 
 @njit(cache=True)
+def collides_projected(cx, cy, ch, ti, lead, dt, hl, hw, ego_radius, agents, rear_ok=False):
+    """As ``collides`` at time index ``ti``, with every moving agent moved ``lead`` seconds straight
+    along its heading at its speed there (estimated over the forecast's last 0.3 s): nuPlan's
+    time-to-collision projection, which extends the ego and the agents alike. Against the
+    forecast's later poses instead, a straight ego projection in a turn meets the car turning
+    beside it in the next lane. Returns 0 or CAUSE_COLLISION (static objects: 0)."""
+    back = min(3, ti)
+    ec = math.cos(ch)
+    es = math.sin(ch)
+    for a in range(agents.x.shape[0]):
+        if agents.static[a] != 0 or back == 0:
+            continue
+        vx = (agents.x[a, ti] - agents.x[a, ti - back]) / (back * dt)
+        vy = (agents.y[a, ti] - agents.y[a, ti - back]) / (back * dt)
+        ac = agents.cos[a, ti]
+        asn = agents.sin[a, ti]
+        speed = max(0.0, vx * ac + vy * asn)
+        dx = agents.x[a, ti] + speed * lead * ac - cx
+        dy = agents.y[a, ti] + speed * lead * asn - cy
+        r = ego_radius + agents.radius[a, ti]
+        if dx * dx + dy * dy > r * r:
+            continue
+        if rear_ok and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
+            continue
+        ahl = agents.half_length[a, ti]
+        ahw = agents.half_width[a]
+        separated = False
+        for k in range(4):
+            if k == 0:
+                ux, uy = ec, es
+            elif k == 1:
+                ux, uy = -es, ec
+            elif k == 2:
+                ux, uy = ac, asn
+            else:
+                ux, uy = -asn, ac
+            dist = abs(dx * ux + dy * uy)
+            ego_extent = hl * abs(ec * ux + es * uy) + hw * abs(-es * ux + ec * uy)
+            ag_extent = ahl * abs(ac * ux + asn * uy) + ahw * abs(-asn * ux + ac * uy)
+            if dist > ego_extent + ag_extent:
+                separated = True
+                break
+        if not separated:
+            return 1
+    return 0
+
+
+@njit(cache=True)
 def nearest_ref(ref, x, y, hint):
     """Index of the reference-path point nearest (x, y), searched around ``hint`` (the path is
     sampled every ~0.5 m and the car moves at most a few metres per step); -1 when no path."""

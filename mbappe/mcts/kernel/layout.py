@@ -79,8 +79,10 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_TRACK_LAT_ACCEL_HIGH,  # m/s^2, the tracking law's lateral-acceleration cap from 16 m/s up
     F_LATERAL_GROWTH,  # m/s^2: the ego's half width against moving agents grows by 0.5 g t^2 (capped)
     F_ROAD_LAT_ACCEL,  # m/s^2, the cap where the path is on a road's own lanes, not a junction (0: off)
-) = range(47)
-NUM_F = 47
+    F_TTC_STRAIGHT,  # 1: the TTC test projects the agents straight too (as the metric), 0: their forecasts
+    F_CLOSE_ONCE,  # 1: a branch pays the headway / TTC penalty at most once (on its first such segment)
+) = range(49)
+NUM_F = 49
 LATERAL_GROWTH_MAX = 0.8  # m: the lateral_growth hedge never exceeds a quarter of a lane
 # The tracking law's lateral-acceleration cap rises linearly from F_TRACK_LAT_ACCEL at this speed
 # to F_TRACK_LAT_ACCEL_HIGH at that one (a human's budget in a junction turn, more on open roads).
