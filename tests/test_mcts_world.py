@@ -205,3 +205,20 @@ def test_slivers_between_route_lane_polygons_stay_route(junction_net, tmp_path, 
     xs = np.arange(-45.0, 45.0, 0.25)
     off_route = [x for x in xs if bits(world, x, -1.6) != 3]
     assert off_route == []
+
+
+def test_a_follower_driving_through_the_ego_is_left_out(junction):
+    """In a non-reactive replay the logged traffic behind a slower ego drives through it. A car
+    overlapping the ego now, going its way at 3 m/s while the ego crawls, is left out with
+    ``ignore_followers`` (every branch met it: the tree was doomed and the ego stopped for good);
+    a car overlapping it at the ego's own speed, or standing, is kept."""
+    ego = (-30.0, -1.6, 0.0, 0.2)
+
+    def kept(speed):
+        obs = scenes.observation(junction, ego, ROUTE, [AgentSpec("car", -31.0, -1.6, 0.0, speed)])
+        prediction = ConstantVelocityPredictor().predict(obs, 80)
+        world = build_world(obs, prediction, obs.route_edges, 0.5, 8.0, False, ignore_followers=True)
+        return len(world.agent_ids) == 1
+
+    assert not kept(3.0)
+    assert kept(0.2) and kept(0.0)

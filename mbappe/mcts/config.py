@@ -118,8 +118,8 @@ class MctsConfig:
     red_light_wall: str = _option("lane", "walls behind a stop signal: `lane` its junction lanes | "
                                           "`junction` the whole junction")
     pedestrian_margin: float = _option(0.0, "m added to pedestrians' box length and width in the world model")
-    ignore_followers: bool = _option(False, "leave the vehicles following the ego in its lane out of the "
-                                            "world")
+    ignore_followers: bool = _option(False, "leave the vehicles following the ego in its lane (or driving "
+                                            "through it) out of the world")
     forecast_growth: float = _option(0.0, "m/s^2: moving agents' boxes stretched forward by 0.5 g t^2 "
                                           "(max 8 m)")
     brake_growth: bool = _option(False, "braking vehicles' boxes stretched back to where they would stop "

@@ -396,6 +396,7 @@ def stop_lanes(observation: Observation, route_lanes: frozenset, ego_polygon) ->
     return tuple(lane for lane in lanes if lane not in green)
 
 
+PASSING_SPEED_MARGIN = 0.5  # m/s: an overlapping vehicle this much faster than the ego is passing through
 ROUTE_CLOSING_M = 0.5  # m: fills gaps up to 1 m between a route's lane polygons
 BRAKING_ACCEL = -1.5  # m/s^2: below this an agent counts as braking (brake_growth), not just easing off
 BRAKING_STRETCH_MAX = 10.0  # m: the stretch is a near-term hedge, not a second forecast
@@ -470,7 +471,10 @@ def build_world(
     a pedestrian in its lane rather than squeezing past at a few decimetres).
     ``ignore_followers``: leave out the vehicles following the ego in its lane (behind it, same
     heading within 30 deg, within 2 m laterally): a constant-velocity forecast of a faster follower
-    runs into the ego whatever it does, which tells the tree nothing (and the follower is at fault).
+    runs into the ego whatever it does, which tells the tree nothing (and the follower is at fault);
+    nor a vehicle already overlapping the ego, going its way faster (a logged follower driving
+    through a slower ego in a non-reactive replay: every branch met it, the tree was doomed, the
+    ego stopped and the next follower came through).
     ``forecast_growth`` (m/s^2): each moving agent's box is stretched forward along its heading by
     0.5 g t^2 at forecast time t (8 m at most): the distance it would gain by accelerating g more
     than forecast. A car waiting in a junction that then pulls away is not where a forecast made
@@ -572,6 +576,17 @@ def build_world(
                                  box_corners(ax[:, 0], ay[:, 0], ah[:, 0], length, width))
         length = np.where(touching, agents.length, length)
         width = np.where(touching, agents.width, width)
+    # A vehicle whose true box overlaps the ego now, going its way faster than it, is a follower
+    # driving through it (a non-reactive replay's logged traffic behind a slower ego): whatever the
+    # ego does, every branch meets it, and nuPlan scores that collision once, against the follower
+    passing = np.zeros(len(ax), dtype=bool)
+    if ignore_followers and len(ax):
+        vehicle_like = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
+        passing = vehicle_like & boxes_overlap(
+            box_corners(ego.x, ego.y, ego.heading, vehicle.length, vehicle.width),
+            box_corners(ax[:, 0], ay[:, 0], ah[:, 0], agents.length, agents.width))
+        passing &= np.cos(ah[:, 0] - ego.heading) > math.cos(math.radians(30.0))
+        passing &= agents.speed[:, -1] > ego.speed + PASSING_SPEED_MARGIN
     half_length = np.repeat(0.5 * length[:, None], steps + 1, axis=1)  # (A, 81)
     if brake_growth and len(ax):
         back = braking_shortfall(agents, ax, ay, ah, kind)
@@ -600,6 +615,7 @@ def build_world(
             length, width = np.concatenate([length, length[hedge]]), np.concatenate([width, width[hedge]])
             kind, static = np.concatenate([kind, kind[hedge]]), np.concatenate([static, static[hedge]])
             current_valid = np.concatenate([current_valid, current_valid[hedge]])
+            passing = np.concatenate([passing, passing[hedge]])
             ids = np.concatenate([np.asarray(agents.ids), np.asarray(agents.ids)[hedge]])
         else:
             ids = np.asarray(agents.ids)
@@ -620,7 +636,7 @@ def build_world(
         lat = -(ax[:, 0] - ego.x) * s + (ay[:, 0] - ego.y) * c
         same_way = np.cos(ah[:, 0] - ego.heading) > math.cos(math.radians(30.0))
         follower = (lon < -0.5 * (vehicle.length + length)) & (np.abs(lat) < 2.0) & same_way & ~static
-        keep &= ~(follower & (kind != AgentKind.PEDESTRIAN))
+        keep &= ~(follower & (kind != AgentKind.PEDESTRIAN)) & ~passing
     return WorldModel(
         raster=np.ascontiguousarray(raster),
         raster_x0=float(x0),
