@@ -507,12 +507,13 @@ def test_a_branch_pays_for_being_close_once(straight_net):
     """nuPlan scores time-to-collision once per scenario. Summed over a branch's segments, the
     tree's headway / TTC penalty made a hard stop behind a braking lead (close for three
     segments) worth less than leaving the road (a single failure): on Wildau the ego drove onto
-    the verge and into the lead. With ``close_once`` (the default) a branch pays it on its first
-    close segment only; without it, the branches of the same tree pay it again and again."""
+    the verge and into the lead. With ``close_once`` a branch pays it on its first
+    close segment only; without it (the default: on the real split it lost 2 points, see
+    docs/mbappe.md), the branches of the same tree pay it again and again."""
     road_map = RoadMap.load(straight_net)
     obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 7.0), ("E0",),
                              [AgentSpec("car", 20.0 + 2.25 + 8.0 + 2.25, -1.6, 0.0, 4.0, length=4.5)])
-    once = planner_for(road_map, ("E0",))
+    once = planner_for(road_map, ("E0",), close_once=True)
     once.plan(obs)
     assert (once.last_tree.terms[1:, 1] < 0).any()  # the tree does see the lead as close
     assert _close_paid_twice(once.last_tree) == 0

@@ -323,11 +323,6 @@ PRESETS: dict[str, dict[str, object]] = {
         "yaw_accel_limit": 1.5,
         "headway_penalty": -0.5,
         "ttc_penalty": -1.0,
-        # as the metric: in a turn, the ego's straight projection met the car turning beside it
-        "ttc_agents": "straight",
-        # ... and pays for it once per branch, as the metric (summed per segment, braking hard
-        # behind a stopping lead was worth less than leaving the road)
-        "close_once": True,
         "drivable_check": "corners",
         "drivable_margin": 0.0,  # the 0.5 m raster already tolerates up to ~0.35 m
         "tail_turn_speed": True,
