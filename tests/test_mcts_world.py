@@ -222,3 +222,25 @@ def test_a_follower_driving_through_the_ego_is_left_out(junction):
 
     assert not kept(3.0)
     assert kept(0.2) and kept(0.0)
+
+
+def test_brake_decel_sets_which_leads_count_as_braking(junction):
+    """A lead easing off at 1 m/s^2 (the Wildau leads the learned forecast rolled on too far) is
+    not braking at the default threshold (1.5 m/s^2) and is with ``brake_decel`` 0.7: its box
+    is then stretched back to where holding 1 m/s^2 stops it."""
+    from mbappe.mcts.world import braking_shortfall
+
+    lead = scenes.observation(junction, (-40.0, -1.6, 0.0, 5.0), ROUTE,
+                              [AgentSpec("car", -28.0, -1.6, 0.0, 3.0)])
+    agents = lead.agents
+    agents.speed[:, -3:] = np.array([3.2, 3.1, 3.0])  # -1 m/s^2 over the last 0.2 s
+    prediction = ConstantVelocityPredictor().predict(lead, 80)
+    ax = np.concatenate([agents.x[:, -1:], prediction.x], axis=1)
+    ay = np.concatenate([agents.y[:, -1:], prediction.y], axis=1)
+    ah = np.concatenate([agents.heading[:, -1:], prediction.heading], axis=1)
+    kind = agents.kind.astype(np.int8)
+    assert np.all(braking_shortfall(agents, ax, ay, ah, kind) == 0.0)
+    eased = braking_shortfall(agents, ax, ay, ah, kind, brake_decel=0.7)
+    # at 8 s: the forecast is 24 m on, holding -1 m/s^2 stops after 4.5 m: the stretch is capped
+    assert eased[0, -1] == pytest.approx(10.0)
+    assert eased[0, 10] == pytest.approx(3.0 - (3.0 - 0.5), abs=1e-6)  # 1 s: 3.0 m against 2.5 m

@@ -123,7 +123,9 @@ class MctsConfig:
     forecast_growth: float = _option(0.0, "m/s^2: moving agents' boxes stretched forward by 0.5 g t^2 "
                                           "(max 8 m)")
     brake_growth: bool = _option(False, "braking vehicles' boxes stretched back to where they would stop "
-                                        "(below -1.5 m/s^2 over their last 0.2 s; at most 10 m)")
+                                        "(below -brake_decel over their last 0.2 s; at most 10 m)")
+    brake_decel: float = _option(1.5, "m/s^2: a vehicle decelerating harder than this counts as braking "
+                                      "(brake_growth)")
     tracked_check: int = _option(0, "root choices whose plans are LQR-tracked from the measured state for "
                                     "3 s and checked; the first clean one is executed (0: off; design "
                                     "item 8)")
@@ -231,6 +233,8 @@ class MctsConfig:
             raise MbappeError("mbappe planner: track_omega, track_zeta and track_lat_accel must be > 0")
         if self.max_accel < -3.0 or self.time_budget_ms < 0 or self.steer_rate_limit < 0:
             raise MbappeError("mbappe planner: max_accel >= -3, time_budget_ms and steer_rate_limit >= 0")
+        if self.brake_decel <= 0:
+            raise MbappeError(f"mbappe planner: brake_decel={self.brake_decel} must be > 0 m/s^2")
         if not 0.0 <= self.emergency_decel <= 10.0:
             raise MbappeError("mbappe planner: emergency_decel must be in 0..10 m/s^2")
         if self.steering_lat_accel <= 0 or self.steering_speed_floor <= 0:

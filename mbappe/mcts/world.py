@@ -402,10 +402,11 @@ BRAKING_ACCEL = -1.5  # m/s^2: below this an agent counts as braking (brake_grow
 BRAKING_STRETCH_MAX = 10.0  # m: the stretch is a near-term hedge, not a second forecast
 
 
-def braking_shortfall(agents, ax, ay, ah, kind) -> np.ndarray:
+def braking_shortfall(agents, ax, ay, ah, kind, brake_decel: float = -BRAKING_ACCEL) -> np.ndarray:
     """(A, T) metres by which each forecast pose lies beyond where the agent would be if it held
-    its current deceleration to a stop (0 for agents that are not braking, static objects and
-    pedestrians). Deceleration: the speed change over the last 0.2 s of history."""
+    its current deceleration to a stop (0 for agents that are not braking, i.e. decelerating by
+    less than ``brake_decel``, static objects and pedestrians). Deceleration: the speed change
+    over the last 0.2 s of history."""
     out = np.zeros(ax.shape)
     if agents.speed.shape[1] < 3:
         return out
@@ -413,7 +414,7 @@ def braking_shortfall(agents, ax, ay, ah, kind) -> np.ndarray:
     accel = (agents.speed[:, -1] - agents.speed[:, -3]) / (2.0 * DT)
     ok = agents.valid[:, -1] & agents.valid[:, -3]
     vehicle_like = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
-    braking = ok & (accel < BRAKING_ACCEL) & (v > 0.1) & vehicle_like
+    braking = ok & (accel < -brake_decel) & (v > 0.1) & vehicle_like
     if not braking.any():
         return out
     t = DT * np.arange(ax.shape[1])[None, :]
@@ -462,6 +463,7 @@ def build_world(
     forecast_growth: float = 0.0,
     brake_growth: bool = False,
     hedge_horizon: float = 0.0,
+    brake_decel: float = -BRAKING_ACCEL,
 ) -> WorldModel:
     """The world model of one tick (see the module docstring). ``red_light_wall``: behind a stop
     signal, the junction lanes of the stopped links are walls (``lane``, the paper's reading), or
@@ -589,7 +591,7 @@ def build_world(
         passing &= agents.speed[:, -1] > ego.speed + PASSING_SPEED_MARGIN
     half_length = np.repeat(0.5 * length[:, None], steps + 1, axis=1)  # (A, 81)
     if brake_growth and len(ax):
-        back = braking_shortfall(agents, ax, ay, ah, kind)
+        back = braking_shortfall(agents, ax, ay, ah, kind, brake_decel)
         ax = ax - 0.5 * back * np.cos(ah)
         ay = ay - 0.5 * back * np.sin(ah)
         half_length = half_length + 0.5 * back

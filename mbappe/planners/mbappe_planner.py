@@ -187,6 +187,7 @@ class MbappePlanner:
             self.config.forecast_growth,
             self.config.brake_growth,
             self.config.hedge_horizon,
+            brake_decel=self.config.brake_decel,
         )
         t2 = time.perf_counter()
         ego = observation.ego
