@@ -570,12 +570,12 @@ def build_world(
         pedestrian = kind == AgentKind.PEDESTRIAN
         length += np.where(pedestrian, pedestrian_margin, 0.0)
         width += np.where(pedestrian, pedestrian_margin, 0.0)
+    ego_corners = box_corners(ego.x, ego.y, ego.heading, vehicle.length, vehicle.width)
     if len(ax) and (collision_margins or pedestrian_margin > 0):
         # A margin that already reaches the ego now (a pedestrian walking beside it on the
         # sidewalk, a car alongside in the next lane) would make every branch collide at once:
         # such agents keep their true box.
-        touching = boxes_overlap(box_corners(ego.x, ego.y, ego.heading, vehicle.length, vehicle.width),
-                                 box_corners(ax[:, 0], ay[:, 0], ah[:, 0], length, width))
+        touching = boxes_overlap(ego_corners, box_corners(ax[:, 0], ay[:, 0], ah[:, 0], length, width))
         length = np.where(touching, agents.length, length)
         width = np.where(touching, agents.width, width)
     # A vehicle whose true box overlaps the ego now, going its way faster than it, is a follower
@@ -585,8 +585,7 @@ def build_world(
     if ignore_followers and len(ax):
         vehicle_like = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
         passing = vehicle_like & boxes_overlap(
-            box_corners(ego.x, ego.y, ego.heading, vehicle.length, vehicle.width),
-            box_corners(ax[:, 0], ay[:, 0], ah[:, 0], agents.length, agents.width))
+            ego_corners, box_corners(ax[:, 0], ay[:, 0], ah[:, 0], agents.length, agents.width))
         passing &= np.cos(ah[:, 0] - ego.heading) > math.cos(math.radians(30.0))
         passing &= agents.speed[:, -1] > ego.speed + PASSING_SPEED_MARGIN
     half_length = np.repeat(0.5 * length[:, None], steps + 1, axis=1)  # (A, 81)

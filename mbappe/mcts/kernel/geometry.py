@@ -126,6 +126,28 @@ def centreline(lanes, x, y, heading):
 
 
 @njit(cache=True)
+def boxes_separated(dx, dy, ec, es, hl, hw, ac, asn, ahl, ahw):
+    """Separating-axis test of two boxes: the ego (half sizes hl, hw, heading cosine/sine ec, es)
+    and an agent whose centre is (dx, dy) from the ego's (half sizes ahl, ahw, heading ac, asn).
+    Axes: the ego's (ec, es), (-es, ec) and the agent's (ac, asn), (-asn, ac)."""
+    for k in range(4):
+        if k == 0:
+            ux, uy = ec, es
+        elif k == 1:
+            ux, uy = -es, ec
+        elif k == 2:
+            ux, uy = ac, asn
+        else:
+            ux, uy = -asn, ac
+        dist = abs(dx * ux + dy * uy)
+        ego_extent = hl * abs(ec * ux + es * uy) + hw * abs(-es * ux + ec * uy)
+        ag_extent = ahl * abs(ac * ux + asn * uy) + ahw * abs(-asn * ux + ac * uy)
+        if dist > ego_extent + ag_extent:
+            return True
+    return False
+
+
+@njit(cache=True)
 def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0):
     """Ego box (centre cx, cy, heading ch) against every agent at future time index ``ti``:
     circle broad phase, then the separating-axis test on the 4 box axes.
@@ -147,28 +169,8 @@ def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0
         ehw = hw + grow if moving else hw
         if rear_ok and moving and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
             continue
-        ac = agents.cos[a, ti]
-        asn = agents.sin[a, ti]
-        ahl = agents.half_length[a, ti]
-        ahw = agents.half_width[a]
-        separated = False
-        # axes: ego (ec, es), (-es, ec); agent (ac, asn), (-asn, ac)
-        for k in range(4):
-            if k == 0:
-                ux, uy = ec, es
-            elif k == 1:
-                ux, uy = -es, ec
-            elif k == 2:
-                ux, uy = ac, asn
-            else:
-                ux, uy = -asn, ac
-            dist = abs(dx * ux + dy * uy)
-            ego_extent = hl * abs(ec * ux + es * uy) + ehw * abs(-es * ux + ec * uy)
-            ag_extent = ahl * abs(ac * ux + asn * uy) + ahw * abs(-asn * ux + ac * uy)
-            if dist > ego_extent + ag_extent:
-                separated = True
-                break
-        if not separated:
+        if not boxes_separated(dx, dy, ec, es, hl, ehw, agents.cos[a, ti], agents.sin[a, ti],
+                               agents.half_length[a, ti], agents.half_width[a]):
             if moving:
                 return 1  # CAUSE_COLLISION: the worst, stop looking
             result = 2
@@ -201,24 +203,7 @@ def collides_projected(cx, cy, ch, ti, lead, dt, hl, hw, ego_radius, agents, rea
         if rear_ok and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
             continue
         ahl = agents.half_length[a, ti]
-        ahw = agents.half_width[a]
-        separated = False
-        for k in range(4):
-            if k == 0:
-                ux, uy = ec, es
-            elif k == 1:
-                ux, uy = -es, ec
-            elif k == 2:
-                ux, uy = ac, asn
-            else:
-                ux, uy = -asn, ac
-            dist = abs(dx * ux + dy * uy)
-            ego_extent = hl * abs(ec * ux + es * uy) + hw * abs(-es * ux + ec * uy)
-            ag_extent = ahl * abs(ac * ux + asn * uy) + ahw * abs(-asn * ux + ac * uy)
-            if dist > ego_extent + ag_extent:
-                separated = True
-                break
-        if not separated:
+        if not boxes_separated(dx, dy, ec, es, hl, hw, ac, asn, ahl, agents.half_width[a]):
             return 1
     return 0
 
