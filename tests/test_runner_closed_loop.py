@@ -124,6 +124,33 @@ def test_cautious_followers_stop_further_back_than_assertive_ones(brake_scenario
     assert final["reactive:cautious"] - final["reactive:assertive"] > 1.5
 
 
+class LaneChangeParameterProbe(BrakingPlanner):
+    """Reads the follower's lane-change parameters from SUMO while the scenario runs."""
+
+    def __init__(self):
+        self.seen = {}
+
+    def plan(self, observation):
+        import libsumo
+
+        if "f" in libsumo.vehicle.getIDList():
+            for key in ("lcAssertive", "lcCooperative"):
+                self.seen[key] = float(libsumo.vehicle.getParameter("f", f"laneChangeModel.{key}"))
+        return super().plan(observation)
+
+
+def test_driver_profiles_reach_the_lane_change_model_of_each_driven_vehicle(brake_scenario):
+    # A vType's generic parameter "laneChangeModel.lcAssertive" is inert (the model reads its
+    # vType attributes when the vehicle is created), so the profile sets it on each vehicle.
+    probes = {}
+    for agents in ("reactive", "reactive:assertive", "reactive:cautious"):
+        probes[agents] = LaneChangeParameterProbe()
+        run_scenario(brake_scenario, probes[agents], RunConfig(controller="perfect", agents=agents))
+    assert probes["reactive"].seen == {"lcAssertive": 1.0, "lcCooperative": 1.0}  # SUMO's defaults
+    assert probes["reactive:assertive"].seen == {"lcAssertive": 5.0, "lcCooperative": 0.1}
+    assert probes["reactive:cautious"].seen == {"lcAssertive": 0.5, "lcCooperative": 1.0}
+
+
 def test_non_reactive_follower_replays_into_the_braking_ego(brake_scenario):
     history = run_scenario(brake_scenario, BrakingPlanner(), RunConfig(controller="perfect"))
     gap = _gap_to_follower(history)

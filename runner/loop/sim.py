@@ -272,9 +272,7 @@ class SumoSession:
         if name not in self._vtypes:
             libsumo.vehicletype.copy(vtype, name)
             for key, value in AGENT_PROFILES[self.profile].items():
-                if "." in key:
-                    libsumo.vehicletype.setParameter(name, key, f"{value:g}")
-                else:
+                if "." not in key:  # model parameters go on each vehicle (_add_vehicle)
                     getattr(libsumo.vehicletype, f"set{key[0].upper()}{key[1:]}")(name, float(value))
             self._vtypes.add(name)
         return name
@@ -318,6 +316,10 @@ class SumoSession:
         if not driven:
             libsumo.vehicle.setSpeedMode(agent_id, 0)
             libsumo.vehicle.setLaneChangeMode(agent_id, 0)
+        elif self.profile and int(row.kind) == AgentKind.VEHICLE:
+            for key, value in AGENT_PROFILES[self.profile].items():
+                if key.startswith("laneChangeModel."):
+                    libsumo.vehicle.setParameter(agent_id, key, f"{value:g}")
         fx, fy = _front(row.x, row.y, row.heading, row.length)
         # moveToXY before insertion inserts exactly there (no insertion-gap checks): keepRoute=1
         # keeps a driven vehicle on its route, 2 lets a replayed one sit anywhere.
