@@ -292,7 +292,7 @@ def combine_runs(runs: list[RunData]) -> pd.DataFrame:
                                      if "catalogue_version" in rows.columns else str(recorded))
         planner = _run_settings(run.config).get("planner", "?")
         for column, default in (("planner", planner), ("scenario_type", "?"), ("map", "?"), ("status", "ok"),
-                                ("error", "")):
+                                ("error", ""), ("perturbation", "")):
             if column not in rows.columns:
                 rows[column] = default
         rows["run"] = run.name
@@ -300,6 +300,7 @@ def combine_runs(runs: list[RunData]) -> pd.DataFrame:
     if not frames:
         return pd.DataFrame(columns=["scenario_id", "scenario_type", "map", "config", "run", "status"])
     table = pd.concat(frames, ignore_index=True)
+    table["perturbation"] = table["perturbation"].astype(object).fillna("").astype(str)
     table["config"] = table.apply(config_label, axis=1)
     if table["catalogue_version"].nunique() > 1:
         table["config"] = table["config"] + " {" + table["catalogue_version"] + "}"
@@ -396,7 +397,7 @@ def run_counts(runs: list[RunData]) -> pd.DataFrame:
 
 
 def check_by(by: str) -> str:
-    columns = {"type": "scenario_type", "map": "map"}
+    columns = {"type": "scenario_type", "map": "map", "perturbation": "perturbation"}
     if by not in columns:
-        raise MbappeError(f"--by {by}: expected 'type' or 'map'")
+        raise MbappeError(f"--by {by}: expected 'type', 'map' or 'perturbation'")
     return columns[by]

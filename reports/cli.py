@@ -80,6 +80,19 @@ def _per_map_section(table, by: str, aggregate, paper_columns: list[str]) -> lis
     return ["## Per map\n", _markdown(per_map[["map", *paper_columns]])]
 
 
+def _per_perturbation_section(table, by: str, aggregate, paper_columns: list[str]) -> list[str]:
+    """Runs on perturbed scenes (the ``perturbed`` split): the paper columns and the score per
+    type for each perturbation, so a kind's share of the result is in the same report."""
+    if by == "perturbation" or table.empty or not (table["perturbation"] != "").any():
+        return []
+    frame = table.assign(perturbation=table["perturbation"].replace("", "none"))
+    per = aggregate.paper_table(frame, by="perturbation")
+    pivot = aggregate.score_pivot(frame, by="perturbation")
+    pivot.insert(0, "n", frame.groupby(["perturbation", "config"]).size().groupby(level=0).max())
+    return ["## Per perturbation\n", _markdown(per[["perturbation", *paper_columns]]),
+            "## Score per perturbation (mean x100)\n", _markdown(pivot.reset_index())]
+
+
 def write_report(run_dirs: list[str], out: Path, by: str = "type",
                  allow_mixed: bool = False, viewer: Path | None = None) -> dict[str, Path]:
     """``viewer``: a run viewer site (``mbappe view --out DIR``): each scenario row links to its replay."""
@@ -141,6 +154,7 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
         _markdown(pivot, index=True),
         f"## Per {by}\n", _markdown(grouped[[column, *paper_columns]] if not grouped.empty else grouped),
         *_per_map_section(table, by, aggregate, paper_columns),
+        *_per_perturbation_section(table, by, aggregate, paper_columns),
         *([f"## Tracking error of log replay per {by} (m)\n",
            "Distance of the ego's centre to the expert's at the same tick: mean of the scenario means, "
            "mean and max of the scenario maxima, share of scenarios that ever exceed 1 m, and the largest "
@@ -190,8 +204,8 @@ def register(subparsers) -> None:
                              "its runs again beside new ones: FILE.csv, or FILE.csv:RUN,RUN for some of them")
     parser.add_argument("--out", help="output folder (default: RUN_DIR/report of the first run; for a "
                                       "saved table, report/ beside it)")
-    parser.add_argument("--by", choices=("type", "map"), default="type",
-                        help="break the table down by scenario type (default) or by map")
+    parser.add_argument("--by", choices=("type", "map", "perturbation"), default="type",
+                        help="break the table down by scenario type (default), by map or by perturbation")
     parser.add_argument("--allow-mixed", action="store_true",
                         help="report runs made on different catalogue versions together (each config "
                              "is then labelled with its version); refused by default")

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mbappe.errors import MbappeError
-from sumo_scenarios import data, schema
+from sumo_scenarios import data, perturb, schema
 from sumo_scenarios.catalogue import (
     MAX_PER_TYPE,
     load_split,
@@ -26,7 +26,7 @@ from sumo_scenarios.catalogue import (
     write_catalogue,
     write_split,
 )
-from sumo_scenarios.maps import MAP_SPECS, build_map, checksums_ok, read_meta
+from sumo_scenarios.maps import MAP_SPECS, build_map, checksums_ok, read_meta, spec_of
 from sumo_scenarios.record import RECORDER_VERSION, log_dir, record_log
 from sumo_scenarios.sumo_inputs import IMPORT_DEMAND, copy_inputs, parse_sumocfg
 
@@ -75,6 +75,20 @@ class LogSpec:
 
 
 @dataclass(frozen=True)
+class PerturbedLogSpec:
+    """One log of a synthetic map with a perturbation recorded in it (``sumo_scenarios.perturb``)."""
+
+    map_id: str
+    seed: int
+    duration_s: float
+    perturbation: str
+
+    @property
+    def log_id(self) -> str:
+        return f"{self.map_id}.s{self.seed}.{self.perturbation}"
+
+
+@dataclass(frozen=True)
 class ImportLogSpec:
     """One log of an imported map (already copied into <cache>/maps/<map_id>): ``duration_s`` of
     SUMO time from ``begin_s`` (its configuration's begin)."""
@@ -108,9 +122,16 @@ REAL_LOGS = [city.log_spec(k) for k in REAL_WINDOWS for city in REAL_CITIES]
 # the cities. For reporting only.
 TEST14_LOGS = ([LogSpec(map_id, seed, 600.0) for map_id in MAP_SPECS for seed in TEST_SYNTHETIC_SEEDS]
                + [city.log_spec(k) for k in TEST_WINDOWS for city in REAL_CITIES])
+# perturbed: every perturbation on each map it applies to, one new seed (docs/scenarios.md,
+# "Perturbed scenes"); up to PERTURBED_PER_TYPE of each type per perturbation, where it happens
+# near the ego.
+PERTURBED_LOGS = [PerturbedLogSpec(map_id, perturb.PERTURBED_SEED, perturb.PERTURBED_DURATION_S, p.name)
+                  for p in perturb.PERTURBATIONS.values() for map_id in p.maps]
+PERTURBED_PER_TYPE = 3  # 8 kinds x 14 types x 3: about val14's size
 SPLIT_LOGS: dict[str, list] = {"smoke": SMOKE_LOGS, "val14": VAL14_LOGS, "real": REAL_LOGS,
-                               "test14": TEST14_LOGS}
-PER_TYPE = {"smoke": 1, "val14": MAX_PER_TYPE, "real": MAX_PER_TYPE, "test14": MAX_PER_TYPE, "full": None}
+                               "test14": TEST14_LOGS, "perturbed": PERTURBED_LOGS}
+PER_TYPE = {"smoke": 1, "val14": MAX_PER_TYPE, "real": MAX_PER_TYPE, "test14": MAX_PER_TYPE, "full": None,
+            "perturbed": PERTURBED_PER_TYPE}
 
 
 def is_log_valid(cache_dir: Path, spec) -> bool:
@@ -128,6 +149,11 @@ def is_log_valid(cache_dir: Path, spec) -> bool:
     if abs(float(meta.get("end_s", -1)) - (begin_s + spec.duration_s)) > 1e-6:
         return False
     map_meta = read_meta(Path(cache_dir) / "maps" / spec.map_id) or {}
+    if isinstance(spec, PerturbedLogSpec):
+        recorded = meta.get("perturbation") or {}
+        return (recorded.get("name") == spec.perturbation
+                and recorded.get("version") == perturb.PERTURB_VERSION
+                and meta.get("spec_hash") == spec_of(spec.map_id).spec_hash())
     if isinstance(spec, LogSpec):
         return meta.get("spec_hash") == MAP_SPECS[spec.map_id].spec_hash()
     return meta.get("map_checksums") == map_meta.get("checksums")
@@ -137,7 +163,16 @@ def ensure_log(cache_dir: str, spec, progress=None) -> list:
     """Build (if needed) the map and the log of ``spec``, mine it; returns its scenarios."""
     cache = Path(cache_dir)
     if not is_log_valid(cache, spec):
-        if isinstance(spec, LogSpec):
+        if isinstance(spec, PerturbedLogSpec):
+            map_spec = spec_of(spec.map_id)
+            folder = build_map(map_spec, cache)
+            meta = read_meta(folder)
+            scale = perturb.PERTURBATIONS[spec.perturbation].demand_scale
+            demand = perturb.scaled_demand(map_spec.demand, scale)
+            record_log(cache, spec.log_id, spec.map_id, folder / "net.net.xml", spec.seed, spec.duration_s,
+                       additional_files=[folder / f for f in meta["additional_files"]],
+                       demand=demand, spec=map_spec, progress=progress, perturbation=spec.perturbation)
+        elif isinstance(spec, LogSpec):
             map_spec = MAP_SPECS[spec.map_id]
             folder = build_map(map_spec, cache)
             meta = read_meta(folder)
@@ -165,7 +200,7 @@ def _ensure_log_worker(args):
 
 def _ensure_map_worker(args):
     cache_dir, map_id = args
-    build_map(MAP_SPECS[map_id], Path(cache_dir))
+    build_map(spec_of(map_id), Path(cache_dir))
     return map_id
 
 
@@ -192,7 +227,7 @@ def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int
     logs recorded here are removed and neither catalogue nor split is written."""
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
-    synthetic_maps = sorted({s.map_id for s in specs if isinstance(s, LogSpec)})
+    synthetic_maps = sorted({s.map_id for s in specs if isinstance(s, (LogSpec, PerturbedLogSpec))})
     todo = [s for s in specs if not is_log_valid(cache, s)]
     by_log: dict[str, list] = {}
     bar = None
@@ -242,9 +277,37 @@ def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int
             shutil.rmtree(log_dir(cache, s.log_id), ignore_errors=True)
         raise MbappeError(reason)
     write_catalogue(cache)
-    chosen = everything if per_type is None else select_split(everything, per_type, order)
+    if split == "perturbed":
+        chosen = select_perturbed(cache, specs, by_log, per_type)
+    else:
+        chosen = everything if per_type is None else select_split(everything, per_type, order)
     write_split(cache, split, chosen)
     return load_split(split, cache)
+
+
+def select_perturbed(cache: Path, specs: list, by_log: dict[str, list], per_type: int) -> list:
+    """Per perturbation, up to ``per_type`` scenarios of each type among those where it happens
+    near the ego (``perturb.involved``), round-robin over its logs."""
+    import pandas as pd
+
+    from sumo_scenarios.catalogue import scenarios_table
+
+    chosen = []
+    for name in perturb.PERTURBATIONS:
+        logs = [s for s in specs if isinstance(s, PerturbedLogSpec) and s.perturbation == name]
+        candidates = []
+        for s in logs:
+            scenarios = by_log.get(s.log_id, [])
+            if not scenarios:
+                continue
+            meta = read_meta(log_dir(cache, s.log_id)) or {}
+            objects = pd.read_parquet(log_dir(cache, s.log_id) / "objects.parquet",
+                                      columns=["step", "id", "x", "y", "lane"])
+            rows = scenarios_table(scenarios).to_pandas()
+            keep = perturb.involved(name, rows, objects, meta.get("perturbation") or {})
+            candidates += [sc for sc, k in zip(scenarios, keep, strict=True) if k]
+        chosen += select_split(candidates, per_type, [s.log_id for s in logs])
+    return chosen
 
 
 def split_specs(split: str, cache_dir: Path | None = None) -> list:

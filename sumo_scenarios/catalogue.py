@@ -36,7 +36,7 @@ from sumo_scenarios.schema import HISTORY_STEPS, SCENARIO_STEPS, SCENARIO_TYPES,
 
 MAX_PER_TYPE = 20  # val14 / real: up to this many scenarios of each type
 CATALOGUE_COLUMNS = ["scenario_id", "scenario_type", "types", "map_id", "log_id", "ego_id", "start_step",
-                     "duration_steps", "route_edges", "map_family", "seed"]
+                     "duration_steps", "route_edges", "map_family", "seed", "perturbation"]
 
 
 def resolve_cache(cache_dir=None) -> Path:
@@ -117,7 +117,8 @@ def place_parked_on_lanes(objects: pd.DataFrame, stopping_places: pd.DataFrame) 
     return out
 
 
-def windows_to_scenarios(windows, log_id: str, map_id: str, map_family: str, seed: int) -> list[Scenario]:
+def windows_to_scenarios(windows, log_id: str, map_id: str, map_family: str, seed: int,
+                         perturbation: str = "") -> list[Scenario]:
     """Stable ids ``{log_id}-{ego_id}-{start_step}``; a second window of the same ego and start
     (mined for another primary type) gets ``-{type}`` appended."""
     out, seen = [], set()
@@ -131,7 +132,7 @@ def windows_to_scenarios(windows, log_id: str, map_id: str, map_family: str, see
         out.append(Scenario(scenario_id=sid, scenario_type=w.scenario_type, types=tuple(w.types),
                             map_id=map_id, log_id=log_id, ego_id=w.ego_id, start_step=int(w.start_step),
                             duration_steps=SCENARIO_STEPS, route_edges=tuple(w.route_edges),
-                            map_family=map_family, seed=int(seed)))
+                            map_family=map_family, seed=int(seed), perturbation=perturbation))
     return out
 
 
@@ -149,6 +150,7 @@ def scenarios_table(scenarios: Iterable[Scenario]) -> pa.Table:
         "route_edges": pa.array([list(s.route_edges) for s in rows], pa.list_(pa.string())),
         "map_family": pa.array([s.map_family for s in rows], pa.string()),
         "seed": pa.array([s.seed for s in rows], pa.int64()),
+        "perturbation": pa.array([s.perturbation for s in rows], pa.string()),
     })
 
 
@@ -159,6 +161,8 @@ def scenarios_from_frame(df: pd.DataFrame, cache_dir: Path) -> list[Scenario]:
                             types=tuple(r.types), map_id=r.map_id, log_id=r.log_id, ego_id=r.ego_id,
                             start_step=int(r.start_step), duration_steps=int(r.duration_steps),
                             route_edges=tuple(r.route_edges), map_family=r.map_family, seed=int(r.seed),
+                            # "": mined before the column existed
+                            perturbation=str(getattr(r, "perturbation", "") or ""),
                             cache_dir=str(cache_dir)))
     return out
 
@@ -187,7 +191,8 @@ def mine_log_dir(cache_dir: Path, log_id: str, force: bool = False) -> list[Scen
                   agents=pd.read_parquet(folder / "agents.parquet"),
                   lights=pd.read_parquet(folder / "lights.parquet"), stopping_places=stops)
     scenarios = windows_to_scenarios(mine_log(log), log_id, meta["map_id"],
-                                     map_meta.get("family", "real"), meta.get("seed", 0))
+                                     map_meta.get("family", "real"), meta.get("seed", 0),
+                                     perturbation=(meta.get("perturbation") or {}).get("name", ""))
     write_parquet_atomic(scenarios_table(scenarios), mined_file)
     write_atomic(mined_meta, json.dumps({"fingerprint": fingerprint, "count": len(scenarios)}))
     return [Scenario(**{**s.__dict__, "cache_dir": str(cache_dir)}) for s in scenarios]
@@ -245,6 +250,9 @@ def gather_catalogue(cache_dir: Path) -> pd.DataFrame:
                               f"`mbappe scenarios build` repairs it") from None
     df = (pd.concat(frames, ignore_index=True) if frames else
           scenarios_table([]).to_pandas())
+    if "perturbation" not in df.columns:
+        df["perturbation"] = ""
+    df["perturbation"] = df["perturbation"].fillna("").astype(str)
     return df.sort_values("scenario_id", kind="stable").reset_index(drop=True)
 
 
@@ -302,6 +310,8 @@ def _read_catalogue(cache: Path) -> pd.DataFrame:
         raise MbappeError(f"{path}: no catalogue (run: mbappe scenarios build --split smoke)")
     try:
         df = pd.read_parquet(path)
+        if "perturbation" not in df.columns:  # a catalogue written before perturbed scenes: none
+            df["perturbation"] = ""
         missing = [c for c in CATALOGUE_COLUMNS if c not in df.columns]
     except Exception as exc:  # noqa: BLE001 - any pyarrow failure means a damaged file to the user
         raise MbappeError(f"{path}: the catalogue is corrupt ({_first_line(exc)}); "

@@ -68,6 +68,16 @@ def register(subparsers) -> None:
     cache_arg(hd)
     hd.set_defaults(func=cmd_select_hard)
 
+    pt = sub.add_parser("perturbations", help="what each perturbation of the perturbed split did, per kind "
+                                              "(SUMO's traffic reacting to it), and a figure of each")
+    pt.add_argument("--split", default="perturbed",
+                    help="a built split of perturbed scenes (default perturbed)")
+    pt.add_argument("--figures", default=None, metavar="DIR",
+                    help="draw one scenario of each kind at its perturbation's moment: "
+                         "DIR/perturbed_<kind>.png")
+    cache_arg(pt)
+    pt.set_defaults(func=cmd_perturbations)
+
 
 def _print_counts(scenarios, out=None) -> None:
     from sumo_scenarios.catalogue import type_counts
@@ -79,6 +89,11 @@ def _print_counts(scenarios, out=None) -> None:
     for stype in SCENARIO_TYPES:
         print(f"  {stype:<56} {counts.get(stype, 0):>5}", file=out)
     print(f"  {'total':<56} {len(scenarios):>5}", file=out)
+    kinds = sorted({s.perturbation for s in scenarios if s.perturbation})
+    if kinds:
+        print("per-perturbation counts:", file=out)
+        for kind in kinds:
+            print(f"  {kind:<56} {sum(s.perturbation == kind for s in scenarios):>5}", file=out)
 
 
 def cmd_build(args: argparse.Namespace) -> int:
@@ -161,6 +176,10 @@ def cmd_show(args: argparse.Namespace) -> int:
     print(f"types         {', '.join(s.types)}")
     print(f"map           {s.map_id} ({s.map_family})")
     print(f"log           {s.log_id} (seed {s.seed})")
+    if s.perturbation:
+        from sumo_scenarios.perturb import PERTURBATIONS
+
+        print(f"perturbation  {s.perturbation}: {PERTURBATIONS[s.perturbation].mechanism}")
     print(f"ego           {s.ego_id}")
     print(f"start         step {s.start_step} = {s.start_time:.1f} s, duration {s.duration:.1f} s")
     print(f"route         {' '.join(s.route_edges)}")
@@ -182,6 +201,43 @@ def cmd_import(args: argparse.Namespace) -> int:
     split = scenarios[0].map_id if scenarios else (args.name or "")
     print(f"imported {args.path}: {len(scenarios)} scenarios (split '{split}')")
     _print_counts(scenarios)
+    return 0
+
+
+FIGURE_TYPES = {"jaywalker": "waiting_for_pedestrian_to_cross", "stalled": "changing_lane",
+                "cut_in": "following_lane_with_lead",
+                "red_runner": "starting_straight_traffic_light_intersection_traversal",
+                "hard_brake": "stopping_with_lead", "cones": "changing_lane",
+                "dense": "stationary_in_traffic", "dense_x2": "near_multiple_vehicles"}
+
+
+def cmd_perturbations(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from sumo_scenarios import catalogue
+    from sumo_scenarios.perturb import PERTURBATIONS, summarise_reactions
+
+    cache = catalogue.resolve_cache(args.cache_dir)
+    scenarios = catalogue.load_split(args.split, cache)
+    kinds = sorted({s.perturbation for s in scenarios if s.perturbation}, key=list(PERTURBATIONS).index)
+    if not kinds:
+        raise MbappeError(f"split '{args.split}' holds no perturbed scenario (build: mbappe scenarios build "
+                          "--split perturbed)")
+    table = summarise_reactions(cache, sorted({s.log_id for s in scenarios}))
+    counts = pd.Series([s.perturbation for s in scenarios]).value_counts()
+    table.insert(1, "scenarios", [int(counts.get(k, 0)) for k in table["perturbation"]])
+    print(table.to_string(index=False))
+    if args.figures:
+        from mbappe.paths import writable_dir
+        from sumo_scenarios.plot import plot_scenario
+
+        folder = writable_dir(args.figures, "figures")
+        for kind in kinds:
+            # the first of the kind (split order) of the type that shows it best, else the first
+            mine = [s for s in scenarios if s.perturbation == kind]
+            shown = next((s for s in mine if s.scenario_type == FIGURE_TYPES.get(kind)), mine[0])
+            out = plot_scenario(shown, folder / f"perturbed_{kind}.png")
+            print(f"{kind:<12} {shown.scenario_id} -> {out}")
     return 0
 
 

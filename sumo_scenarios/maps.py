@@ -58,7 +58,8 @@ class MapSpec:
     demand: Demand = field(default_factory=Demand)
 
     def spec_hash(self) -> str:
-        geometry = asdict(map_geometry(self.map_id)) if self.map_id in MAP_SPECS else None
+        known = self.map_id in MAP_SPECS or self.map_id in VARIANT_SPECS
+        geometry = asdict(map_geometry(self.map_id)) if known else None
         payload = json.dumps({"version": SPEC_VERSION, **asdict(self), "geometry": geometry,
                               "turn_lateral_accel": TURN_LATERAL_ACCEL}, sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
@@ -107,6 +108,19 @@ MAP_SPECS: dict[str, MapSpec] = {s.map_id: s for s in [
 ]}
 
 
+# Maps for perturbed scenes only (sumo_scenarios/perturb.py), never in val14 or test14.
+VARIANT_SPECS: dict[str, MapSpec] = {s.map_id: s for s in [
+    MapSpec(f"{base}_midblock", MAP_SPECS[base].family,
+            {**MAP_SPECS[base].params, "midblock": [100.0, 310.0, 520.0]}, MAP_SPECS[base].demand)
+    for base in ("junctions_a", "junctions_b")
+]}
+
+
+def spec_of(map_id: str) -> MapSpec:
+    """The spec of a synthetic map, benchmark or perturbation variant (KeyError if neither)."""
+    return MAP_SPECS[map_id] if map_id in MAP_SPECS else VARIANT_SPECS[map_id]
+
+
 # Road geometry per family: kerb radius at the junction corners (m; netconvert's
 # --default.junctions.radius is the corner of the junction shape, which includes the sidewalks,
 # so the 2 m sidewalk is added where there is one; SUMO's default is 4 m) and lane width (m,
@@ -143,12 +157,12 @@ def _has_sidewalks(spec: MapSpec) -> bool:
 
 def map_geometry(map_id: str) -> Geometry:
     """Corner radius and lane width of a synthetic map (variant entry first, then its family)."""
-    spec = MAP_SPECS[map_id]
+    spec = spec_of(map_id)
     return GEOMETRY.get(map_id) or GEOMETRY[spec.family]
 
 
 def map_family(map_id: str) -> str:
-    spec = MAP_SPECS.get(map_id)
+    spec = MAP_SPECS.get(map_id) or VARIANT_SPECS.get(map_id)
     return spec.family if spec else "real"
 
 
@@ -167,6 +181,7 @@ class _Plain:
         self.nodes: list[str] = []
         self.edges: list[str] = []
         self.connections: list[str] = []
+        self.crossings: list[str] = []
 
     def node(self, node_id, x, y, node_type="priority"):
         attrs = _attrs(id=node_id, x=f"{x:.2f}", y=f"{y:.2f}", type=node_type)
@@ -188,13 +203,17 @@ class _Plain:
         attrs = _attrs(**{"from": from_edge}, to=to_edge, fromLane=from_lane, toLane=to_lane)
         self.connections.append(f"  <connection {attrs}/>")
 
+    def crossing(self, node, edges):
+        """A pedestrian crossing over ``edges`` at ``node`` where vehicles keep priority."""
+        self.crossings.append(f"  <crossing {_attrs(node=node, edges=' '.join(edges), priority='false')}/>")
+
     def write(self, folder: Path) -> list[str]:
         (folder / "plain.nod.xml").write_text("<nodes>\n" + "\n".join(self.nodes) + "\n</nodes>\n")
         (folder / "plain.edg.xml").write_text("<edges>\n" + "\n".join(self.edges) + "\n</edges>\n")
         args = ["--node-files", "plain.nod.xml", "--edge-files", "plain.edg.xml"]
-        if self.connections:
+        if self.connections or self.crossings:
             (folder / "plain.con.xml").write_text(
-                "<connections>\n" + "\n".join(self.connections) + "\n</connections>\n")
+                "<connections>\n" + "\n".join(self.connections + self.crossings) + "\n</connections>\n")
             args += ["--connection-files", "plain.con.xml"]
         return args
 
@@ -223,8 +242,17 @@ def _junctions(p: dict, folder: Path):
                          ("N2", 420, 160, "priority"), ("S2", 420, -160, "priority")]:
         g.node(nid, x, y, t)
     sw = bool(p.get("sidewalks"))
-    for a, b in [("W", "J1"), ("J1", "J2"), ("J2", "E")]:
+    # Mid-block crossings (perturbation maps, sumo_scenarios/perturb.py): a node on the main
+    # road at each x, a crossing there where vehicles keep priority.
+    along = {"W": 0.0, "J1": 200.0, "J2": 420.0, "E": 620.0}
+    for k, x in enumerate(p.get("midblock", [])):
+        g.node(f"X{k}", x, 0, "priority")
+        along[f"X{k}"] = float(x)
+    main = sorted(along, key=along.get)
+    for a, b in zip(main, main[1:], strict=False):
         g.both(a, b, p["lanes"], p["speed"], priority=3, sidewalk=sw)
+        if a.startswith("X"):
+            g.crossing(a, [f"{a}_{b}", f"{b}_{a}"])
     for a, b in [("S1", "J1"), ("N2", "J2"), ("S2", "J2")]:
         g.both(a, b, 1, p["side_speed"], priority=1, sidewalk=sw)
     args = g.write(folder) + ["--no-turnarounds"]

@@ -19,7 +19,25 @@ def _box(x, y, heading, length, width):
     return np.stack([x + corners[:, 0] * c - corners[:, 1] * s, y + corners[:, 0] * s + corners[:, 1] * c], 1)
 
 
+def _perturbation_moment(scenario: Scenario, objects) -> tuple[set[str], int]:
+    """The agents the scenario's perturbation made and the step (first 10 s) where one of them
+    is nearest the ego: a perturbed scene is drawn at that moment."""
+    import json
+
+    meta = json.loads((scenario.log_dir / "meta.json").read_text())
+    ids = set((meta.get("perturbation") or {}).get("perturbed_agents", []))
+    ego = objects[(objects["id"] == scenario.ego_id) & (objects["step"] >= scenario.start_step)
+                  & (objects["step"] < scenario.start_step + 100)]
+    near = objects[objects["id"].isin(ids)].merge(ego[["step", "x", "y"]], on="step", suffixes=("", "_ego"))
+    if near.empty:
+        return ids, scenario.start_step
+    dist = np.hypot(near["x"] - near["x_ego"], near["y"] - near["y_ego"])
+    return ids, int(near["step"].to_numpy()[int(np.argmin(dist.to_numpy()))])
+
+
 def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
+    """The scenario at its start (a perturbed one at the moment its perturbation is nearest the
+    ego, the perturbing agents outlined orange with their tracks)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -32,7 +50,10 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
     objects, lights = load_log_window(scenario)
     ego = objects[objects["id"] == scenario.ego_id].sort_values("step")
     future = ego[ego["step"] >= scenario.start_step]
-    start = objects[objects["step"] == scenario.start_step]
+    highlight, moment = set(), scenario.start_step
+    if scenario.perturbation:
+        highlight, moment = _perturbation_moment(scenario, objects)
+    start = objects[objects["step"] == moment]
     ego0 = start[start["id"] == scenario.ego_id]
     xs, ys = ego["x"].to_numpy(), ego["y"].to_numpy()
     # A square view around the whole track (history + 15 s), so the map around it shows.
@@ -80,8 +101,14 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
         if not (xmin <= row.x <= xmax and ymin <= row.y <= ymax):
             continue
         poly = _box(row.x, row.y, row.heading, max(row.length, 0.9), max(row.width, 0.9))  # VRUs visible
-        ax.add_patch(Polygon(poly, closed=True, fc=KIND_COLOURS.get(int(row.kind), "k"), ec="k", lw=0.4,
-                             alpha=0.8, zorder=4))
+        mine = row.id in highlight
+        ax.add_patch(Polygon(poly, closed=True, fc=KIND_COLOURS.get(int(row.kind), "k"),
+                             ec="darkorange" if mine else "k", lw=2.0 if mine else 0.4, alpha=0.8, zorder=4))
+    for agent_id in sorted(highlight):
+        track = objects[(objects["id"] == agent_id) & (objects["step"] >= scenario.start_step)]
+        track = track.sort_values("step")
+        if len(track) > 1:
+            ax.plot(track["x"], track["y"], color="darkorange", lw=1.2, ls="--", zorder=3)
     ax.plot(future["x"], future["y"], color="tab:red", lw=2.0, zorder=5, label="ego expert path (15 s)")
     past = ego[ego["step"] <= scenario.start_step]
     ax.plot(past["x"], past["y"], color="tab:red", lw=1.0, ls=":", zorder=5, label="ego history (2 s)")
@@ -90,8 +117,11 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
         ax.add_patch(Polygon(_box(r.x, r.y, r.heading, r.length, r.width), closed=True, fc="tab:red",
                              ec="k", lw=0.8, zorder=6))
     event = future[future["step"] == scenario.start_step + 30]
-    if not event.empty:
+    if not event.empty and not highlight:
         ax.plot(event["x"], event["y"], "x", color="k", ms=8, zorder=7, label="t = 3 s (event)")
+    if highlight:
+        ax.plot([], [], "s", mfc="none", mec="darkorange", mew=2,
+                label=f"{scenario.perturbation} (track dashed)")
     for kind, colour in KIND_COLOURS.items():
         ax.plot([], [], "s", color=colour, label=AgentKind(kind).name.lower())
     ax.set_xlim(xmin, xmax)
@@ -100,6 +130,9 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
     ax.legend(loc="upper right", fontsize=7)
     others = ", ".join(t for t in scenario.types if t != scenario.scenario_type)
     title = f"{scenario.scenario_type}\n{scenario.scenario_id}" + (f"\nalso: {others}" if others else "")
+    if scenario.perturbation:
+        at = (moment - scenario.start_step) * 0.1
+        title += f"\nperturbation: {scenario.perturbation}, at t = {at:.1f} s"
     ax.set_title(title, fontsize=9)
     out = Path(out_file)
     out.parent.mkdir(parents=True, exist_ok=True)

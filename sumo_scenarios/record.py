@@ -101,9 +101,9 @@ def _stops_by_kind(additional_files) -> dict[str, list[dict]]:
 
 
 def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
-                    additional_files=(), begin_s: float = 0.0) -> str:
+                    additional_files=(), begin_s: float = 0.0, perturbation: str | None = None) -> str:
     """Route-file XML of seeded random traffic between ``begin_s`` and ``end_s`` (same seed ->
-    same file)."""
+    same file), with what a ``perturbation`` adds (``perturb.route_entries``)."""
     import sumolib
 
     net = sumolib.net.readNet(str(net_file))
@@ -193,8 +193,15 @@ def generate_demand(net_file: Path, demand: Demand, seed: int, end_s: float,
 
     parked("parked", "parked_car", demand.parked_vehicles, "parking")
     parked("cone", "cone", demand.cones, "works")
+    extra_vtypes = ""
+    if perturbation:
+        from sumo_scenarios.perturb import route_entries
+
+        with_crossings = sumolib.net.readNet(str(net_file), withInternal=True)
+        extra_vtypes, extra = route_entries(perturbation, with_crossings, seed, begin_s, end_s, VTYPES_XML)
+        entries.extend(extra)
     entries.sort(key=lambda e: e[0])  # SUMO wants departures in order (stable: ids keep order)
-    return "<routes>\n" + VTYPES_XML + "\n".join(x for _, x in entries) + "\n</routes>\n"
+    return "<routes>\n" + VTYPES_XML + extra_vtypes + "\n".join(x for _, x in entries) + "\n</routes>\n"
 
 
 def read_stopping_places(additional_files) -> pd.DataFrame:
@@ -362,10 +369,11 @@ def _write_parquet(table: pa.Table, path: Path) -> None:
 
 def run_sumo_and_record(net_file: Path, route_files, additional_files, seed: int, end_s: float,
                         begin_s: float = 0.0, warmup_s: float = 20.0,
-                        progress=None) -> tuple[pa.Table, pa.Table, pa.Table, dict]:
+                        progress=None, hook=None) -> tuple[pa.Table, pa.Table, pa.Table, dict]:
     """Run one SUMO simulation and return (objects, agents, lights, stats) in the schema.
     Nothing is recorded in the first ``warmup_s`` seconds (parked cars settle into their spaces,
-    the network fills)."""
+    the network fills). ``hook`` (``perturb.PerturbationHook``) acts on each departed vehicle and
+    after each step."""
     import libsumo
     from libsumo import constants as tc
 
@@ -402,9 +410,13 @@ def run_sumo_and_record(net_file: Path, route_files, additional_files, seed: int
         for k in range(n_steps):
             libsumo.simulationStep()
             step = int(round(libsumo.simulation.getTime() / schema.DT))
+            if hook is not None:
+                hook.on_step(libsumo, step * schema.DT)
             for vid in libsumo.simulation.getDepartedIDList():
                 vsub.subscribe(vid, veh_vars)
                 type_id, vclass = vsub.getTypeID(vid), vsub.getVehicleClass(vid)
+                if hook is not None:
+                    hook.on_depart(libsumo, vid, vclass)
                 agents[vid] = {"id": vid, "kind": _kind_of(type_id, vclass), "vclass": vclass,
                                "type_id": type_id, "length": vsub.getLength(vid),
                                "width": vsub.getWidth(vid), "route": list(vsub.getRoute(vid))}
@@ -536,9 +548,15 @@ LOG_FILES = ("objects.parquet", "agents.parquet", "lights.parquet")
 def record_log(cache_dir: Path, log_id: str, map_id: str, net_file: Path, seed: int, end_s: float,
                route_files=(), additional_files=(), demand: Demand | None = None,
                spec: MapSpec | None = None, extra_meta: dict | None = None, progress=None,
-               begin_s: float = 0.0, warmup_s: float = 20.0) -> dict:
+               begin_s: float = 0.0, warmup_s: float = 20.0, perturbation: str | None = None) -> dict:
     """Record one log of SUMO time ``begin_s`` to ``end_s`` into ``<cache>/logs/<log_id>`` (temp
-    folder + rename; steps stay SUMO time / 0.1 s), nothing in its first ``warmup_s``. Returns meta."""
+    folder + rename; steps stay SUMO time / 0.1 s), nothing in its first ``warmup_s``, with the
+    named ``perturbation`` (``sumo_scenarios.perturb``; meta key ``perturbation``). Returns meta."""
+    hook = None
+    if perturbation:
+        from sumo_scenarios.perturb import PerturbationHook
+
+        hook = PerturbationHook(perturbation, int(seed))
     final = log_dir(cache_dir, log_id)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{log_id}-", dir=final.parent))
@@ -547,11 +565,12 @@ def record_log(cache_dir: Path, log_id: str, map_id: str, net_file: Path, seed: 
         route_files = list(route_files)
         if demand is not None:
             demand_file = tmp / "demand.rou.xml"
-            demand_file.write_text(generate_demand(net_file, demand, seed, end_s, additional_files, begin_s))
+            demand_file.write_text(generate_demand(net_file, demand, seed, end_s, additional_files, begin_s,
+                                                   perturbation=perturbation))
             route_files.append(demand_file)
         objects, agents, lights, stats = run_sumo_and_record(
             net_file, route_files, additional_files, seed, end_s, begin_s=begin_s, warmup_s=warmup_s,
-            progress=progress)
+            progress=progress, hook=hook)
         for name, table in zip(LOG_FILES, (objects, agents, lights), strict=True):
             _write_parquet(table, tmp / name)
         files = list(LOG_FILES) + (["demand.rou.xml"] if demand is not None else [])
@@ -567,6 +586,12 @@ def record_log(cache_dir: Path, log_id: str, map_id: str, net_file: Path, seed: 
                 "spec_hash": spec.spec_hash() if spec is not None else None,
                 "bytes": sizes, "stats": stats,
                 "checksums": {f: sha256_file(tmp / f) for f in files}}
+        if hook is not None:
+            from sumo_scenarios.perturb import agents_of_types
+
+            ids, type_ids = agents.column("id").to_pylist(), agents.column("type_id").to_pylist()
+            types = dict(zip(ids, type_ids, strict=True))
+            meta["perturbation"] = hook.record(agents_of_types(perturbation, types))
         if extra_meta:
             meta.update(extra_meta)
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True))

@@ -59,7 +59,7 @@ AGENT_COLUMNS = {
 
 LIGHT_COLUMNS = {"step": "int32", "tls_id": "string", "state": "string"}
 
-SPLITS = ("smoke", "val14", "real", "test14", "full")
+SPLITS = ("smoke", "val14", "real", "test14", "full", "perturbed")
 
 SCENARIO_TYPES = (
     "starting_left_turn",
@@ -96,6 +96,7 @@ class Scenario:
     route_edges: tuple[str, ...] = ()  # normal edges the expert drives, in order
     map_family: str = ""
     seed: int = 0
+    perturbation: str = ""  # the log's perturbation (sumo_scenarios.perturb), "" for none
     cache_dir: str = field(default="", compare=False)
 
     @property

@@ -123,6 +123,29 @@ def test_report_by_map(finished_run, tmp_path):
     assert list(by_map["map"]) == ["mapA"] and by_map["Score"].iloc[0] == pytest.approx(37.5)
 
 
+def test_report_per_perturbation(tmp_path):
+    # A run on the perturbed split: its rows name the perturbation; the report groups by it.
+    path = tmp_path / "run_perturbed"
+    path.mkdir()
+    rows = [
+        {**row("p1", "changing_lane", "idm", score=1.0), "perturbation": "stalled"},
+        {**row("p2", "changing_lane", "idm", score=0.0, no_ego_at_fault_collisions=0.0),
+         "perturbation": "stalled"},
+        {**row("p3", "stopping_with_lead", "idm", score=0.5), "perturbation": "hard_brake"},
+    ]
+    pd.DataFrame.from_records(rows).to_parquet(path / "results.parquet")
+    (path / "run.json").write_text(json.dumps({"planner": "idm", "scenario_ids": ["p1", "p2", "p3"]}))
+    assert main(["report", str(path), "--out", str(tmp_path / "r"), "--by", "perturbation"]) == 0
+    by = pd.read_csv(tmp_path / "r" / "by_perturbation.csv").set_index("perturbation")
+    assert by.loc["stalled", "Score"] == pytest.approx(50.0)
+    assert by.loc["stalled", "CR"] == pytest.approx(50.0)
+    assert by.loc["hard_brake", "Score"] == pytest.approx(50.0) and by.loc["hard_brake", "n"] == 1
+    # by type (the default): a per-perturbation section as well
+    assert main(["report", str(path), "--out", str(tmp_path / "t")]) == 0
+    text = (tmp_path / "t" / "report.md").read_text()
+    assert "## Per perturbation" in text and "| stalled |" in text
+
+
 def test_report_errors_exit_2(tmp_path, capsys):
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert "is not a run folder" in capsys.readouterr().err

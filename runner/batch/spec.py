@@ -69,7 +69,8 @@ def base_row(scenario: Scenario, spec: BatchSpec) -> dict[str, Any]:
             "status": "failed", "error": "", "ticks": 0, "wall_s": float("nan"),
             "plan_time_mean_ms": float("nan"), "plan_time_p50_ms": float("nan"),
             "plan_time_p95_ms": float("nan"), "plan_time_max_ms": float("nan"),
-            **{k: spec.provenance.get(k, "") for k in PROVENANCE_COLUMNS}, **spec.planner_record}
+            **{k: spec.provenance.get(k, "") for k in PROVENANCE_COLUMNS}, **spec.planner_record,
+            **({"perturbation": scenario.perturbation} if scenario.perturbation else {})}
 
 
 def write_failed_row(out_dir: Path, scenario: Scenario, spec: BatchSpec, error: str) -> None:
