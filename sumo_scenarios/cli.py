@@ -211,6 +211,27 @@ FIGURE_TYPES = {"jaywalker": "waiting_for_pedestrian_to_cross", "stalled": "chan
                 "dense": "stationary_in_traffic", "dense_x2": "near_multiple_vehicles"}
 
 
+def _on_midblock_crossing(scenario) -> bool:
+    """Whether the jaywalker nearest the ego in the scene's first 10 s is on a mid-block crossing
+    (``:X<k>_c..``, the ``*_midblock`` maps)."""
+    from sumo_scenarios.catalogue import load_log_window
+    from sumo_scenarios.plot import _perturbation_moment
+
+    if not scenario.map_id.endswith("_midblock"):
+        return False
+    import numpy as np
+
+    objects, _ = load_log_window(scenario)
+    ids, step = _perturbation_moment(scenario, objects)
+    now = objects[objects["step"] == step]
+    ego = now[now["id"] == scenario.ego_id]
+    here = now[now["id"].isin(ids) & now["lane"].astype(str).str.contains("_c")]
+    if ego.empty or here.empty:
+        return False
+    nearest = here.iloc[int(np.argmin(np.hypot(here["x"] - ego["x"].iloc[0], here["y"] - ego["y"].iloc[0])))]
+    return bool(str(nearest["lane"]).startswith(":X"))
+
+
 def cmd_perturbations(args: argparse.Namespace) -> int:
     import pandas as pd
 
@@ -236,6 +257,8 @@ def cmd_perturbations(args: argparse.Namespace) -> int:
             # the first of the kind (split order) of the type that shows it best, else the first
             mine = [s for s in scenarios if s.perturbation == kind]
             shown = next((s for s in mine if s.scenario_type == FIGURE_TYPES.get(kind)), mine[0])
+            if kind == "jaywalker":  # the kind's own case: a jaywalker on a mid-block crossing
+                shown = next((s for s in mine if _on_midblock_crossing(s)), shown)
             out = plot_scenario(shown, folder / f"perturbed_{kind}.png")
             print(f"{kind:<12} {shown.scenario_id} -> {out}")
     return 0

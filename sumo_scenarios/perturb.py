@@ -8,7 +8,8 @@ stops for the jaywalker and changes lanes round the stalled car. Each kind (``PE
 - ``jaywalker``: pedestrians that ignore vehicles and red lights (vType ``jaywalker``:
   ``jmIgnoreFoeProb=1``, ``jmIgnoreFoeSpeed=50``, ``jmDriveAfterRedTime=300``) stepping onto
   crossings without a gap: on the ``*_midblock`` maps mid-block crossings with no priority for
-  pedestrians, elsewhere the junctions' crossings, at red too. SUMO's drivers brake for a person
+  pedestrians (drawn ``MIDBLOCK_WEIGHT`` times as often as a junction's), elsewhere the
+  junctions' crossings, at red too. SUMO's drivers brake for a person
   on a crossing in front of them.
 - ``stalled``: vehicles that stop in a through lane for 60-120 s (``<stop parking="false">``):
   the traffic behind passes them by a lane change (SUMO's LC2013 model), or queues.
@@ -137,11 +138,15 @@ def _through_edges(net, min_length: float = 60.0) -> list:
     return sorted(out, key=lambda e: e.getID())
 
 
-def _crossing_walks(net) -> list[tuple[str, float, str, float]]:
+MIDBLOCK_WEIGHT = 4.0  # a mid-block crossing draws this many walks for one at a junction
+
+
+def _crossing_walks(net) -> tuple[list[tuple[str, float, str, float]], np.ndarray]:
     """(from_edge, pos, to_edge, pos) walks that cross one road at one crossing: from one
     crossed edge's sidewalk to its reverse's, both 6 m from the crossing's node (``net`` read
-    with ``withInternal=True``, so its crossings are edges)."""
-    walks = []
+    with ``withInternal=True``, so its crossings are edges); with each walk's draw weight
+    (``MIDBLOCK_WEIGHT`` at a mid-block node: one whose road edges come from two nodes)."""
+    walks, weights = [], []
     crossings = [e for e in net.getEdges(withInternal=True) if e.getFunction() == "crossing"]
     for crossing in sorted(crossings, key=lambda e: e.getID()):
         edges = list(crossing.getCrossingEdges())
@@ -157,7 +162,10 @@ def _crossing_walks(net) -> list[tuple[str, float, str, float]]:
         a, b = sorted(edges, key=lambda e: e.getID())
         walks.append((a.getID(), near(a), b.getID(), near(b)))
         walks.append((b.getID(), near(b), a.getID(), near(a)))
-    return walks
+        node = net.getNode(node_id)
+        sides = {e.getFromNode().getID() for e in node.getIncoming() if not e.getFunction()}
+        weights += [MIDBLOCK_WEIGHT if len(sides) == 2 else 1.0] * 2
+    return walks, np.asarray(weights) / max(sum(weights), 1e-9)
 
 
 def route_entries(name: str, net, seed: int, begin_s: float, end_s: float,
@@ -167,13 +175,13 @@ def route_entries(name: str, net, seed: int, begin_s: float, end_s: float,
     rng = np.random.default_rng([seed, 7919])
     entries: list[tuple[float, str]] = []
     if name == "jaywalker":
-        walks = _crossing_walks(net)
+        walks, weights = _crossing_walks(net)
         if not walks:
             return JAYWALKER_VTYPE, []
         t = begin_s + 5.0
         i = 0
         while t < end_s:
-            a, pa, b, pb = walks[rng.integers(len(walks))]
+            a, pa, b, pb = walks[rng.choice(len(walks), p=weights)]
             entries.append((t, f'  <person id="jaywalker{i}" type="jaywalker" depart="{t:.1f}" '
                                f'departPos="{pa:.1f}"><walk from="{a}" to="{b}" '
                                f'arrivalPos="{pb:.1f}"/></person>'))

@@ -25,10 +25,18 @@ def _perturbation_moment(scenario: Scenario, objects) -> tuple[set[str], int]:
     import json
 
     meta = json.loads((scenario.log_dir / "meta.json").read_text())
-    ids = set((meta.get("perturbation") or {}).get("perturbed_agents", []))
+    pert = meta.get("perturbation") or {}
+    ids = set(pert.get("perturbed_agents", []))
+    window = range(scenario.start_step, scenario.start_step + 100)
+    braking = [e for e in pert.get("events", []) if int(round(e["t"] * 10)) in window]
+    if braking:  # hard_brake: the vehicles braking in this scene, drawn as their braking starts
+        return {e["id"] for e in braking}, int(round(braking[0]["t"] * 10))
     ego = objects[(objects["id"] == scenario.ego_id) & (objects["step"] >= scenario.start_step)
                   & (objects["step"] < scenario.start_step + 100)]
-    near = objects[objects["id"].isin(ids)].merge(ego[["step", "x", "y"]], on="step", suffixes=("", "_ego"))
+    agents = objects[objects["id"].isin(ids)]
+    if scenario.perturbation == "jaywalker":  # on a crossing, as perturb.involved counts them
+        agents = agents[agents["lane"].astype(str).str.contains("_c")]
+    near = agents.merge(ego[["step", "x", "y"]], on="step", suffixes=("", "_ego"))
     if near.empty:
         return ids, scenario.start_step
     dist = np.hypot(near["x"] - near["x_ego"], near["y"] - near["y_ego"])

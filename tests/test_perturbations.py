@@ -167,3 +167,19 @@ def test_a_scene_is_perturbed_only_where_the_perturbation_is_near_the_ego():
     # stalled on an edge that is not the ego's route (the opposite direction): not its scene
     assert not perturb.involved("stalled", rows, objects, {"perturbed_agents": ["stalled1"]}).any()
     assert perturb.involved("dense", rows, objects, {}).tolist() == [True, True]
+
+
+def test_the_reactions_table_and_a_figure_of_the_recorded_kinds(cache, tmp_path):
+    # after the recordings above (same module cache): one row per kind, in words
+    logs = sorted(p.name for p in (cache / "logs").iterdir() if p.name.count(".") == 2)
+    table = perturb.summarise_reactions(cache, logs)
+    recorded = {"jaywalker", "stalled", "cones", "red_runner", "hard_brake", "dense_x2"}
+    assert recorded <= set(table["perturbation"])
+    row = table.set_index("perturbation").loc["red_runner"]
+    assert "runners" in row["what_the_traffic_did"] and row["perturbing_agents"] > 0
+    from sumo_scenarios.catalogue import mine_log_dir
+    from sumo_scenarios.plot import plot_scenario
+
+    scenario = mine_log_dir(cache, f"junctions_a_midblock.s{perturb.PERTURBED_SEED}.jaywalker")[0]
+    out = plot_scenario(scenario, tmp_path / "jaywalker.png")
+    assert out.stat().st_size > 10_000
