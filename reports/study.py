@@ -184,6 +184,30 @@ def render(title: str, summary: pd.DataFrame, settings: dict[str, Any], referenc
     return "\n".join(lines)
 
 
+def breakdowns(scenarios: pd.DataFrame) -> str:
+    """Mean score (x100) of each configuration per scenario type, and per perturbation when the
+    split has perturbed scenes (the ``perturbed`` split), as markdown sections."""
+    if scenarios.empty or "score" not in scenarios:
+        return ""
+    frame = scenarios.assign(score=100.0 * pd.to_numeric(scenarios["score"], errors="coerce").fillna(0.0))
+    sections = []
+    groups = [("scenario_type", "type")]
+    if "perturbation" in frame and (frame["perturbation"].astype(str) != "").any():
+        frame = frame.assign(perturbation=frame["perturbation"].astype(str).replace("", "none"))
+        groups.append(("perturbation", "perturbation"))
+    for column, name in groups:
+        if column not in frame:
+            continue
+        pivot = frame.pivot_table(index=column, columns="study_config", values="score", aggfunc="mean")
+        counts = frame.groupby([column, "study_config"]).size().groupby(level=0).max()
+        header = f"| {name} | n | " + " | ".join(str(c) for c in pivot.columns) + " |"
+        rows = [f"| {idx} | {int(counts.loc[idx])} | " + " | ".join(_fmt(v) for v in pivot.loc[idx]) + " |"
+                for idx in pivot.index]
+        sections.append(f"\n## Score per {name} (mean x100)\n\n{header}\n|"
+                        + "---|" * (len(pivot.columns) + 2) + "\n" + "\n".join(rows) + "\n")
+    return "".join(sections)
+
+
 def write_study_report(study_dir, title: str, entries: list[StudyEntry], settings: dict[str, Any],
                        reference: str | None = None, notes=(), paper_source: str = "",
                        timings: dict[str, dict] | None = None, description: str = "") -> dict[str, Path]:
@@ -202,12 +226,13 @@ def write_study_report(study_dir, title: str, entries: list[StudyEntry], setting
     files = {"markdown": study_dir / "study.md", "csv": study_dir / "study.csv",
              "parquet": study_dir / "study.parquet"}
     files["markdown"].write_text(render(title, summary, settings, reference, notes, paper_source,
-                                                 description))
+                                        description) + breakdowns(scenarios))
     summary.to_csv(files["csv"], index=False)
     summary.to_parquet(files["parquet"], index=False)
     if not scenarios.empty:
         files["scenarios"] = study_dir / "study_scenarios.csv"
-        keep = [c for c in ("study_config", "scenario_id", "scenario_type", "map", "status", "error", "score",
-                            "cr", "da_fail", "ep_ratio", "wall_s", "plan_time_p95_ms") if c in scenarios]
+        keep = [c for c in ("study_config", "scenario_id", "scenario_type", "map", "perturbation", "status",
+                            "error", "score", "cr", "da_fail", "ep_ratio", "wall_s", "plan_time_p95_ms")
+                if c in scenarios]
         scenarios[keep].to_csv(files["scenarios"], index=False)
     return files

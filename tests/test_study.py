@@ -166,7 +166,7 @@ def test_a_tiny_study_runs_reports_and_resumes(tiny, cache, tmp_path, capsys):
 
 # --- the report on hand-made run folders ---------------------------------------------------------
 
-def _fake_run(folder, scores, failed=()):
+def _fake_run(folder, scores, failed=(), perturbations=()):
     """A run folder of rows with the given scores (1 = a perfect scenario)."""
     from reports.metrics import METRIC_NAMES
 
@@ -177,7 +177,9 @@ def _fake_run(folder, scores, failed=()):
         row = {"scenario_id": scenario_id, "scenario_type": "t", "map": "m", "planner": "idm",
                "planner_options": "{}", "agents": "non-reactive", "controller": "lqr",
                "status": "failed" if scenario_id in failed else "ok", "error": "", "wall_s": 2.0,
-               "score": score, "ep_ratio": 0.9, **{name: 1.0 for name in METRIC_NAMES}}
+               "score": score, "ep_ratio": 0.9, **{name: 1.0 for name in METRIC_NAMES},
+               **({"perturbation": perturbations[int(scenario_id[1:]) % len(perturbations)]}
+                  if perturbations else {})}
         if score < 0.5:
             row["no_ego_at_fault_collisions"] = 0.0
         (rows / f"{scenario_id}.json").write_text(json.dumps(row))
@@ -217,6 +219,21 @@ def test_report_intervals_paired_difference_and_pending(tmp_path):
     files = write_study_report(tmp_path, "T", entries, {"agents": "reactive"}, reference="a")
     assert "| b | 39 (+1 pending) |" in files["markdown"].read_text()
     assert "CLS-R" in files["markdown"].read_text()
+
+
+def test_a_study_on_perturbed_scenes_breaks_the_score_down_per_perturbation(tmp_path):
+    from reports.study import StudyEntry, write_study_report
+
+    # s00, s02 stalled (scores 1.0, 0.5), s01, s03 jaywalker (0.0 failed, 1.0)
+    _fake_run(tmp_path / "a", [1.0, 1.0, 0.5, 1.0], perturbations=("stalled", "jaywalker"))
+    _fake_run(tmp_path / "b", [1.0, 0.0, 0.5, 1.0], failed={"s01"}, perturbations=("stalled", "jaywalker"))
+    entries = [StudyEntry("a", "A", "idm", {}), StudyEntry("b", "B", "idm", {})]
+    files = write_study_report(tmp_path, "T", entries, {"split": "perturbed"}, reference="a")
+    md = files["markdown"].read_text()
+    assert "## Score per type (mean x100)" in md and "| t | 4 | 87.5 | 62.5 |" in md
+    assert "## Score per perturbation (mean x100)" in md
+    assert "| jaywalker | 2 | 100.0 | 50.0 |" in md and "| stalled | 2 | 75.0 | 75.0 |" in md
+    assert "perturbation" in pd.read_csv(files["scenarios"]).columns
 
 
 def test_mbappe_opt_reaches_every_mbappe_row_and_not_the_baselines(capsys):
