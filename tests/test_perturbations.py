@@ -183,3 +183,20 @@ def test_the_reactions_table_and_a_figure_of_the_recorded_kinds(cache, tmp_path)
     scenario = mine_log_dir(cache, f"junctions_a_midblock.s{perturb.PERTURBED_SEED}.jaywalker")[0]
     out = plot_scenario(scenario, tmp_path / "jaywalker.png")
     assert out.stat().st_size > 10_000
+
+
+def test_perturbing_agents_keep_their_logged_behaviour_in_reactive_runs(cache):
+    # a stalled car handed to SUMO would drive on: in a reactive run it stays log-replayed
+    from runner.loop.logdata import load_scenario_log
+    from runner.loop.sim import SumoSession
+
+    log_id = f"arterial_a.s{perturb.PERTURBED_SEED}.stalled"
+    meta = json.loads((log_dir(cache, log_id) / "meta.json").read_text())
+    stalled = set(meta["perturbation"]["perturbed_agents"])
+    from sumo_scenarios.catalogue import mine_log_dir
+
+    scenarios = mine_log_dir(cache, log_id)
+    scenario = next(s for s in scenarios if stalled & set(load_scenario_log(s).agents["id"]))
+    session = SumoSession(load_scenario_log(scenario), agents_mode="reactive")
+    in_scene = stalled & set(session.log.agents["id"])
+    assert in_scene and session.log_only == in_scene  # they, and no other agent, are held back

@@ -150,6 +150,19 @@ def _vtype_definitions(map_dir: Path) -> list[ET.Element]:
     return found
 
 
+def _perturbing_agents(scenario) -> set[str]:
+    """The ids a perturbed log's meta lists (``perturbation.perturbed_agents``); none elsewhere."""
+    import json
+
+    if not getattr(scenario, "perturbation", ""):
+        return set()
+    try:
+        meta = json.loads((Path(scenario.log_dir) / "meta.json").read_text())
+    except (OSError, ValueError):
+        return set()
+    return set((meta.get("perturbation") or {}).get("perturbed_agents", []))
+
+
 class SumoSession:
     """A libsumo simulation of one scenario; use as a context manager (always closed)."""
 
@@ -183,6 +196,11 @@ class SumoSession:
         # their lanes, so SUMO loses nothing it would simulate.
         vclass = agents["vclass"].astype(str) if "vclass" in agents else pd.Series(dtype=str)
         self.log_only: set[str] = set(agents.index[vclass.str.startswith("rail").to_numpy()])
+        # The agents a perturbation made or changed (stalled cars, red runners, assertive cars,
+        # hard brakers: sumo_scenarios/perturb.py) keep their logged behaviour in reactive runs
+        # too, as interPlan's edited agents do: handed to SUMO they would drive on as ordinary
+        # drivers (the route-file stops and vTypes of the recording are not in the closed loop).
+        self.log_only |= _perturbing_agents(log_data.scenario) & set(agents.index)
 
     # --- lifecycle ----------------------------------------------------------------------------
     def __enter__(self) -> SumoSession:
