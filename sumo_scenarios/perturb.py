@@ -483,7 +483,6 @@ def reactions(folder, net_file) -> dict:
     elif name == "hard_brake":
         events = pert.get("events", [])
         follower_min, leader_min, gaps = [], [], []
-        by_key = vehicles.set_index(["id", "step"])
         for e in events:
             s0 = int(round(e["t"] * 10))
             lead = vehicles[(vehicles["id"] == e["id"]) & (vehicles["step"].between(s0, s0 + 30))]
@@ -497,7 +496,6 @@ def reactions(folder, net_file) -> dict:
             centre = np.hypot(both["x_f"] - both["x_l"], both["y_f"] - both["y_l"])
             bumper_gap = centre - 0.5 * (both["length_f"] + both["length_l"])
             gaps.append(float(bumper_gap.min()) if len(both) else np.nan)
-        del by_key
         out["events"] = len(events)
         out["leader_min_accel_median"] = round(float(np.median(leader_min)), 2) if leader_min else None
         out["follower_min_accel_median"] = round(float(np.median(follower_min)), 2) if follower_min else None

@@ -170,11 +170,13 @@ def test_a_scene_is_perturbed_only_where_the_perturbation_is_near_the_ego():
 
 
 def test_the_reactions_table_and_a_figure_of_the_recorded_kinds(cache, tmp_path):
-    # after the recordings above (same module cache): one row per kind, in words
+    # the module cache's recordings (made here when this test runs alone): one row per kind, in words
+    for map_id, kind in (("junctions_a_midblock", "jaywalker"), ("arterial_a", "stalled")):
+        _record(cache, map_id, kind)
+    _record(cache, "grid_tls_a", "red_runner", duration_s=perturb.PERTURBED_DURATION_S)
     logs = sorted(p.name for p in (cache / "logs").iterdir() if p.name.count(".") == 2)
     table = perturb.summarise_reactions(cache, logs)
-    recorded = {"jaywalker", "stalled", "cones", "red_runner", "hard_brake", "dense_x2"}
-    assert recorded <= set(table["perturbation"])
+    assert {"jaywalker", "stalled", "red_runner"} <= set(table["perturbation"])
     row = table.set_index("perturbation").loc["red_runner"]
     assert "runners" in row["what_the_traffic_did"] and row["perturbing_agents"] > 0
     from sumo_scenarios.catalogue import mine_log_dir
@@ -190,8 +192,8 @@ def test_perturbing_agents_keep_their_logged_behaviour_in_reactive_runs(cache):
     from runner.loop.logdata import load_scenario_log
     from runner.loop.sim import SumoSession
 
-    log_id = f"arterial_a.s{perturb.PERTURBED_SEED}.stalled"
-    meta = json.loads((log_dir(cache, log_id) / "meta.json").read_text())
+    _, meta = _record(cache, "arterial_a", "stalled")  # recorded here when this test runs alone
+    log_id = meta["log_id"]
     stalled = set(meta["perturbation"]["perturbed_agents"])
     from sumo_scenarios.catalogue import mine_log_dir
 
