@@ -236,6 +236,12 @@ def write_catalogue(cache_dir: Path) -> pd.DataFrame:
     return df
 
 
+def _with_perturbation(df: pd.DataFrame) -> pd.DataFrame:
+    """Scenarios mined before perturbed scenes existed have no ``perturbation`` column: none ("")."""
+    column = df["perturbation"] if "perturbation" in df.columns else pd.Series("", index=df.index)
+    return df.assign(perturbation=column.astype(object).fillna("").astype(str))
+
+
 def gather_catalogue(cache_dir: Path) -> pd.DataFrame:
     """The mined scenarios of every log in the cache (sorted by id), read, never written: what the
     read-only commands use when catalogue.parquet lacks an id (a build ran meanwhile)."""
@@ -250,9 +256,7 @@ def gather_catalogue(cache_dir: Path) -> pd.DataFrame:
                               f"`mbappe scenarios build` repairs it") from None
     df = (pd.concat(frames, ignore_index=True) if frames else
           scenarios_table([]).to_pandas())
-    if "perturbation" not in df.columns:
-        df["perturbation"] = ""
-    df["perturbation"] = df["perturbation"].fillna("").astype(str)
+    df = _with_perturbation(df)
     return df.sort_values("scenario_id", kind="stable").reset_index(drop=True)
 
 
@@ -310,8 +314,7 @@ def _read_catalogue(cache: Path) -> pd.DataFrame:
         raise MbappeError(f"{path}: no catalogue (run: mbappe scenarios build --split smoke)")
     try:
         df = pd.read_parquet(path)
-        if "perturbation" not in df.columns:  # a catalogue written before perturbed scenes: none
-            df["perturbation"] = ""
+        df = _with_perturbation(df)
         missing = [c for c in CATALOGUE_COLUMNS if c not in df.columns]
     except Exception as exc:  # noqa: BLE001 - any pyarrow failure means a damaged file to the user
         raise MbappeError(f"{path}: the catalogue is corrupt ({_first_line(exc)}); "

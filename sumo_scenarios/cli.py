@@ -215,14 +215,14 @@ def _on_midblock_crossing(scenario) -> bool:
     """Whether the jaywalker nearest the ego in the scene's first 10 s is on a mid-block crossing
     (``:X<k>_c..``, the ``*_midblock`` maps)."""
     from sumo_scenarios.catalogue import load_log_window
-    from sumo_scenarios.plot import _perturbation_moment
+    from sumo_scenarios.plot import perturbation_moment
 
     if not scenario.map_id.endswith("_midblock"):
         return False
     import numpy as np
 
     objects, _ = load_log_window(scenario)
-    ids, step = _perturbation_moment(scenario, objects)
+    ids, step = perturbation_moment(scenario, objects)
     now = objects[objects["step"] == step]
     ego = now[now["id"] == scenario.ego_id]
     here = now[now["id"].isin(ids) & now["lane"].astype(str).str.contains("_c")]

@@ -168,6 +168,17 @@ def _crossing_walks(net) -> tuple[list[tuple[str, float, str, float]], np.ndarra
     return walks, np.asarray(weights) / max(sum(weights), 1e-9)
 
 
+def _standing_vehicle(vehicle_id: str, vtype: str, depart: float, edge, lane, pos: float,
+                      stop: str, stop_length: float = 1.0) -> tuple[float, str]:
+    """A route-file vehicle that appears at ``pos`` of ``lane`` and stands there (``stop``: the
+    <stop>'s duration/until attribute; it ends ``stop_length`` beyond ``pos``), not parked: it
+    blocks the lane."""
+    return depart, (f'  <vehicle id="{vehicle_id}" type="{vtype}" depart="{depart:.1f}" '
+                    f'departLane="{lane.getIndex()}" departPos="{pos:.1f}" departSpeed="0">'
+                    f'<route edges="{edge.getID()}"/><stop lane="{lane.getID()}" '
+                    f'endPos="{pos + stop_length:.1f}" {stop} parking="false"/></vehicle>')
+
+
 def route_entries(name: str, net, seed: int, begin_s: float, end_s: float,
                   base_vtypes: str = "") -> tuple[str, list[tuple[float, str]]]:
     """(vType XML, [(depart, XML)]) that ``name`` adds to a map's demand (``base_vtypes``: the
@@ -197,11 +208,8 @@ def route_entries(name: str, net, seed: int, begin_s: float, end_s: float,
             lane = lanes[rng.integers(len(lanes))]
             pos = float(rng.uniform(0.35, 0.7) * edge.getLength())
             duration = float(rng.uniform(60.0, 120.0))
-            entries.append((t, f'  <vehicle id="stalled{i}" type="stalled_car" depart="{t:.1f}" '
-                               f'departLane="{lane.getIndex()}" departPos="{pos:.1f}" departSpeed="0">'
-                               f'<route edges="{edge.getID()}"/><stop lane="{lane.getID()}" '
-                               f'endPos="{pos + 1.0:.1f}" duration="{duration:.0f}" '
-                               f'parking="false"/></vehicle>'))
+            entries.append(_standing_vehicle(f"stalled{i}", "stalled_car", t, edge, lane, pos,
+                                             f'duration="{duration:.0f}"'))
             i += 1
             t += float(rng.uniform(40.0, 80.0))
         return STALLED_VTYPE, entries
@@ -219,12 +227,8 @@ def route_entries(name: str, net, seed: int, begin_s: float, end_s: float,
             count = int(rng.integers(5, 9))  # 16-32 m of cones, 4 m apart
             for j in range(count):
                 pos = min(start + 4.0 * j, edge.getLength() - 1.0)
-                entries.append((begin_s, f'  <vehicle id="cone_lane{k}" type="cone" depart="{begin_s:.1f}" '
-                                         f'departLane="{lane.getIndex()}" departPos="{pos:.1f}" '
-                                         f'departSpeed="0">'
-                                         f'<route edges="{edge.getID()}"/><stop lane="{lane.getID()}" '
-                                         f'endPos="{pos + 0.5:.1f}" until="{end_s + 3600:.0f}" '
-                                         f'parking="false"/></vehicle>'))
+                entries.append(_standing_vehicle(f"cone_lane{k}", "cone", begin_s, edge, lane, pos,
+                                                 f'until="{end_s + 3600:.0f}"', stop_length=0.5))
                 k += 1
         return "", entries
     if name == "red_runner":
@@ -410,8 +414,8 @@ def reactions(folder, net_file) -> dict:
     pert = meta.get("perturbation") or {}
     name = pert.get("name", "")
     objects = pd.read_parquet(folder / "objects.parquet",
-                              columns=["step", "id", "kind", "x", "y", "speed", "accel", "length", "lane",
-                                       "lane_pos"])
+                              columns=["step", "id", "kind", "x", "y", "heading", "speed", "accel", "length",
+                                       "width", "lane", "lane_pos"])
     perturbed = set(pert.get("perturbed_agents", []))
     vehicles = objects[objects["kind"] == 0]
     others = vehicles[~vehicles["id"].isin(perturbed)]
@@ -420,12 +424,17 @@ def reactions(folder, net_file) -> dict:
     if name == "jaywalker":
         walkers = objects[objects["id"].isin(perturbed) & objects["lane"].astype(str).str.contains("_c")]
         out["jaywalker_states_on_crossings"] = int(len(walkers))
-        near = walkers[["step", "x", "y"]].merge(others[["step", "id", "x", "y", "speed"]], on="step",
-                                                  suffixes=("_p", ""))
-        dist = np.hypot(near["x"] - near["x_p"], near["y"] - near["y_p"])
-        close = near[dist < 15.0]
+        boxes = others[["step", "id", "x", "y", "heading", "speed", "length", "width"]]
+        near = walkers[["step", "id", "x", "y"]].merge(boxes, on="step", suffixes=("_p", ""))
+        dx, dy = near["x_p"] - near["x"], near["y_p"] - near["y"]
+        close = near[np.hypot(dx, dy) < 15.0]
         out["vehicles_slow_near_a_jaywalker"] = int(close[close["speed"] < 3.0]["id"].nunique())
-        out["min_vehicle_jaywalker_distance_m"] = round(float(dist.min()), 2) if len(dist) else None
+        # a jaywalker inside a vehicle's box (+0.25 m, its own half size): SUMO lets a pedestrian
+        # that ignores vehicles walk into a standing one
+        along = dx * np.cos(near["heading"]) + dy * np.sin(near["heading"])
+        across = -dx * np.sin(near["heading"]) + dy * np.cos(near["heading"])
+        inside = (along.abs() < 0.5 * near["length"] + 0.25) & (across.abs() < 0.5 * near["width"] + 0.25)
+        out["jaywalker_vehicle_overlaps"] = int(near[inside][["id_p", "id"]].drop_duplicates().shape[0])
     elif name in ("stalled", "cones"):
         blocks = objects[objects["id"].isin(perturbed) & (objects["speed"] < 0.1)]
         passed = set()
@@ -440,7 +449,6 @@ def reactions(folder, net_file) -> dict:
         out["standing_agents"] = int(blocks["id"].nunique())
         out["vehicles_passing_them"] = len(passed)
     elif name == "cut_in":
-        out["lane_changes"] = {}
         by_id = vehicles.sort_values(["id", "step"])
         lane, before = by_id["lane"].astype(str), by_id["lane"].shift().astype(str)
         changed = ((by_id["id"] == by_id["id"].shift()) & (lane != before) & ~lane.str.startswith(":")
@@ -455,8 +463,6 @@ def reactions(folder, net_file) -> dict:
         gap = beside.groupby(["id", "step"])["gap"].min()
         out["lane_change_gap_median_m"] = {}
         for label, ids in (("assertive", perturbed), ("others", set(vehicles["id"]) - perturbed)):
-            mine = changes[changes["id"].isin(ids)]
-            out["lane_changes"][label] = round(len(mine) / max(len(ids), 1), 3)  # per vehicle
             taken = gap[gap.index.get_level_values("id").isin(ids)]
             out["lane_change_gap_median_m"][label] = round(float(taken.median()), 2) if len(taken) else None
     elif name == "red_runner":
@@ -500,6 +506,7 @@ def reactions(folder, net_file) -> dict:
         out["leader_min_accel_median"] = round(float(np.median(leader_min)), 2) if leader_min else None
         out["follower_min_accel_median"] = round(float(np.median(follower_min)), 2) if follower_min else None
         out["follower_gap_min_m"] = round(float(np.nanmin(gaps)), 2) if gaps else None
+        out["follower_collisions"] = int(np.sum(np.asarray(gaps) < 0.0))
     else:
         out["object_states"] = int(len(objects))
     return out
@@ -531,8 +538,8 @@ def summarise_reactions(cache, log_ids):
 
         if name == "jaywalker":
             what = (f"{total('vehicles_slow_near_a_jaywalker')} vehicles slowed below 3 m/s within 15 m of a "
-                    f"jaywalker on a crossing; closest approach "
-                    f"{min(x['min_vehicle_jaywalker_distance_m'] or 99 for x in f):.1f} m")
+                    f"jaywalker on a crossing; {total('jaywalker_vehicle_overlaps')} jaywalker-vehicle "
+                    "pairs overlapped (a jaywalker walking into a car)")
         elif name in ("stalled", "cones"):
             what = (f"{total('standing_agents')} standing in a lane, "
                     f"{total('vehicles_passing_them')} vehicles passed them "
@@ -553,7 +560,8 @@ def summarise_reactions(cache, log_ids):
                               if x["follower_min_accel_median"] is not None])
             gap = min(x["follower_gap_min_m"] for x in f if x["follower_gap_min_m"] is not None)
             what = (f"{total('events')} braking events; median peak deceleration: braking vehicle "
-                    f"{lead:.1f}, its follower {foll:.1f} m/s^2; smallest follower gap {gap:.1f} m")
+                    f"{lead:.1f}, its follower {foll:.1f} m/s^2; smallest follower gap {gap:.1f} m; "
+                    f"{total('follower_collisions')} followers ran into the braking car")
         else:
             what = f"{total('objects') / len(f):.0f} objects a log"
         rows.append({"perturbation": name, "logs": len(f), "perturbing_agents": total("perturbed_agents"),

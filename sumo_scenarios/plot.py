@@ -19,7 +19,7 @@ def _box(x, y, heading, length, width):
     return np.stack([x + corners[:, 0] * c - corners[:, 1] * s, y + corners[:, 0] * s + corners[:, 1] * c], 1)
 
 
-def _perturbation_moment(scenario: Scenario, objects) -> tuple[set[str], int]:
+def perturbation_moment(scenario: Scenario, objects) -> tuple[set[str], int]:
     """The agents the scenario's perturbation made and the step (first 10 s) where one of them
     is nearest the ego: a perturbed scene is drawn at that moment."""
     import json
@@ -60,7 +60,7 @@ def plot_scenario(scenario: Scenario, out_file, margin: float = 45.0) -> Path:
     future = ego[ego["step"] >= scenario.start_step]
     highlight, moment = set(), scenario.start_step
     if scenario.perturbation:
-        highlight, moment = _perturbation_moment(scenario, objects)
+        highlight, moment = perturbation_moment(scenario, objects)
     start = objects[objects["step"] == moment]
     ego0 = start[start["id"] == scenario.ego_id]
     xs, ys = ego["x"].to_numpy(), ego["y"].to_numpy()

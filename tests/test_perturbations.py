@@ -52,7 +52,7 @@ def test_jaywalkers_step_onto_mid_block_crossings_and_drivers_brake_for_them(cac
     assert (walkers["kind"] == int(AgentKind.PEDESTRIAN)).all()
     assert walkers["lane"].str.match(r":X\d_c").any()  # on a mid-block crossing
     assert facts["vehicles_slow_near_a_jaywalker"] >= 1  # below 3 m/s within 15 m of one
-    assert facts["min_vehicle_jaywalker_distance_m"] > 0.5  # and nobody drove through one
+    assert facts["jaywalker_vehicle_overlaps"] == 0  # and nobody drove through one
 
 
 def test_traffic_passes_a_stalled_car(cache):
@@ -83,6 +83,7 @@ def test_followers_brake_behind_a_hard_braking_lead_and_keep_a_gap(cache):
     assert facts["leader_min_accel_median"] <= -4.5  # harder than any logged driver's 2.5 m/s^2
     assert facts["follower_min_accel_median"] <= -1.5  # the follower reacts
     assert facts["follower_gap_min_m"] > 0.0  # without running into it
+    assert facts["follower_collisions"] == 0
     event = meta["perturbation"]["events"][0]
     assert set(event) == {"id", "t", "speed", "target", "decel", "follower", "gap_m"}
 
