@@ -281,7 +281,7 @@ def test_lateral_growth_widens_the_ego_against_moving_agents_only():
 
     T = 3
     ag_hl = np.full((2, T), 2.25)
-    agents = S.Agents(
+    agents = S.agents_from_rows(
         x=np.zeros((2, T)),
         y=np.full((2, T), 2.4),
         cos=np.ones((2, T)),
@@ -310,7 +310,7 @@ def _bending_neighbour(T: int = 12):
     y = np.where(i <= 2, -2.6, -2.6 + 1.4 * (i - 2) / 9)
     heading = np.where(i <= 2, 0.0, math.atan2(1.4 / 9, 0.3))
     ag_hl = np.full((1, T), 2.25)
-    return S.Agents(
+    return S.agents_from_rows(
         x=x[None], y=y[None], cos=np.cos(heading)[None], sin=np.sin(heading)[None],
         half_length=ag_hl, half_width=np.full(1, 0.9), radius=np.hypot(ag_hl, 0.9),
         static=np.zeros(1, dtype=np.int8),
@@ -333,8 +333,8 @@ def test_ttc_projection_extends_the_agents_straight_as_the_metric_does():
     assert collides(*ego, ti + 9, hl, hw, radius, agents) == 1  # the forecast's pose 0.9 s on
     assert collides_projected(*ego, ti, 0.9, 0.1, hl, hw, radius, agents) == 0  # straight: 2.6 m off
     # a car ahead in the ego's own line, 6 m off at 1 m/s, is met by an ego at 8 m/s within 0.9 s
-    ahead = agents._replace(x=(6.0 + 0.1 * np.arange(12))[None], y=np.zeros((1, 12)),
-                            cos=np.ones((1, 12)), sin=np.zeros((1, 12)))
+    ahead = agents._replace(x=(6.0 + 0.1 * np.arange(12))[:, None], y=np.zeros((12, 1)),  # (T, A)
+                            cos=np.ones((12, 1)), sin=np.zeros((12, 1)))
     assert collides_projected(8.0 * 0.9, 0.0, 0.0, ti, 0.9, 0.1, hl, hw, radius, ahead) == 1
     # ... a parked object is the collision test's business, not the TTC's
     parked = ahead._replace(static=np.ones(1, dtype=np.int8))

@@ -21,7 +21,7 @@ from PIL import Image, ImageDraw
 
 from mbappe.errors import MbappeError
 from mbappe.geometry import box_corners, boxes_overlap
-from mbappe.mcts.kernel.layout import Agents, Lanes, MapArrays
+from mbappe.mcts.kernel.layout import Agents, Lanes, MapArrays, agents_from_rows
 from mbappe.types import DT, PLAN_STEPS, AgentKind, Observation, VehicleParameters
 
 TILE_SIZE = 64.0  # m, raster tiles are cached per map (drivable) and per route
@@ -310,16 +310,9 @@ class WorldModel:
 
     def kernel_agents(self) -> Agents:
         """The agents' arrays grouped as the compiled search takes them."""
-        return Agents(
-            self.agent_x,
-            self.agent_y,
-            self.agent_cos,
-            self.agent_sin,
-            self.agent_half_length_t.astype(np.float64),
-            self.agent_half_width.astype(np.float64),
-            self.agent_radius.astype(np.float64),
-            self.agent_static,
-        )
+        return agents_from_rows(self.agent_x, self.agent_y, self.agent_cos, self.agent_sin,
+                                self.agent_half_length_t, self.agent_half_width, self.agent_radius,
+                                self.agent_static)
 
     def kernel_map(self) -> MapArrays:
         """The raster and the centreline grid's arrays (their origins and sizes go in the search's

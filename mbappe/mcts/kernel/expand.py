@@ -237,11 +237,11 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
             # nor is a stopped ego too close to the car ahead (without this, a queue penalises
             # waiting as much as pulling out, and the ego leaves its lane to escape it)
             ego_moving = controls[c, step, 0] > fp[F_STOPPED_EGO_SPEED]
-            if hit == 0 and ego_moving and ti < agents.x.shape[1]:
+            if hit == 0 and ego_moving and ti < agents.x.shape[0]:
                 t_ahead = ti * dt
                 grow = min(0.5 * fp[F_LATERAL_GROWTH] * t_ahead * t_ahead, LATERAL_GROWTH_MAX)
                 hit = collides(cx, cy, yaw, ti, hl, hw, ego_radius, agents, rear_ok, grow)
-            if headway_check and ego_moving and not close and hit == 0 and ti < agents.x.shape[1]:
+            if headway_check and ego_moving and not close and hit == 0 and ti < agents.x.shape[0]:
                 # the gap kept ahead: the ego box stretched forward by min gap + v x headway time
                 gap = fp[F_HEADWAY_MIN_GAP] + controls[c, step, 0] * fp[F_HEADWAY_TIME]
                 ghl = hl + 0.5 * gap
@@ -256,7 +256,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                 vs = controls[c, step, 0]
                 for k in range(1, 4):
                     tk = ti + 3 * k
-                    if tk >= agents.x.shape[1] or vs < 0.1:
+                    if tk >= agents.x.shape[0] or vs < 0.1:
                         break
                     travel = vs * 0.3 * k
                     px = cx + travel * math.cos(yaw)

@@ -99,9 +99,6 @@ def centreline(lanes, x, y, heading):
     c = iy * lanes.nx + ix
     for j in range(cell_start[c], cell_start[c + 1]):
         s = cell_items[j]
-        diff = wrap(heading - seg[s, 5])
-        if abs(diff) > 0.5 * math.pi:
-            continue
         px = x - seg[s, 0]
         py = y - seg[s, 1]
         t = (px * seg[s, 2] + py * seg[s, 3]) / seg[s, 4]
@@ -112,11 +109,17 @@ def centreline(lanes, x, y, heading):
         ex = px - t * seg[s, 2]
         ey = py - t * seg[s, 3]
         d2 = ex * ex + ey * ey
+        route = on_route[s] != 0
+        if d2 >= best_d2 and not (route and d2 < route_d2):
+            continue  # farther than both bests: its heading cannot matter (the modulo is the cost)
+        diff = wrap(heading - seg[s, 5])
+        if abs(diff) > 0.5 * math.pi:
+            continue
         if d2 < best_d2:
             best_d2 = d2
             best_sin = abs(math.sin(diff))
             best_speed = seg[s, 6]
-        if on_route[s] != 0 and d2 < route_d2:
+        if route and d2 < route_d2:
             route_d2 = d2
             route_sin = abs(math.sin(diff))
             route_speed = seg[s, 6]
@@ -159,18 +162,18 @@ def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0
     result = 0
     ec = math.cos(ch)
     es = math.sin(ch)
-    for a in range(agents.x.shape[0]):
-        dx = agents.x[a, ti] - cx
-        dy = agents.y[a, ti] - cy
+    for a in range(agents.x.shape[1]):
+        dx = agents.x[ti, a] - cx
+        dy = agents.y[ti, a] - cy
         moving = agents.static[a] == 0
-        r = ego_radius + agents.radius[a, ti] + (grow if moving else 0.0)
+        r = ego_radius + agents.radius[ti, a] + (grow if moving else 0.0)
         if dx * dx + dy * dy > r * r:
             continue
         ehw = hw + grow if moving else hw
         if rear_ok and moving and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
             continue
-        if not boxes_separated(dx, dy, ec, es, hl, ehw, agents.cos[a, ti], agents.sin[a, ti],
-                               agents.half_length[a, ti], agents.half_width[a]):
+        if not boxes_separated(dx, dy, ec, es, hl, ehw, agents.cos[ti, a], agents.sin[ti, a],
+                               agents.half_length[ti, a], agents.half_width[a]):
             if moving:
                 return 1  # CAUSE_COLLISION: the worst, stop looking
             result = 2
@@ -187,22 +190,22 @@ def collides_projected(cx, cy, ch, ti, lead, dt, hl, hw, ego_radius, agents, rea
     back = min(3, ti)
     ec = math.cos(ch)
     es = math.sin(ch)
-    for a in range(agents.x.shape[0]):
+    for a in range(agents.x.shape[1]):
         if agents.static[a] != 0 or back == 0:
             continue
-        vx = (agents.x[a, ti] - agents.x[a, ti - back]) / (back * dt)
-        vy = (agents.y[a, ti] - agents.y[a, ti - back]) / (back * dt)
-        ac = agents.cos[a, ti]
-        asn = agents.sin[a, ti]
+        vx = (agents.x[ti, a] - agents.x[ti - back, a]) / (back * dt)
+        vy = (agents.y[ti, a] - agents.y[ti - back, a]) / (back * dt)
+        ac = agents.cos[ti, a]
+        asn = agents.sin[ti, a]
         speed = max(0.0, vx * ac + vy * asn)
-        dx = agents.x[a, ti] + speed * lead * ac - cx
-        dy = agents.y[a, ti] + speed * lead * asn - cy
-        r = ego_radius + agents.radius[a, ti]
+        dx = agents.x[ti, a] + speed * lead * ac - cx
+        dy = agents.y[ti, a] + speed * lead * asn - cy
+        r = ego_radius + agents.radius[ti, a]
         if dx * dx + dy * dy > r * r:
             continue
         if rear_ok and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
             continue
-        ahl = agents.half_length[a, ti]
+        ahl = agents.half_length[ti, a]
         if not boxes_separated(dx, dy, ec, es, hl, hw, ac, asn, ahl, agents.half_width[a]):
             return 1
     return 0

@@ -131,16 +131,32 @@ NUM_STEER = 13
 
 
 class Agents(NamedTuple):
-    """The agents' forecasts: a row an agent, a column a future time (0 = now, 0.1 s apart)."""
+    """The agents' forecasts, time-major: a row a future time (0 = now, 0.1 s apart), a column an
+    agent. Every check asks "which agent is near this pose at time t", so one time's agents lie
+    side by side in memory: the broad-phase loop reads a contiguous row (3x faster than a strided
+    column of agent-major arrays in a numba micro-benchmark, docs/benchmarks.md). Build it with
+    ``agents_from_rows`` from the world model's agent-major (A, T) arrays."""
 
-    x: np.ndarray  # (A, T) box centre x
-    y: np.ndarray  # (A, T) box centre y
-    cos: np.ndarray  # (A, T) cosine of the heading
-    sin: np.ndarray  # (A, T) sine of the heading
-    half_length: np.ndarray  # (A, T) float64, with the margins and forecast growth
+    x: np.ndarray  # (T, A) box centre x
+    y: np.ndarray  # (T, A) box centre y
+    cos: np.ndarray  # (T, A) cosine of the heading
+    sin: np.ndarray  # (T, A) sine of the heading
+    half_length: np.ndarray  # (T, A) float64, with the margins and forecast growth
     half_width: np.ndarray  # (A,) float64
-    radius: np.ndarray  # (A, T) float64, half diagonal (the broad phase)
+    radius: np.ndarray  # (T, A) float64, half diagonal (the broad phase)
     static: np.ndarray  # (A,) int8, 1 = static object
+
+
+def agents_from_rows(x, y, cos, sin, half_length, half_width, radius, static) -> Agents:
+    """``Agents`` from agent-major arrays (a row an agent, (A, T)), transposed to time-major
+    contiguous float64; ``half_width`` and ``static`` are per agent, (A,)."""
+
+    def time_major(values):
+        return np.ascontiguousarray(np.asarray(values, dtype=np.float64).T)
+
+    return Agents(time_major(x), time_major(y), time_major(cos), time_major(sin), time_major(half_length),
+                  np.ascontiguousarray(half_width, dtype=np.float64), time_major(radius),
+                  np.ascontiguousarray(static, dtype=np.int8))
 
 
 class MapArrays(NamedTuple):
@@ -209,4 +225,4 @@ class Nodes(NamedTuple):
 
 STRUCTURES = ("Agents", "MapArrays", "Raster", "Lanes", "ActionGrid", "Nodes")
 # What ``mbappe.mcts.search`` re-exports: the constants and the structures.
-__all__ = [name for name in tuple(globals()) if name.isupper() or name in STRUCTURES]
+__all__ = [name for name in tuple(globals()) if name.isupper() or name in STRUCTURES] + ["agents_from_rows"]

@@ -100,6 +100,7 @@ def integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_c
     if ref.shape[0] > 1:
         ref_ds = max(1e-3, math.hypot(ref[1, 0] - ref[0, 0], ref[1, 1] - ref[0, 1]))
     jerk = fp[F_JERK_LIMIT] * dt
+    kappa_steer_max = math.tan(fp[F_MAX_STEER]) / wheelbase  # the steering limit as a curvature
     a = a_start
     for step in range(steps):
         if ramp > 0:
@@ -141,7 +142,7 @@ def integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_c
             k_offset = omega * omega / (veff * veff)
             k_heading = 2.0 * fp[F_TRACK_ZETA] * omega / veff
             kappa = kappa_ff - k_heading * math.sin(dpsi) - k_offset * (e - target)
-            kappa_max = math.tan(fp[F_MAX_STEER]) / wheelbase
+            kappa_max = kappa_steer_max
             if v > 0.1:
                 kappa_max = min(kappa_max, lat_budget(fp, v, ref, j) / (v * v))
             kappa = min(max(kappa, -kappa_max), kappa_max)

@@ -32,7 +32,7 @@ def replay_checks(poses, depth, n_nodes, fp, ip, agents, world, which):
             yaw = poses[c, step, 2]
             if which == 0:
                 ti = (depth[c] - 1) * steps + step + 1
-                if ti < agents.x.shape[1]:
+                if ti < agents.x.shape[0]:
                     total += collides(cx, cy, yaw, ti, hl, hw, ego_radius, agents)
             elif which == 1:
                 cosh = math.cos(yaw)

@@ -100,7 +100,7 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
             cx = rx + r2c * math.cos(heading)
             cy = ry + r2c * math.sin(heading)
             ti = base_ti + 5 * k
-            if ti < agents.x.shape[1]:
+            if ti < agents.x.shape[0]:
                 hit = collides(cx, cy, heading, ti, hl, hw, ego_radius, agents, fp[F_REAR_OK] > 0.0)
                 if hit != 0:
                     blocked = travel
