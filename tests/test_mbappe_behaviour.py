@@ -520,3 +520,86 @@ def test_a_branch_pays_for_being_close_once(straight_net):
     summed = planner_for(road_map, ("E0",), close_once=False)
     summed.plan(obs)
     assert _close_paid_twice(summed.last_tree) > 0
+
+
+def _boxes_meet(observations, agent_row: int, length: float = 4.5, width: float = 1.8) -> bool:
+    """Whether the ego's box ever overlaps the box of agent ``agent_row`` along the drive."""
+    from mbappe.geometry import boxes_overlap
+
+    ego = np.array([[o.ego.x, o.ego.y, o.ego.heading] for o in observations])
+    agent = np.array([[o.agents.x[agent_row, -1], o.agents.y[agent_row, -1], o.agents.heading[agent_row, -1]]
+                      for o in observations])
+    ego_boxes = box_corners(ego[:, 0], ego[:, 1], ego[:, 2])
+    agent_boxes = box_corners(agent[:, 0], agent[:, 1], agent[:, 2], length, width)
+    return bool(np.any(boxes_overlap(ego_boxes, agent_boxes)))
+
+
+def test_passes_a_stalled_car_by_the_free_lane_and_waits_behind_it_when_that_lane_is_full(two_lane_net):
+    """The perturbed split's `stalled` scene on the two-lane road (E0_0 at y=-4.8, E0_1 at y=-1.6,
+    both the route's): the ego at 8 m/s in the right lane, a car stopped in that lane 50 m ahead.
+    Left lane clear: the default planner changes lane and drives wholly past it, never touching
+    it, every corner on the road. Left lane full (a queue of cars
+    at 8 m/s, 4 m apart, from 100 m behind the ego to 85 m ahead): no gap to take, so it stops behind
+    the stalled car and touches nothing (before 11 s)."""
+    road_map = RoadMap.load(two_lane_net)
+    stalled = AgentSpec("stalled", 70.0, -4.8, 0.0, 0.0, length=4.5)
+    planner = planner_for(road_map, ("E0",))
+    obs = scenes.observation(road_map, (20.0, -4.8, 0.0, 8.0), ("E0",), [stalled])
+    observations, _ = scenes.closed_loop(planner, obs, ticks=110)
+    xs = np.array([o.ego.x for o in observations])
+    ys = np.array([o.ego.y for o in observations])
+    heads = np.array([o.ego.heading for o in observations])
+    assert xs[-1] - EGO_LENGTH / 2 > 70.0 + 2.25  # wholly past the stalled car
+    assert np.min(ys[np.abs(xs - 70.0) < 5.0]) > -4.8 + 1.8  # beside it in the other lane
+    assert not _boxes_meet(observations, 0)
+    assert np.all(road_map.is_drivable(box_corners(xs, ys, heads).reshape(-1, 2)))
+
+    # the queue spans x = -80..105 at the start and covers the stalled car's side for 17 s
+    queue = [AgentSpec(f"q{k}", -80.0 + 8.5 * k, -1.6, 0.0, 8.0, length=4.5) for k in range(22)]
+    planner = planner_for(road_map, ("E0",))
+    obs = scenes.observation(road_map, (20.0, -4.8, 0.0, 8.0), ("E0",), [stalled, *queue])
+    observations, _ = scenes.closed_loop(planner, obs, ticks=110)
+    xs = np.array([o.ego.x for o in observations])
+    ys = np.array([o.ego.y for o in observations])
+    assert np.all(xs + EGO_LENGTH / 2 < 70.0 - 2.25)  # behind the stalled car throughout
+    assert observations[-1].ego.speed < 0.5
+    assert np.all(ys < -4.8 + 1.0)  # kept to its lane
+    assert not any(_boxes_meet(observations, row) for row in range(1 + len(queue)))
+
+
+def test_yields_to_a_jaywalker_that_steps_out_unforecast(straight_net):
+    """A pedestrian no forecast had (it is in no observation until it steps out) appears on the
+    left kerb (lane E0_0 spans y -3.2..0) 22 m ahead of the ego's front, which drives at 11 m/s
+    with +1.5 m/s^2, and walks across at 1.4 m/s. The same planner object runs on (its last action
+    centres the tree's window, as in a run). Under the comfort ramp (jerk 3 m/s^3) no brake in the
+    grid stops in time, and the widened tree's best branch swerves off the road to the right, where
+    the pedestrian is walking (it met it there 4 s later). With ``stop_over_failure`` the planner
+    checks the emergency stop (6 m/s^2) against the world model, finds it clean and brakes at once;
+    from there the tree lets the pedestrian cross and passes behind it: the boxes never meet, every
+    corner stays within nuPlan's 0.3 m of the road, and the ego is below 7 m/s when its front
+    reaches the pedestrian's line."""
+    from mbappe.geometry import boxes_overlap
+
+    road_map = RoadMap.load(straight_net)
+    planner = planner_for(road_map, ("E0",), stop_over_failure=True)
+    before, _ = scenes.closed_loop(planner, scenes.observation(road_map, (20.0, -1.6, 0.0, 10.0), ("E0",)),
+                                   ticks=10)
+    last = before[-1]
+    # the tick after the last one driven: the ego where that plan put it, the pedestrian stepping out
+    plan = planner.plan(last)
+    ego = (float(plan.x[1]), float(plan.y[1]), float(plan.heading[1]), float(plan.speed[1]))
+    ped_x = ego[0] + EGO_LENGTH / 2 + 22.0
+    walker = AgentSpec("jaywalker", ped_x, 0.3, -np.pi / 2, 1.4, kind=AgentKind.PEDESTRIAN,
+                       length=0.5, width=0.5)
+    seen = scenes.observation(road_map, ego, ("E0",), [walker], tick=last.tick + 1,
+                              acceleration=float(plan.acceleration[1]), steering=float(plan.steering[1]))
+    after, _ = scenes.closed_loop(planner, seen, ticks=50)
+    xs, ys, heads, speeds = (np.array([getattr(o.ego, k) for o in after])
+                             for k in ("x", "y", "heading", "speed"))
+    ego_boxes = box_corners(xs, ys, heads)
+    ped = np.array([[o.agents.x[0, -1], o.agents.y[0, -1], o.agents.heading[0, -1]] for o in after])
+    ped_boxes = box_corners(ped[:, 0], ped[:, 1], ped[:, 2], 0.5, 0.5)
+    assert not np.any(boxes_overlap(ego_boxes, ped_boxes))
+    assert np.all(road_map.distance_outside(ego_boxes) <= 0.3)
+    reached = np.flatnonzero(xs + EGO_LENGTH / 2 >= ped_x - 0.25)
+    assert reached.size and speeds[reached[0]] < 7.0

@@ -226,6 +226,16 @@ class MbappePlanner:
             # picks by progress and drives on through what it hits. Brake as hard as the grid
             # allows and keep the lateral target, to end the danger (and any damage) soonest.
             tree.chosen, braking = self._hardest_brake(tree), True
+        elif self.config.stop_over_failure and self.config.emergency_decel > 0 and self._fails(tree):
+            # the best branch leaves the road (or collides later) because no comfort-ramped brake
+            # stops in time; the emergency stop is outside the grid, so check it here
+            brake_path = self._hardest_brake(tree)
+            chosen, tree.chosen = tree.chosen, brake_path
+            stop = self.emergency_stop(tree, observation)
+            if self._clean(observation, world, stop)[0]:
+                braking = True
+            else:
+                tree.chosen = chosen
         tracked_switch, trajectory = False, None
         moving = ego.speed >= TRACKED_MIN_SPEED
         if self.config.tracked_check > 0 and not braking and tree.chosen.size and moving:
@@ -278,6 +288,49 @@ class MbappePlanner:
         hold = self.previous_offset if tree.lane_offsets and self.previous_offset is not None else 0.0
         values = np.asarray(tree.steerings)[tree.action[kids] % NUM_STEER]
         return np.array([int(kids[int(np.argmin(np.abs(values - hold)))])], dtype=np.int64)
+
+    @staticmethod
+    def _fails(tree: Tree) -> bool:
+        """The chosen path ends in a collision or off the road."""
+        bad = (CAUSE_COLLISION, CAUSE_COLLISION_STATIC, CAUSE_OFFROAD)
+        return bool(tree.chosen.size) and bool(np.isin(tree.cause[tree.chosen], bad).any())
+
+    def _clean(self, observation: Observation, world: WorldModel, *plans: Trajectory,
+               steps: int = PLAN_STEPS, tracked: bool = False) -> np.ndarray:
+        """(K,) bool: each plan's first ``steps`` poses stay on the road (every corner within
+        TRACKED_OFFROAD_M) and clear of the world's agents while the ego moves. ``tracked``: the
+        plans as nuPlan's LQR tracker would drive them from the measured state, not as drawn."""
+        vehicle = observation.vehicle
+        if tracked:
+            reference = np.stack([np.stack([p.x, p.y, p.heading], axis=-1)[: steps + 11] for p in plans])
+            states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
+                                       centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase,
+                                       steps)[:, 1:]
+            heading, speed = states[..., 2], states[..., 3]
+            cx = states[..., 0] + vehicle.rear_axle_to_center * np.cos(heading)
+            cy = states[..., 1] + vehicle.rear_axle_to_center * np.sin(heading)
+        else:
+            cx, cy, heading, speed = (np.stack([getattr(p, name)[1: steps + 1] for p in plans])
+                                      for name in ("x", "y", "heading", "speed"))
+        corners = box_corners(cx, cy, heading, vehicle.length, vehicle.width)  # (K, S, 4, 2)
+        outside = observation.road_map.distance_outside(corners).max(axis=-1)  # (K, S): worst corner
+        offroad = (outside > TRACKED_OFFROAD_M).any(axis=1)
+        collides = np.zeros(len(plans), dtype=bool)
+        if world.agent_x.shape[0]:
+            t = np.arange(1, steps + 1)
+            ax, ay = world.agent_x[:, t], world.agent_y[:, t]  # (A, S)
+            reach = 0.5 * math.hypot(vehicle.length, vehicle.width) + world.agent_radius[:, t]
+            near = np.hypot(cx[:, None, :] - ax[None], cy[:, None, :] - ay[None]) < reach[None]  # (K, A, S)
+            # a stopped ego is not at fault (the tree's own rule, stopped_ego_speed)
+            near &= (speed > self.config.stopped_ego_speed)[:, None, :]
+            k, a, j = np.nonzero(near)
+            if k.size:
+                agent_heading = np.arctan2(world.agent_sin[a, t[j]], world.agent_cos[a, t[j]])
+                length, width = 2.0 * world.agent_half_length_t[a, t[j]], 2.0 * world.agent_half_width[a]
+                agents = box_corners(ax[a, j], ay[a, j], agent_heading, length, width)
+                hit = boxes_overlap(corners[k, j], agents)
+                np.logical_or.at(collides, k[hit], True)
+        return ~(offroad | collides)
 
     @staticmethod
     def _doomed(tree: Tree) -> bool:
@@ -407,35 +460,8 @@ class MbappePlanner:
                 candidates.append(path.astype(np.int64))
         if len(candidates) < 2:
             return None, None
-        vehicle = observation.vehicle
         plans = [self.trajectory(tree, observation, path) for path in candidates]
-        steps = TRACKED_STEPS
-        reference = np.stack([np.stack([p.x, p.y, p.heading], axis=-1)[: steps + 11] for p in plans])
-        states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
-                                   centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase, steps)
-        states = states[:, 1:]
-        heading = states[..., 2]
-        cx = states[..., 0] + vehicle.rear_axle_to_center * np.cos(heading)
-        cy = states[..., 1] + vehicle.rear_axle_to_center * np.sin(heading)
-        corners = box_corners(cx, cy, heading, vehicle.length, vehicle.width)  # (K, S, 4, 2)
-        outside = observation.road_map.distance_outside(corners).max(axis=-1)  # (K, S): worst corner
-        offroad = (outside > TRACKED_OFFROAD_M).any(axis=1)
-        collides = np.zeros(len(candidates), dtype=bool)
-        if world.agent_x.shape[0]:
-            t = np.arange(1, steps + 1)
-            ax, ay = world.agent_x[:, t], world.agent_y[:, t]  # (A, S)
-            reach = 0.5 * math.hypot(vehicle.length, vehicle.width) + world.agent_radius[:, t]
-            near = np.hypot(cx[:, None, :] - ax[None], cy[:, None, :] - ay[None]) < reach[None]  # (K, A, S)
-            # a stopped ego is not at fault (the tree's own rule, stopped_ego_speed)
-            near &= (states[..., 3] > config.stopped_ego_speed)[:, None, :]
-            k, a, j = np.nonzero(near)
-            if k.size:
-                agent_heading = np.arctan2(world.agent_sin[a, t[j]], world.agent_cos[a, t[j]])
-                length, width = 2.0 * world.agent_half_length_t[a, t[j]], 2.0 * world.agent_half_width[a]
-                agents = box_corners(ax[a, j], ay[a, j], agent_heading, length, width)
-                hit = boxes_overlap(corners[k, j], agents)
-                np.logical_or.at(collides, k[hit], True)
-        clean = ~(offroad | collides)
+        clean = self._clean(observation, world, *plans, steps=TRACKED_STEPS, tracked=True)
         if clean[0] or not clean.any():
             return None, plans[0]
         best = int(np.argmax(clean))
