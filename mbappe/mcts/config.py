@@ -159,11 +159,11 @@ class MctsConfig:
     emergency_decel: float = _option(0.0, "m/s^2: when even the widened search collides, stop at this "
                                           "deceleration (0: the grid's hardest bin, -3 m/s^2, at the tree's "
                                           "comfort ramp)")
-    stop_over_failure: bool = _option(False, "when the best the (widened) search finds still ends off "
-                                             "the road or in a collision, and a stop at emergency_decel "
-                                             "holding the lane is clean for 8 s against the world model, "
-                                             "stop instead (an obstacle that appears too close for the "
-                                             "grid's comfort ramp: the tree would rather swerve off it)")
+    stop_over_failure: bool = _option(False, "when every branch of the tree constraint collides and the "
+                                             "widened search's best still ends off the road or in a "
+                                             "collision, take a stop at emergency_decel holding the lane "
+                                             "if it is clean for 8 s against the world model (an obstacle "
+                                             "too close for the grid's comfort ramp)")
     preset: str = _option("paper", "which preset the other fields started from (for the record): "
                                    "`default`, `paper`, `reference`")
 

@@ -226,9 +226,12 @@ class MbappePlanner:
             # picks by progress and drives on through what it hits. Brake as hard as the grid
             # allows and keep the lateral target, to end the danger (and any damage) soonest.
             tree.chosen, braking = self._hardest_brake(tree), True
-        elif self.config.stop_over_failure and self.config.emergency_decel > 0 and self._fails(tree):
-            # the best branch leaves the road (or collides later) because no comfort-ramped brake
-            # stops in time; the emergency stop is outside the grid, so check it here
+        elif widened and self.config.stop_over_failure and self.config.emergency_decel > 0 \
+                and self._fails(tree):
+            # the tree constraint's branches all collided and the widened tree's best leaves the
+            # road (or collides later): no comfort-ramped brake stops in time. The emergency stop
+            # is outside the grid, so it is checked here (only when widened: a turn the branches
+            # leave the road in, with no agent in the way, must not make the ego stop in it)
             brake_path = self._hardest_brake(tree)
             chosen, tree.chosen = tree.chosen, brake_path
             stop = self.emergency_stop(tree, observation)
