@@ -181,9 +181,13 @@ def time_planner(observations, options: dict) -> dict:
         totals.append(1e3 * (time.perf_counter() - t0))
         rows.append(dict(planner.last_timing))
     totals = np.array(totals)
-    phases = {
-        k: float(np.mean([r[k] for r in rows])) for k in ("predict_ms", "world_ms", "search_ms", "extract_ms")
-    }
+    names = ("predict_ms", "world_ms", "search_ms", "extract_ms")
+    phases = {k: float(np.mean([r[k] for r in rows])) for k in names}
+    # the slow ticks apart: what a p95 target has to cut
+    slow = [r for r, t in zip(rows, totals, strict=True) if t >= np.percentile(totals, 95)]
+    slow_phases = {k: float(np.mean([r[k] for r in slow])) for k in names}
+    slow_phases["nodes"] = float(np.mean([r["nodes"] for r in slow]))
+    slow_phases["widened_share"] = float(np.mean([bool(r["widened"]) for r in slow]))
     # Inside the compiled search: redo each kind of check on the stored poses of the last trees
     # (same trees, same poses), timed apart; the rest is integration, prior, selection, backup.
     checks = {"collision_ms": [], "raster_ms": [], "centreline_ms": [], "search_ms": []}
@@ -213,6 +217,7 @@ def time_planner(observations, options: dict) -> dict:
                                                  for r in rows])),
         "simulations_run_mean": float(np.mean([r["simulations"] for r in rows])),
         "phases_ms": phases,
+        "slowest_5pc": slow_phases,
         "search_inner_ms": inner,
         "predictor": planner.predictor_name,
         "warmup_s": warmup_s,
@@ -308,6 +313,9 @@ def handle(args: argparse.Namespace) -> int:
     print("  where the time goes (mean per tick; medians of parts do not add up):")
     for name, value in phases.items():
         print(f"    {name[:-3]:<8} {value:7.2f} ms  {100 * value / max(total, 1e-9):5.1f} %")
+    slow = result["slowest_5pc"]
+    print("  the slowest 5 % of ticks (mean): " + ", ".join(f"{k[:-3]} {slow[k]:.1f} ms" for k in phases)
+          + f"; nodes {slow['nodes']:.0f}, widened (searched twice) in {100 * slow['widened_share']:.0f} %")
     inner = result["search_inner_ms"]
     print(f"  inside the search (mean of 20 trees, {inner['search_ms']:.2f} ms):")
     for name in ("collision_ms", "raster_ms", "centreline_ms"):
