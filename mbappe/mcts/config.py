@@ -160,10 +160,10 @@ class MctsConfig:
                                           "deceleration (0: the grid's hardest bin, -3 m/s^2, at the tree's "
                                           "comfort ramp)")
     stop_over_failure: bool = _option(False, "when every branch of the tree constraint collides and the "
-                                             "widened search's best still ends off the road or in a "
-                                             "collision, take a stop at emergency_decel holding the lane "
-                                             "if it is clean for 8 s against the world model (an obstacle "
-                                             "too close for the grid's comfort ramp)")
+                                             "widened search's best leaves the road or collides within 2 s, "
+                                             "take a stop at emergency_decel holding the lane if, as the "
+                                             "LQR tracker drives it, it is clean for 8 s against the world "
+                                             "model (an obstacle too close for the grid's comfort ramp)")
     preset: str = _option("paper", "which preset the other fields started from (for the record): "
                                    "`default`, `paper`, `reference`")
 

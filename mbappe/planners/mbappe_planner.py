@@ -60,6 +60,7 @@ TRACKED_OFFROAD_M = 0.3  # nuPlan's drivable-area compliance threshold
 # at a standstill the devkit's lateral LQR has no authority and a 3 s open-loop rollout of a
 # pull-away swings wide where the re-planned closed loop does not: it held queued egos at a stop
 TRACKED_MIN_SPEED = 0.5  # m/s
+IMMINENT_DECISIONS = 2  # stop_over_failure: a failure within 2 s of the chosen path (1 s decisions)
 
 log = logging.getLogger(__name__)
 
@@ -227,15 +228,16 @@ class MbappePlanner:
             # allows and keep the lateral target, to end the danger (and any damage) soonest.
             tree.chosen, braking = self._hardest_brake(tree), True
         elif widened and self.config.stop_over_failure and self.config.emergency_decel > 0 \
-                and self._fails(tree):
+                and self._fails(tree, IMMINENT_DECISIONS):
             # the tree constraint's branches all collided and the widened tree's best leaves the
-            # road (or collides later): no comfort-ramped brake stops in time. The emergency stop
-            # is outside the grid, so it is checked here (only when widened: a turn the branches
-            # leave the road in, with no agent in the way, must not make the ego stop in it)
+            # road or collides within 2 s: no comfort-ramped brake stops in time. The emergency
+            # stop is outside the grid, so it is checked here, as the LQR tracker would drive it
+            # (only when widened: a turn the branches leave the road in, with no agent in the way,
+            # must not make the ego stop in it; only imminent: a failure 5 s on is re-planned)
             brake_path = self._hardest_brake(tree)
             chosen, tree.chosen = tree.chosen, brake_path
             stop = self.emergency_stop(tree, observation)
-            if self._clean(observation, world, stop)[0]:
+            if self._clean(observation, world, stop, tracked=ego.speed >= TRACKED_MIN_SPEED)[0]:
                 braking = True
             else:
                 tree.chosen = chosen
@@ -293,10 +295,10 @@ class MbappePlanner:
         return np.array([int(kids[int(np.argmin(np.abs(values - hold)))])], dtype=np.int64)
 
     @staticmethod
-    def _fails(tree: Tree) -> bool:
-        """The chosen path ends in a collision or off the road."""
+    def _fails(tree: Tree, decisions: int) -> bool:
+        """The chosen path's first ``decisions`` nodes end in a collision or off the road."""
         bad = (CAUSE_COLLISION, CAUSE_COLLISION_STATIC, CAUSE_OFFROAD)
-        return bool(tree.chosen.size) and bool(np.isin(tree.cause[tree.chosen], bad).any())
+        return bool(tree.chosen.size) and bool(np.isin(tree.cause[tree.chosen[:decisions]], bad).any())
 
     def _clean(self, observation: Observation, world: WorldModel, *plans: Trajectory,
                steps: int = PLAN_STEPS, tracked: bool = False) -> np.ndarray:
