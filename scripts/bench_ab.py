@@ -40,7 +40,10 @@ def export_package(rev: str, into: Path) -> str:
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "mbappe"], check=True,
                              capture_output=True).stdout
     with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
-        tar.extractall(into, filter="data")
+        if hasattr(tarfile, "data_filter"):  # Python >= 3.11.4 / 3.12: refuse links out of the folder
+            tar.extractall(into, filter="data")
+        else:
+            tar.extractall(into)  # our own git archive of our own tree
     (into / "mbappe").rename(into / name)
     for path in (into / name).rglob("*.py"):
         text = path.read_text()

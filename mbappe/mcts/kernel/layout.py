@@ -134,8 +134,9 @@ class Agents(NamedTuple):
     """The agents' forecasts, time-major: a row a future time (0 = now, 0.1 s apart), a column an
     agent. Every check asks "which agent is near this pose at time t", so one time's agents lie
     side by side in memory: the broad-phase loop reads a contiguous row (3x faster than a strided
-    column of agent-major arrays in a numba micro-benchmark, docs/benchmarks.md). Build it with
-    ``agents_from_rows`` from the world model's agent-major (A, T) arrays."""
+    column in a micro-benchmark of that loop alone; the whole search 4 % faster on a quiet core,
+    docs/benchmarks.md). Build it with ``agents_from_rows`` from the world model's agent-major
+    (A, T) arrays."""
 
     x: np.ndarray  # (T, A) box centre x
     y: np.ndarray  # (T, A) box centre y
