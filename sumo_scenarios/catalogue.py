@@ -205,9 +205,9 @@ def mine_log_dir(cache_dir: Path, log_id: str, force: bool = False) -> list[Scen
 # The benchmark's version: bump CATALOGUE_VERSION whenever the maps, the logged drivers or the
 # mining change what a scenario is (1: before issue 10; 2: realistic corner radii and lane widths,
 # apex turn speeds, human car drivers; 3: real cities' junction lanes redrawn smooth, kinematic
-# headings in every log, the real split of two cities, test14; 4: real cities' tight junction
-# turns widened to a 6 m radius). The full string also names the versions of the parts.
-CATALOGUE_VERSION = 4
+# headings in every log, the real split of two cities, test14). The full string also names the
+# versions of the parts.
+CATALOGUE_VERSION = 3
 
 
 def build_version() -> str:

@@ -1,6 +1,6 @@
 """The lanes of an imported network drawn as a car can drive them: smooth junction lanes
 (``smooth_internal_lanes``), rounded bends in the roads (``round_lane_bends``) and bend speeds
-(``cap_bend_speeds``); tight junction turns are widened afterwards (``junction_turns``).
+(``cap_bend_speeds``).
 
 *Junction lanes.*
 

@@ -18,7 +18,6 @@ from pathlib import Path
 
 from mbappe.errors import InputFileError
 from sumo_scenarios.drivers import DRIVERS_VERSION, humanise_turn_speeds, humanise_vtypes
-from sumo_scenarios.junction_turns import WIDEN_VERSION, widen_tight_turns
 from sumo_scenarios.lane_geometry import (
     JUNCTION_LANES_VERSION,
     cap_bend_speeds,
@@ -153,8 +152,7 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
     sources = {"net": sha256_file(inputs.net_file),
                "routes": [sha256_file(p) for p in inputs.route_files],
                "additional": [sha256_file(p) for p in inputs.additional_files],
-               "drivers_version": DRIVERS_VERSION, "junction_lanes_version": JUNCTION_LANES_VERSION,
-               "junction_turns_version": WIDEN_VERSION}
+               "drivers_version": DRIVERS_VERSION, "junction_lanes_version": JUNCTION_LANES_VERSION}
     meta = read_meta(final)
     if meta and meta.get("sources") == sources and checksums_ok(final, meta):
         return final
@@ -180,13 +178,11 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
             shutil.copyfile(p, tmp / target)
             additional.append(target)
         # The network keeps its geometry but for its junction lanes, redrawn as the smooth curves
-        # netconvert computed, the kinks of its roads, rounded (lane_geometry), and its tight
-        # turns, widened to a car's radius (junction_turns); its logged
+        # netconvert computed, and the kinks of its roads, rounded (lane_geometry); its logged
         # drivers drive as people do there: turns and bends at the apex speed of
         # drivers.TURN_LATERAL_ACCEL, car vTypes with HUMAN_CAR.
         junction_lanes = smooth_internal_lanes(tmp / "net.net.xml")
         bends = round_lane_bends(tmp / "net.net.xml")
-        turns = widen_tight_turns(tmp / "net.net.xml", input_files=[tmp / f for f in [*routes, *additional]])
         turn_speeds = humanise_turn_speeds(tmp / "net.net.xml")
         bend_speeds = cap_bend_speeds(tmp / "net.net.xml")
         humanised = sum(humanise_vtypes(tmp / f) for f in [*routes, *additional])
@@ -196,7 +192,7 @@ def copy_inputs(inputs: ImportInputs, cache_dir: Path) -> Path:
                 "route_files": routes, "additional_files": additional, "skipped_files": skipped,
                 "begin_s": inputs.begin_s, "end_s": inputs.end_s,
                 "drivers": {"turn_speeds": turn_speeds, "humanised_vtypes": humanised},
-                "lane_geometry": {"junction_lanes": junction_lanes, "bends": bends, "turns": turns,
+                "lane_geometry": {"junction_lanes": junction_lanes, "bends": bends,
                                   "bend_speeds": bend_speeds},
                 "checksums": {f: sha256_file(tmp / f) for f in files}}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True))
