@@ -334,7 +334,40 @@ class PerfectTracking:
                         speed=speed, acceleration=accel, steering=steering, yaw_rate=yaw_rate)
 
 
-CONTROLLERS = {"lqr": LQRController, "perfect": PerfectTracking}
+class LateralOnlyLQR(LQRController):
+    """A diagnostic, not a nuPlan setting: the devkit's lateral LQR and bicycle as ``lqr``, with the
+    plan's along-track motion exact. Each step runs ``LQRController.step``, then moves the ego's
+    rear axle along the plan's heading at ``dt`` to the plan's along-track position there, and gives
+    it the plan's speed and acceleration; its lateral offset and heading stay the LQR's. The gap
+    between ``lqr`` and this controller is what the speed-only longitudinal LQR costs, the lateral
+    error that its along-track lag causes included (the lateral LQR regulates against the
+    reference pose of the current time, which a lagging ego has not reached); the gap between this
+    and ``perfect`` is the lateral tracker alone (docs/runner.md, "Controllers")."""
+
+    name = "lqr_lateral"
+
+    def step(self, ego: EgoState, trajectory: Trajectory) -> EgoState:
+        moved = ego_to_rear_axle_state(super().step(ego, trajectory), self.vehicle)
+        time = np.asarray(trajectory.time, dtype=float)
+        heading = float(np.interp(self.dt, time, np.unwrap(np.asarray(trajectory.heading, dtype=float))))
+        pose = np.array([float(np.interp(self.dt, time, trajectory.x)),
+                         float(np.interp(self.dt, time, trajectory.y)), heading])
+        target = centre_poses_to_rear_axle(pose[None], self.vehicle)[0]
+        along = np.array([np.cos(target[2]), np.sin(target[2])])
+        offset = moved[[StateIndex.X, StateIndex.Y]] - target[:2]
+        moved[[StateIndex.X, StateIndex.Y]] -= float(offset @ along) * along
+        speed = max(float(np.interp(self.dt, time, trajectory.speed)), 0.0)
+        if trajectory.acceleration is not None:
+            accel = float(np.interp(self.dt, time, trajectory.acceleration))
+        else:
+            accel = (speed - ego.speed) / self.dt
+        moved[StateIndex.SPEED] = speed
+        moved[StateIndex.ACCELERATION] = accel
+        moved[StateIndex.YAW_RATE] = speed * np.tan(moved[StateIndex.STEERING]) / self.vehicle.wheelbase
+        return rear_axle_state_to_ego(moved, ego.time + self.dt, self.vehicle)
+
+
+CONTROLLERS = {"lqr": LQRController, "perfect": PerfectTracking, "lqr_lateral": LateralOnlyLQR}
 
 
 def make_controller(name: str, vehicle: VehicleParameters):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mbappe.control import (
+    LateralOnlyLQR,
     LQRController,
     PerfectTracking,
     StateIndex,
@@ -158,11 +159,11 @@ def test_closed_form_fit_matches_the_devkit_construction():
 
 # --- closed-loop tracking of hand-worked references (LQRController + bicycle, one tick at a time) ---
 
-def _track(vehicle, rear_axle_path, initial_state, ticks, horizon=80):
+def _track(vehicle, rear_axle_path, initial_state, ticks, horizon=80, controller=None):
     """Track a reference given as rear_axle_path(t) -> (x, y, heading, speed) of the rear axle;
     each tick the plan is that path from the current time, as box-centre poses. Returns the
     rear-axle states (ticks, 7) and the reference rear-axle poses (ticks, 3) at the same times."""
-    controller = LQRController(vehicle)
+    controller = controller or LQRController(vehicle)
     ego = initial_state
     states, references = [], []
     plan_times = 0.1 * np.arange(horizon + 1)
@@ -316,3 +317,29 @@ def test_speed_only_tracking_floor_grows_a_tenth_of_a_metre_per_mps_of_speed_cha
 
     assert final_offset(1.5, 12.0) - final_offset(1.5, 6.0) == pytest.approx(0.6, abs=0.02)
     assert 0.6 < final_offset(1.0, 6.0) < final_offset(1.5, 6.0) < 1.2
+
+
+def test_lateral_only_lqr_removes_the_along_track_floor_and_keeps_the_lqr_steering():
+    # The diagnostic controller: the braking reference that leaves nuPlan's LQR 0.5-0.8 m past it
+    # is followed exactly along the track, at the reference's speed ...
+    vehicle = VehicleParameters.from_box(5.0, 1.8)
+    v0, a0 = 15.0, -2.0
+
+    def braking(t):
+        return v0 * t + 0.5 * a0 * t ** 2, np.zeros_like(t), np.zeros_like(t), v0 + a0 * t
+
+    start = rear_axle_state_to_ego(np.array([0.0, 0.0, 0.0, v0, a0, 0.0, 0.0]), 0.0, vehicle)
+    states, refs = _track(vehicle, braking, start, 40, controller=LateralOnlyLQR(vehicle))
+    assert np.abs(states[:, 0] - refs[:, 0]).max() < 1e-6
+    assert np.abs(states[:, StateIndex.SPEED] - (v0 + a0 * 0.1 * np.arange(1, 41))).max() < 1e-6
+    # ... and a lateral offset is steered out by the LQR's own steering, not placed away
+    offset = rear_axle_state_to_ego(np.array([0.0, 0.5, 0.0, 10.0, 0.0, 0.0, 0.0]), 0.0, vehicle)
+
+    def straight(t):
+        return 10.0 * t, np.zeros_like(t), np.zeros_like(t), np.full_like(t, 10.0)
+
+    lqr_states, _ = _track(vehicle, straight, offset, 30)
+    lateral_states, _ = _track(vehicle, straight, offset, 30, controller=LateralOnlyLQR(vehicle))
+    assert np.allclose(lateral_states[:, 1], lqr_states[:, 1], atol=1e-3)  # same lateral response
+    assert lateral_states[0, 1] > 0.4 and abs(lateral_states[-1, 1]) < 0.2  # steered back within 3 s
+    assert make_controller("lqr_lateral", vehicle).name == "lqr_lateral"

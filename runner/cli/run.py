@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from mbappe.control import CONTROLLERS
 from mbappe.errors import MbappeError
 from mbappe.planning import BUILTIN_PLANNERS
 from runner.loop.agent_modes import AGENT_MODES
@@ -53,7 +54,9 @@ def add_selection_options(add) -> None:
     add("--agents", choices=AGENT_MODES, default="non-reactive",
         help="non-reactive (CLS-NR, default), reactive (CLS-R: SUMO drives the agents) or "
              "reactive:assertive / reactive:cautious (reactive with those driver profiles)")
-    add("--controller", choices=["lqr", "perfect"], default="lqr")
+    add("--controller", choices=list(CONTROLLERS), default="lqr",
+        help="lqr (nuPlan's LQR tracker and bicycle, default), perfect (the ego placed on the plan), "
+             "lqr_lateral (a diagnostic: the LQR's steering with the plan's along-track motion exact)")
     add("--seed", type=int, default=0)
 
 
