@@ -306,6 +306,20 @@ class LQRController:
         return rear_axle_state_to_ego(new_state, ego.time + self.dt, self.vehicle)
 
 
+def _plan_at(trajectory: Trajectory, t: float, speed_now: float) -> tuple[float, float, float, float, float]:
+    """The plan's box-centre x, y, heading (unwrapped), speed (>= 0) and acceleration at ``t``
+    (acceleration from the speeds when the plan has none)."""
+    time = np.asarray(trajectory.time, dtype=float)
+    heading = float(np.interp(t, time, np.unwrap(np.asarray(trajectory.heading, dtype=float))))
+    speed = max(float(np.interp(t, time, trajectory.speed)), 0.0)
+    if trajectory.acceleration is not None:
+        accel = float(np.interp(t, time, trajectory.acceleration))
+    else:
+        accel = (speed - speed_now) / t
+    return (float(np.interp(t, time, trajectory.x)), float(np.interp(t, time, trajectory.y)), heading,
+            speed, accel)
+
+
 class PerfectTracking:
     """The ego is placed exactly on the planned pose ``dt`` ahead (the public MBAPPE code's setting)."""
 
@@ -315,22 +329,13 @@ class PerfectTracking:
         self.vehicle, self.dt = vehicle, dt
 
     def step(self, ego: EgoState, trajectory: Trajectory) -> EgoState:
-        time = np.asarray(trajectory.time, dtype=float)
-        t = self.dt
-        heading_unwrapped = np.unwrap(np.asarray(trajectory.heading, dtype=float))
-        heading = float(np.interp(t, time, heading_unwrapped))
-        speed = max(float(np.interp(t, time, trajectory.speed)), 0.0)
-        if trajectory.acceleration is not None:
-            accel = float(np.interp(t, time, trajectory.acceleration))
-        else:
-            accel = (speed - ego.speed) / self.dt
+        x, y, heading, speed, accel = _plan_at(trajectory, self.dt, ego.speed)
         yaw_rate = float(wrap_angle(heading - ego.heading)) / self.dt
         if trajectory.steering is not None:
-            steering = float(np.interp(t, time, trajectory.steering))
+            steering = float(np.interp(self.dt, trajectory.time, trajectory.steering))
         else:
             steering = float(np.arctan(self.vehicle.wheelbase * yaw_rate / speed)) if speed > 0.1 else 0.0
-        return EgoState(time=ego.time + self.dt, x=float(np.interp(t, time, trajectory.x)),
-                        y=float(np.interp(t, time, trajectory.y)), heading=float(wrap_angle(heading)),
+        return EgoState(time=ego.time + self.dt, x=x, y=y, heading=float(wrap_angle(heading)),
                         speed=speed, acceleration=accel, steering=steering, yaw_rate=yaw_rate)
 
 
@@ -348,19 +353,11 @@ class LateralOnlyLQR(LQRController):
 
     def step(self, ego: EgoState, trajectory: Trajectory) -> EgoState:
         moved = ego_to_rear_axle_state(super().step(ego, trajectory), self.vehicle)
-        time = np.asarray(trajectory.time, dtype=float)
-        heading = float(np.interp(self.dt, time, np.unwrap(np.asarray(trajectory.heading, dtype=float))))
-        pose = np.array([float(np.interp(self.dt, time, trajectory.x)),
-                         float(np.interp(self.dt, time, trajectory.y)), heading])
-        target = centre_poses_to_rear_axle(pose[None], self.vehicle)[0]
+        x, y, heading, speed, accel = _plan_at(trajectory, self.dt, ego.speed)
+        target = centre_poses_to_rear_axle(np.array([[x, y, heading]]), self.vehicle)[0]
         along = np.array([np.cos(target[2]), np.sin(target[2])])
         offset = moved[[StateIndex.X, StateIndex.Y]] - target[:2]
         moved[[StateIndex.X, StateIndex.Y]] -= float(offset @ along) * along
-        speed = max(float(np.interp(self.dt, time, trajectory.speed)), 0.0)
-        if trajectory.acceleration is not None:
-            accel = float(np.interp(self.dt, time, trajectory.acceleration))
-        else:
-            accel = (speed - ego.speed) / self.dt
         moved[StateIndex.SPEED] = speed
         moved[StateIndex.ACCELERATION] = accel
         moved[StateIndex.YAW_RATE] = speed * np.tan(moved[StateIndex.STEERING]) / self.vehicle.wheelbase

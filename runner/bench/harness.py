@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mbappe.control import CONTROLLERS
 from runner.loop.agent_modes import AGENT_MODES
 
 
@@ -27,7 +28,7 @@ def register(subparsers) -> None:
     parser.add_argument("--cache-dir", default=None, metavar="DIR")
     parser.add_argument("--scenario", default=None, metavar="ID", help="this scenario instead of the busiest")
     parser.add_argument("--agents", choices=AGENT_MODES, default="non-reactive")
-    parser.add_argument("--controller", choices=["lqr", "perfect"], default="lqr")
+    parser.add_argument("--controller", choices=list(CONTROLLERS), default="lqr")
     parser.add_argument("--repeat", type=int, default=1,
                         help="run the scenario N times (figures of the last)")
     parser.add_argument("--split-run", action="store_true", help="also time a whole-split IDM batch run")

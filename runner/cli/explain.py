@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from mbappe.control import CONTROLLERS
 from mbappe.errors import MbappeError
 from runner.loop.agent_modes import AGENT_MODES
 
@@ -37,7 +38,7 @@ def register(subparsers) -> None:
     add("--out", required=True, metavar="DIR", help="output folder")
     add("--planner-opt", action="append", default=[], metavar="KEY=VALUE", help="MBAPPE option (repeatable)")
     add("--agents", choices=AGENT_MODES, default="non-reactive")
-    add("--controller", choices=["lqr", "perfect"], default="lqr")
+    add("--controller", choices=list(CONTROLLERS), default="lqr")
     add("--replay", action="store_true", help="plan along the expert's drive instead of closed loop")
     add("--visited-only", action="store_true", help="JSON: only the visited nodes (and the root)")
     add("--seed", type=int, default=0)
