@@ -109,6 +109,7 @@ REAL_CITIES = (City(BOLOGNA_NAME, BOLOGNA_SUMOCFG, 0.0),
 REAL_WINDOWS = (0, 1)
 TEST_WINDOWS = (2,)
 TEST_SYNTHETIC_SEEDS = (3, 4)  # val14 uses 0 (smoke), 1 and 2
+POOL_SYNTHETIC_SEEDS = (6,)  # the pool's own seed beside test14's (perturbed uses 5)
 
 
 # Small maps, one log each. arterial_b (three lanes + a turn lane, dense) is the one that gives
@@ -128,10 +129,21 @@ TEST14_LOGS = ([LogSpec(map_id, seed, 600.0) for map_id in MAP_SPECS for seed in
 PERTURBED_LOGS = [PerturbedLogSpec(map_id, perturb.PERTURBED_SEED, perturb.PERTURBED_DURATION_S, p.name)
                   for p in perturb.PERTURBATIONS.values() for map_id in p.maps]
 PERTURBED_PER_TYPE = 3  # 8 kinds x 14 types x 3: about val14's size
+# pool: what hard splits are drawn from (issue 23; `mbappe scenarios select-hard`): test14's logs,
+# which nothing was developed on, and a further seed of every synthetic map; up to POOL_PER_TYPE of
+# each type. At 220 of a type over 44 logs the round-robin takes about the first five of every
+# log's queue, where test14 takes the first one of 20 of its 30 logs: test14's 280 scenes are all in
+# the pool (as built at catalogue v3; a hard split drawn from it may share scenes with test14).
+# The cities add no log: their demand hour is used whole by real (windows 0-1) and test14 (window
+# 2), and another SUMO seed over the same hour replays the same trips (the scenes the real split was
+# developed on).
+POOL_LOGS = TEST14_LOGS + [LogSpec(map_id, seed, 600.0) for map_id in MAP_SPECS
+                           for seed in POOL_SYNTHETIC_SEEDS]
+POOL_PER_TYPE = 220  # 14 x 220 = 3,080 scenarios
 SPLIT_LOGS: dict[str, list] = {"smoke": SMOKE_LOGS, "val14": VAL14_LOGS, "real": REAL_LOGS,
-                               "test14": TEST14_LOGS, "perturbed": PERTURBED_LOGS}
+                               "test14": TEST14_LOGS, "perturbed": PERTURBED_LOGS, "pool": POOL_LOGS}
 PER_TYPE = {"smoke": 1, "val14": MAX_PER_TYPE, "real": MAX_PER_TYPE, "test14": MAX_PER_TYPE, "full": None,
-            "perturbed": PERTURBED_PER_TYPE}
+            "perturbed": PERTURBED_PER_TYPE, "pool": POOL_PER_TYPE}
 
 
 def is_log_valid(cache_dir: Path, spec) -> bool:
@@ -315,7 +327,7 @@ def split_specs(split: str, cache_dir: Path | None = None) -> list:
         return SPLIT_LOGS[split]
     if split == "full":
         seen, out = set(), []
-        for s in VAL14_LOGS + REAL_LOGS + TEST14_LOGS:
+        for s in VAL14_LOGS + REAL_LOGS + POOL_LOGS:
             if s.log_id not in seen:
                 seen.add(s.log_id)
                 out.append(s)

@@ -59,7 +59,7 @@ AGENT_COLUMNS = {
 
 LIGHT_COLUMNS = {"step": "int32", "tls_id": "string", "state": "string"}
 
-SPLITS = ("smoke", "val14", "real", "test14", "full", "perturbed")
+SPLITS = ("smoke", "val14", "real", "test14", "full", "perturbed", "pool")
 
 SCENARIO_TYPES = (
     "starting_left_turn",

@@ -226,6 +226,32 @@ def test_simulated_output_starts_at_the_ego_and_tracks_the_path(straight_net):
         make_planner("pdm_closed", {"output": "poses"})
 
 
+def test_compiled_proposal_unroll_matches_the_numpy_loop(junction_net, monkeypatch):
+    """The IDM proposals' compiled unroll (what plan() runs) gives the numpy loop's progress,
+    speed and leader of every proposal bit for bit, with a slower car ahead and a red light:
+    both leader kinds, the free road, and the chosen proposal's extension to 8 s."""
+    import copy
+
+    from mbappe.planners.pdm import proposals
+
+    compiled, checked = proposals.ProposalGenerator.unroll, []
+
+    def both(self, rows, first, last):
+        reference = copy.deepcopy(self)
+        reference.unroll_numpy(rows, first, last)
+        compiled(self, rows, first, last)
+        for name in ("progress", "speed", "lead"):
+            assert np.array_equal(getattr(self, name), getattr(reference, name), equal_nan=True), name
+        checked.append((len(rows), first, last))
+
+    monkeypatch.setattr(proposals.ProposalGenerator, "unroll", both)
+    road_map = RoadMap.load(junction_net)
+    car = AgentSpec("car", -20.0, -1.6, 0.0, 4.0, length=4.5)
+    drive(road_map, ("west_in", "east_out"), (-45.0, -1.6, 0.0, 8.0), [car],
+          lights=scenes.tls_lights(road_map, "C", "r"), ticks=40)
+    assert (15, 1, 40) in checked and (1, 41, 80) in checked and len(checked) >= 40
+
+
 def test_compiled_rollout_matches_the_numpy_simulation():
     # simulate_compiled (MBAPPE's tracked_check) is simulate's loop in numba: same states to
     # rounding, on curved references at several speeds, from a state off the reference, and in

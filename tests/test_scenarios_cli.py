@@ -14,7 +14,7 @@ import pytest
 from runner.cli.main import main
 from sumo_scenarios.build import build_split
 from sumo_scenarios.catalogue import get_scenario, load_agents, load_log_window, load_split
-from sumo_scenarios.schema import HISTORY_STEPS, SCENARIO_STEPS, SCENARIO_TYPES
+from sumo_scenarios.schema import HISTORY_STEPS, SCENARIO_STEPS, SCENARIO_TYPES, SPLITS
 
 
 def test_smoke_has_one_scenario_of_each_type(smoke_cache):
@@ -271,6 +271,21 @@ def test_a_wildau_scene_with_a_train_runs_closed_loop(shipped_city_cache, tmp_pa
                  "--no-progress"]) == 0
     rows = pd.read_parquet(out / "results.parquet")
     assert rows["status"].tolist() == ["ok"], rows["error"].tolist()
+
+
+def test_the_pool_is_test14s_logs_and_a_new_seed_and_nothing_developed_on():
+    """The pool that hard splits are drawn from: every test14 log, one more seed of every synthetic
+    map, no log of val14 or real, and at least 3,000 scenarios' worth of per-type quota."""
+    from sumo_scenarios import build
+
+    pool = [s.log_id for s in build.split_specs("pool")]
+    assert len(pool) == len(set(pool))
+    assert {s.log_id for s in build.split_specs("test14")} <= set(pool)
+    developed = {s.log_id for s in build.split_specs("val14") + build.split_specs("real")}
+    assert not set(pool) & developed
+    assert {s.map_id for s in build.split_specs("pool") if s.seed == 6} == set(build.MAP_SPECS)
+    assert build.PER_TYPE["pool"] * 14 >= 3000
+    assert "pool" in SPLITS
 
 
 def test_real_and_test14_logs_are_disjoint_windows_of_both_cities():

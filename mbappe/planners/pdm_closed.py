@@ -30,7 +30,7 @@ from mbappe.planners.pdm.observation import forecast, red_lights, update_collide
 from mbappe.planners.pdm.path import PDMPath
 from mbappe.planners.pdm.proposals import IDMParameters, ProposalGenerator
 from mbappe.planners.pdm.scorer import LaneAreas, score
-from mbappe.planners.pdm.simulator import simulate
+from mbappe.planners.pdm.simulator import simulate_compiled
 from mbappe.types import DT, PLAN_STEPS, Observation, PlannerContext, Trajectory
 
 FALLBACK_TARGET_SPEED = 15.0  # m/s when the lane has no speed limit
@@ -172,7 +172,9 @@ class PDMClosedPlanner:
 
         # simulation and scoring
         state = ego_to_rear_axle_state(ego, vehicle)
-        states = simulate(state, proposals, vehicle.wheelbase)
+        # the compiled loop: simulate()'s arithmetic (tests/test_pdm_closed.py), 9 of PDM's 23 ms a
+        # tick as a numpy loop over the 40 steps
+        states = simulate_compiled(state, proposals, vehicle.wheelbase)
         result = score(states, vehicle, agents, self._areas, self._paths[0], self._ignored, DT)
         best = int(np.argmax(result.scores))
         self.last.update(scores=result.scores, result=result, best=best, start_lane=start_lane,
@@ -188,7 +190,7 @@ class PDMClosedPlanner:
         poses = generator.poses(np.array([best]), PLAN_STEPS + 1)[0]  # rear axle
         r2c = vehicle.rear_axle_to_center
         if self.output == "simulated":  # what the LQR tracker would make of the path, 8 s
-            sim = simulate(state, poses[None], vehicle.wheelbase)[0]
+            sim = simulate_compiled(state, poses[None], vehicle.wheelbase)[0]
             self.last.update(plan_ms=1e3 * (time.perf_counter() - started))
             heading = sim[:, StateIndex.HEADING]
             return Trajectory(time=DT * np.arange(PLAN_STEPS + 1), x=sim[:, 0] + r2c * np.cos(heading),

@@ -17,9 +17,11 @@ intersects shapely polygons; on a path's own frame the two agree for boxes on th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from mbappe.planners.pdm.observation import MAP_COUNT, Forecast, RedLight
 from mbappe.planners.pdm.path import PDMPath
@@ -141,7 +143,19 @@ class ProposalGenerator:
         return lead
 
     def unroll(self, rows: np.ndarray, first: int, last: int) -> None:
-        """Steps ``first`` .. ``last`` (inclusive) for the proposals ``rows``."""
+        """Steps ``first`` .. ``last`` (inclusive) for the proposals ``rows``: ``unroll_numpy``'s
+        arithmetic compiled (tests/test_pdm_closed.py compares the two), 5 of PDM's 12 ms a tick
+        as the numpy loop over 80 steps."""
+        p = self.params
+        _unroll_compiled(np.asarray(rows, dtype=np.int64), int(first), int(last), self.progress, self.speed,
+                         self.lead, self.target, self.lateral, self.path_length, self.obstacle_s,
+                         self.obstacle_near, self.obstacle_speed, float(self.front), float(self.ego_length),
+                         float(self.dt), self.update_rate, bool(self.leader_at_first_step), float(p.min_gap),
+                         float(p.headway), float(p.accel_max), float(p.decel_max), float(p.exponent))
+
+    def unroll_numpy(self, rows: np.ndarray, first: int, last: int) -> None:
+        """``unroll`` with numpy over the rows, step by step: the reference the compiled loop
+        follows (``leader`` and ``idm_step`` as the public code's batch policy has them)."""
         for k in range(first, last + 1):
             if k % self.update_rate == 0 or (k == 1 and self.leader_at_first_step):
                 self.lead[rows, k] = self.leader(rows, self.progress[rows, k - 1], k // 2)
@@ -158,3 +172,53 @@ class ProposalGenerator:
         for i, row in enumerate(rows):
             out[i] = self.paths[self.lateral[row]].interpolate(self.progress[row, :count])
         return out
+
+
+@njit(cache=True, error_model="numpy")  # numpy's division semantics (a zero target speed gives inf)
+def _unroll_compiled(rows, first, last, progress, speed, lead, target, lateral, path_length, obstacle_s,
+                     obstacle_near, obstacle_speed, front, ego_length, dt, update_rate, leader_at_first_step,
+                     min_gap, headway, accel_max, decel_max, exponent):
+    """``ProposalGenerator.unroll_numpy`` one proposal at a time: the leader (the first nearest
+    obstacle ahead in the path's corridor, else the path's end) every ``update_rate`` steps, then
+    one IDM step."""
+    braking = 2.0 * math.sqrt(accel_max * decel_max)
+    obstacles = obstacle_s.shape[1]
+    for k in range(first, last + 1):
+        update = k % update_rate == 0 or (k == 1 and leader_at_first_step)
+        m = k // 2
+        for r in rows:
+            if update:
+                lead_s, lead_v, lead_rear = path_length[r], 0.0, ego_length / 2.0
+                now = progress[r, k - 1]
+                path = lateral[r]
+                best, best_gap = -1, np.inf
+                for j in range(obstacles):
+                    if obstacle_s[path, j, m] > now:  # False for NaN (off the corridor)
+                        gap = max(obstacle_near[path, j, m] - (now + front), 0.0)
+                        if gap < best_gap:
+                            best, best_gap = j, gap
+                if best >= 0:
+                    lead_s, lead_v, lead_rear = now + best_gap, obstacle_speed[path, best, m], 0.0
+                lead[r, k, 0], lead[r, k, 1], lead[r, k, 2] = lead_s, lead_v, lead_rear
+            else:
+                for i in range(3):
+                    lead[r, k, i] = lead[r, k - 1, i]
+            v, x = speed[r, k - 1], progress[r, k - 1]
+            s_star = min_gap + v * headway + v * (v - lead[r, k, 1]) / braking
+            s_alpha = max(lead[r, k, 0] - x - lead[r, k, 2], min_gap)
+            ratio = s_star / s_alpha
+            accel = accel_max * (1.0 - (v / target[r]) ** exponent - ratio * ratio)
+            accel = min(max(accel, -decel_max), accel_max)
+            progress[r, k] = x + dt * v
+            speed[r, k] = v + dt * accel
+
+
+def warm_up() -> None:
+    """Load the compiled unroll (numba's disk cache still costs each new process its first call's
+    load and link): the batch forkserver calls this once, so every scenario's worker inherits it."""
+    steps = 3
+    progress, speed, lead = np.zeros((1, steps)), np.full((1, steps), 5.0), np.zeros((1, steps, 3))
+    nan = np.full((1, 1, 2), np.nan)
+    _unroll_compiled(np.zeros(1, np.int64), 1, steps - 1, progress, speed, lead, np.full(1, 10.0),
+                     np.zeros(1, np.int64), np.full(1, 50.0), nan, nan, np.zeros((1, 1, 2)), 3.9, 5.0, 0.1, 2,
+                     True, 1.0, 1.5, 1.5, 3.0, 10.0)
