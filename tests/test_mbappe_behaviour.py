@@ -603,3 +603,57 @@ def test_yields_to_a_jaywalker_that_steps_out_unforecast(straight_net):
     assert np.all(road_map.distance_outside(ego_boxes) <= 0.3)
     reached = np.flatnonzero(xs + EGO_LENGTH / 2 >= ped_x - 0.25)
     assert reached.size and speeds[reached[0]] < 7.0
+
+
+def _close_nodes(tree) -> int:
+    """Nodes paying the headway / TTC penalty (a non-terminal negative collision term)."""
+    return int(np.sum((tree.cause[1:] == 0) & (tree.terms[1:, 1] < 0.0)))
+
+
+def test_the_headway_gap_is_kept_to_cars_going_the_egos_way_only(junction_net, straight_net):
+    """A right turn (west_in -> south_out) past a car waiting at the south arm's stop line, in the
+    lane beside south_out, facing the other way. The headway box, stretched along the ego's
+    heading, sweeps over that car in the turn: without ``headway_same_way`` branches pay the
+    close penalty for it; with it none do, and the ego turns. A lead going the ego's way is still
+    kept at a distance."""
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "south_out")
+    waiting = AgentSpec("waiting", 1.6, -7.2 - 3.5, np.pi / 2, 0.0, length=4.5)
+    obs = scenes.observation(road_map, (-20.0, -1.6, 0.0, 5.0), route, [waiting])
+    swept = planner_for(road_map, route, headway_same_way=False, ttc_penalty=0.0)
+    swept.plan(obs)
+    assert _close_nodes(swept.last_tree) > 0
+    same_way = planner_for(road_map, route, headway_same_way=True, ttc_penalty=0.0)
+    same_way.plan(obs)
+    assert _close_nodes(same_way.last_tree) == 0
+    straight = RoadMap.load(straight_net)
+    lead = scenes.observation(straight, (20.0, -1.6, 0.0, 7.0), ("E0",),
+                              [AgentSpec("car", 20.0 + 2.25 + 8.0 + 2.25, -1.6, 0.0, 4.0, length=4.5)])
+    follower = planner_for(straight, ("E0",), headway_same_way=True)
+    follower.plan(lead)
+    assert _close_nodes(follower.last_tree) > 0
+
+
+def test_the_tail_lets_a_crossing_car_pass_instead_of_calling_the_branch_doomed(junction_net):
+    """The ego drives east at 6 m/s towards junction C (26 m away); a car crosses it northwards
+    at 8 m/s, there when the ego would be at its speed. The tail's constant-speed look-ahead meets
+    the car: as a wall it dooms every unexpanded child that cannot stop 2 m short of the meeting
+    point; with ``tail_crossing`` the car is waited for (it drives out of the path) and none is
+    doomed by it. The closed loop with it still never touches the car."""
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "east_out")
+    crossing = AgentSpec("crossing", 1.6, -33.0, np.pi / 2, 8.0, length=4.5)
+    obs = scenes.observation(road_map, (-26.0, -1.6, 0.0, 6.0), route, [crossing])
+
+    def doomed(tree):  # unexpanded children valued at a collision by the tail alone
+        return int(np.sum((tree.visits[1:] == 0) & (tree.cause[1:] == 0) & (tree.q[1:] < -3.0)))
+
+    wall = planner_for(road_map, route, tail_crossing=False)
+    wall.plan(obs)
+    waits = planner_for(road_map, route, tail_crossing=True)
+    waits.plan(obs)
+    assert doomed(wall.last_tree) > 0 and doomed(waits.last_tree) < doomed(wall.last_tree)
+    planner = planner_for(road_map, route, tail_crossing=True)
+    observations, _ = scenes.closed_loop(planner, obs, ticks=80)
+    assert not _boxes_meet(observations, 0)
+    assert observations[-1].ego.x > 5.0  # through the junction once the car has passed

@@ -141,6 +141,8 @@ class MctsConfig:
     headway_time: float = _option(1.0, "s, the gap kept ahead: min gap + v x this (with headway_penalty)")
     headway_min_gap: float = _option(2.0, "m, the headway gap's constant part")
     headway_penalty: float = _option(0.0, "reward of a segment that enters that gap behind an agent (0: off)")
+    headway_same_way: bool = _option(False, "the headway gap counts only agents going the ego's way (within "
+                                            "45 degrees), not those a turn's stretched box sweeps")
     ttc_penalty: float = _option(0.0, "reward of a segment on course to meet an agent within 0.9 s (0: off)")
     close_once: bool = _option(False, "a branch pays the headway / TTC penalty on its first close segment "
                                       "only (nuPlan scores TTC once per scenario)")
@@ -148,6 +150,9 @@ class MctsConfig:
                                           "`straight` projected straight at their speed, as nuPlan's metric")
     tail_turn_speed: bool = _option(False, "the tail meets curves too sharp for the speed (must slow down "
                                            "first)")
+    tail_crossing: bool = _option(False, "the tail meets a car crossing the path (30-150 degrees, over "
+                                         "1 m/s) as a wait until it has passed, not as a wall to stop short "
+                                         "of")
     stopped_ego_speed: float = _option(-1.0, "m/s: collisions are not counted while the ego is at or below "
                                              "this speed (nor the headway penalty), as nuPlan does not count "
                                              "them against it (its stopped-ego class); -1: every overlap "

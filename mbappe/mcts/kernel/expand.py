@@ -12,7 +12,15 @@ import math
 import numpy as np
 from numba import njit
 
-from mbappe.mcts.kernel.geometry import centreline, collides, collides_projected, off_drivable, raster_bits
+from mbappe.mcts.kernel.geometry import (
+    SAME_WAY_COS,
+    centreline,
+    collides,
+    collides_projected,
+    collision,
+    off_drivable,
+    raster_bits,
+)
 from mbappe.mcts.kernel.layout import (
     BACKUP_BEST,
     F_BRAKE_SLACK,
@@ -25,6 +33,7 @@ from mbappe.mcts.kernel.layout import (
     F_HALF_WIDTH,
     F_HEADWAY_MIN_GAP,
     F_HEADWAY_PENALTY,
+    F_HEADWAY_SAME_WAY,
     F_HEADWAY_TIME,
     F_LAT_ACCEL_LIMIT,
     F_LATERAL_GROWTH,
@@ -164,6 +173,9 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
     corners_mode = ip[I_DRIVABLE_CORNERS] != 0
     recover_depth = ip[I_RECOVER_DEPTH]
     headway_check = fp[F_HEADWAY_PENALTY] != 0.0
+    # headway_same_way: the gap is kept behind cars going the ego's way, not to cars crossing or
+    # waiting beside the path that the stretched box sweeps in a turn
+    headway_cos = SAME_WAY_COS if fp[F_HEADWAY_SAME_WAY] > 0.0 else -2.0
     # the tail looks for the road's end at the box front: unless the front is already off the
     # road (a corner off the road at the root, e.g. after a tracking error, must not disable it)
     front_heading = state[0, ST_YAW]
@@ -248,7 +260,8 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                 gx = cx + 0.5 * gap * math.cos(yaw)
                 gy = cy + 0.5 * gap * math.sin(yaw)
                 close = (
-                    collides(gx, gy, yaw, ti, ghl, hw, math.sqrt(ghl * ghl + hw * hw), agents, rear_ok) == 1
+                    collision(gx, gy, yaw, ti, ghl, hw, math.sqrt(ghl * ghl + hw * hw), agents, rear_ok, 0.0,
+                              headway_cos)[0] == 1
                 )
             if ttc_check and not close and hit == 0 and step % 5 == 4:
                 # nuPlan's time-to-collision: the ego projected straight along its heading at its

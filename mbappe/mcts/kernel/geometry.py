@@ -150,6 +150,10 @@ def boxes_separated(dx, dy, ec, es, hl, hw, ac, asn, ahl, ahw):
     return False
 
 
+CROSSING_COS = 0.866  # |cos| of the heading difference under which an agent crosses (30 degrees)
+SAME_WAY_COS = 0.707  # cos of the heading difference under which an agent goes the ego's way (45 degrees)
+
+
 @njit(cache=True)
 def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0):
     """Ego box (centre cx, cy, heading ch) against every agent at future time index ``ti``:
@@ -159,7 +163,15 @@ def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0
     (it runs into the ego from behind: not the ego's fault in nuPlan, and in a non-reactive log
     replay the agents that followed the expert drive through an ego that is ahead of it).
     ``grow``: metres added to the ego's half width against moving agents only."""
+    return collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok, grow)[0]
+
+
+@njit(cache=True)
+def collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0, min_cos=-2.0):
+    """``collides`` and the agent it found: (result, agent index; -1 with none). ``min_cos``: moving
+    agents headed more than acos(min_cos) off ``ch`` are not counted (the headway's leads)."""
     result = 0
+    found = -1
     ec = math.cos(ch)
     es = math.sin(ch)
     for a in range(agents.x.shape[1]):
@@ -169,15 +181,34 @@ def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0
         r = ego_radius + agents.radius[ti, a] + (grow if moving else 0.0)
         if dx * dx + dy * dy > r * r:
             continue
+        if moving and agents.cos[ti, a] * ec + agents.sin[ti, a] * es < min_cos:
+            continue
         ehw = hw + grow if moving else hw
         if rear_ok and moving and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
             continue
         if not boxes_separated(dx, dy, ec, es, hl, ehw, agents.cos[ti, a], agents.sin[ti, a],
                                agents.half_length[ti, a], agents.half_width[a]):
             if moving:
-                return 1  # CAUSE_COLLISION: the worst, stop looking
+                return 1, a  # CAUSE_COLLISION: the worst, stop looking
             result = 2
-    return result
+            found = a
+    return result, found
+
+
+@njit(cache=True)
+def crossing_speed(ti, a, ch, dt, agents):
+    """The speed (m/s, over the forecast's last 0.3 s) of agent ``a`` at time index ``ti`` when it
+    crosses heading ``ch`` (30 to 150 degrees off it), else 0: leads, followers and oncoming cars
+    stay in the way, a crossing car drives out of it."""
+    if agents.static[a] != 0:
+        return 0.0
+    if abs(agents.cos[ti, a] * math.cos(ch) + agents.sin[ti, a] * math.sin(ch)) > CROSSING_COS:
+        return 0.0
+    back = min(3, ti)
+    if back == 0:
+        return 0.0
+    return math.hypot(agents.x[ti, a] - agents.x[ti - back, a], agents.y[ti, a] - agents.y[ti - back, a]) / (
+        back * dt)
 
 
 @njit(cache=True)

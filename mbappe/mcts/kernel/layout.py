@@ -81,8 +81,10 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_ROAD_LAT_ACCEL,  # m/s^2, the cap where the path is on a road's own lanes, not a junction (0: off)
     F_TTC_STRAIGHT,  # 1: the TTC test projects the agents straight too (as the metric), 0: their forecasts
     F_CLOSE_ONCE,  # 1: a branch pays the headway / TTC penalty at most once (on its first such segment)
-) = range(49)
-NUM_F = 49
+    F_TAIL_CROSSING,  # 1: the tail waits for a crossing car to pass instead of stopping short of it
+    F_HEADWAY_SAME_WAY,  # 1: the headway gap counts only cars going the ego's way (within 45 degrees)
+) = range(51)
+NUM_F = 51
 LATERAL_GROWTH_MAX = 0.8  # m: the lateral_growth hedge never exceeds a quarter of a lane
 # The tracking law's lateral-acceleration cap rises linearly from F_TRACK_LAT_ACCEL at this speed
 # to F_TRACK_LAT_ACCEL_HIGH at that one (a human's budget in a junction turn, more on open roads).

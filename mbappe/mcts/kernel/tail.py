@@ -11,7 +11,7 @@ import math
 
 from numba import njit
 
-from mbappe.mcts.kernel.geometry import collides, raster_bits
+from mbappe.mcts.kernel.geometry import collision, crossing_speed, raster_bits
 from mbappe.mcts.kernel.layout import (
     F_COLLISION_PENALTY,
     F_DT,
@@ -22,6 +22,7 @@ from mbappe.mcts.kernel.layout import (
     F_REAR_TO_CENTER,
     F_SPEED_CAP,
     F_STATIC_PENALTY,
+    F_TAIL_CROSSING,
     F_TAIL_TURN_SPEED,
     F_TAIL_WEIGHT,
     F_TRACK_LAT_ACCEL,
@@ -66,6 +67,8 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
         ref_ds = math.hypot(ref[1, 0] - ref[0, 0], ref[1, 1] - ref[0, 1])
     blocked = -1.0
     hit_penalty = 0.0
+    wait = 0.0  # s lost waiting for crossing cars to pass (tail_crossing)
+    waited_for = -1  # the last of them (met again at the next steps while it crosses)
     n = int(remaining / 0.5 + 1e-9)
     base_ti = child_depth * ip[I_STEPS]
     if v > 0.05:
@@ -101,7 +104,18 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
             cy = ry + r2c * math.sin(heading)
             ti = base_ti + 5 * k
             if ti < agents.x.shape[0]:
-                hit = collides(cx, cy, heading, ti, hl, hw, ego_radius, agents, fp[F_REAR_OK] > 0.0)
+                hit, agent = collision(cx, cy, heading, ti, hl, hw, ego_radius, agents, fp[F_REAR_OK] > 0.0)
+                if hit == 1 and fp[F_TAIL_CROSSING] > 0.0 and wait < remaining:
+                    # a car crossing the path drives out of it: the ego can let it pass (unless it
+                    # is at the ego's nose already, which the segment's own test sees); the time
+                    # it takes to clear the ego's box is lost, the look-ahead goes on behind it
+                    if agent == waited_for:
+                        continue
+                    speed = crossing_speed(ti, agent, heading, dt, agents)
+                    if speed > 1.0 and travel > v * 0.5:
+                        wait += (2.0 * agents.half_length[ti, agent] + 2.0 * hw + 2.0) / speed
+                        waited_for = agent
+                        continue
                 if hit != 0:
                     blocked = travel
                     hit_penalty = fp[F_COLLISION_PENALTY] if hit == 1 else fp[F_STATIC_PENALTY]
@@ -113,7 +127,7 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
                 hit_penalty = fp[F_OFFROAD_PENALTY]
                 break
     if blocked < 0.0:
-        return fp[F_TAIL_WEIGHT] * (remaining / seg_time) * min(1.0, v * seg_time / norm)
+        return fp[F_TAIL_WEIGHT] * (max(remaining - wait, 0.0) / seg_time) * min(1.0, v * seg_time / norm)
     # the obstacle lies up to 0.5 s of travel before where it was found: can the ego still stop
     # 2 m short of it at 3 m/s^2? If not the branch is doomed; if so, the progress that fits
     if v * v / (2.0 * 3.0) > blocked - 0.5 * v - 2.0:
