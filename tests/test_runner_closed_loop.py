@@ -56,6 +56,30 @@ def test_log_replay_with_perfect_tracking_reproduces_the_expert(follow_scenario,
     assert len(history.planner) == 150
 
 
+def test_log_replay_sampled_as_nuplan_keeps_every_fifth_pose_and_interpolates_between():
+    """The default sample_s = 0.5 (nuPlan's LogFuturePlanner: 16 poses over 8 s): the plan holds
+    the logged pose at every 0.5 s and the straight line between, across the heading's +-pi wrap
+    too; sample_s = 0.1 returns every logged pose."""
+    from types import SimpleNamespace
+
+    t = DT * np.arange(200)
+    heading = np.pi - 0.2 + 0.05 * t  # crosses +pi at t = 4 s
+    expert = Trajectory(time=t, x=np.cos(t), y=t ** 2, heading=np.angle(np.exp(1j * heading)),
+                        speed=1.0 + t, acceleration=np.ones_like(t))
+    every, sampled = LogReplayPlanner(sample_s=0.1), LogReplayPlanner()
+    for planner in (every, sampled):
+        planner.initialize(SimpleNamespace(expert=expert))
+    obs = SimpleNamespace(tick=7)
+    full, plan = every.plan(obs), sampled.plan(obs)
+    assert len(plan) == len(full) == 81
+    assert np.allclose(plan.x[::5], full.x[::5]) and np.allclose(plan.y[::5], full.y[::5])
+    assert np.allclose(plan.x[1:5], full.x[0] + (full.x[5] - full.x[0]) * np.arange(1, 5) / 5)
+    assert not np.allclose(plan.y, full.y)  # y = t^2 is not a straight line between samples
+    assert np.allclose(np.angle(np.exp(1j * (plan.heading - full.heading))), 0.0, atol=1e-9)  # linear
+    with pytest.raises(ValueError, match="sample_s"):
+        LogReplayPlanner(sample_s=0.3)
+
+
 def test_log_replay_with_lqr_stays_close(follow_scenario):
     history = run_scenario(follow_scenario, "log_replay", RunConfig(controller="lqr"))
     error = _position_error(history)
