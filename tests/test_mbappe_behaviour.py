@@ -657,3 +657,25 @@ def test_the_tail_lets_a_crossing_car_pass_instead_of_calling_the_branch_doomed(
     observations, _ = scenes.closed_loop(planner, obs, ticks=80)
     assert not _boxes_meet(observations, 0)
     assert observations[-1].ego.x > 5.0  # through the junction once the car has passed
+
+
+def test_a_failed_branch_forfeits_the_rest_of_its_horizon(straight_net):
+    """A lead at 2 m/s 5 m ahead of an ego at 5.4 m/s on a one-lane road (the Wildau starts that
+    ended in the lead under LQR). Every on-road branch is close to the lead in several segments
+    and pays the close penalty each time (-2.5), while leaving the road is one failure (-1.75):
+    the default's plan drives off the road past the lead. With ``terminal_forfeit`` a failed child
+    also loses its remaining decisions at the close penalty's rate, and the plan brakes behind the
+    lead in its lane."""
+    road_map = RoadMap.load(straight_net)
+    lead_x = 20.0 + 2.5 + 5.0 + 2.25
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 5.4), ("E0",),
+                             [AgentSpec("lead", lead_x, -1.6, 0.0, 2.0, length=4.5)])
+    default = planner_for(road_map, ("E0",))
+    default.plan(obs)
+    assert CAUSE_NAMES[default.last_tree.cause[default.last_tree.chosen[0]]] == "offroad"
+    forfeit = planner_for(road_map, ("E0",), terminal_forfeit=True)
+    plan = forfeit.plan(obs)
+    assert forfeit.last_tree.cause[forfeit.last_tree.chosen[0]] == 0
+    assert np.abs(plan.y + 1.6).max() < 0.3
+    lead_rear = lead_x - 2.25 + 2.0 * plan.time  # the lead's rear at constant speed
+    assert np.all(plan.x + EGO_LENGTH / 2 < lead_rear)

@@ -144,6 +144,9 @@ class MctsConfig:
     headway_same_way: bool = _option(False, "the headway gap counts only agents going the ego's way (within "
                                             "45 degrees), not those a turn's stretched box sweeps")
     ttc_penalty: float = _option(0.0, "reward of a segment on course to meet an agent within 0.9 s (0: off)")
+    terminal_forfeit: bool = _option(False, "backup=best: a child that fails (collision, off the road or "
+                                            "route) also loses its remaining decisions at the headway / "
+                                            "TTC penalty's rate")
     close_once: bool = _option(False, "a branch pays the headway / TTC penalty on its first close segment "
                                       "only (nuPlan scores TTC once per scenario)")
     ttc_agents: str = _option("forecast", "the TTC test's agents: `forecast` their forecast poses | "

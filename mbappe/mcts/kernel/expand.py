@@ -47,6 +47,7 @@ from mbappe.mcts.kernel.layout import (
     F_SPEED_PENALTY,
     F_STATIC_PENALTY,
     F_STOPPED_EGO_SPEED,
+    F_TERMINAL_FORFEIT,
     F_TTC_PENALTY,
     F_TTC_STRAIGHT,
     F_WHEELBASE,
@@ -346,5 +347,11 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                 nodes.q[c] += tail_value(
                     fp, ip, state[c], child_depth, speed_limit, ref, agents, raster, front_on_road
                 )
+            elif kind <= 4 and fp[F_TERMINAL_FORFEIT] > 0.0:
+                # terminal_forfeit: a failure ends the branch and forfeits the rest of the horizon
+                # at the close penalty's rate, so leaving the road is never worth more than
+                # staying close behind a car until the horizon (nuPlan zeroes a scenario for the
+                # one, takes a share off for the other)
+                nodes.q[c] += (ip[I_MAX_DEPTH] - child_depth) * min(fp[F_HEADWAY_PENALTY], fp[F_TTC_PENALTY])
     nodes.num_children[node] = n_nodes - first
     return n_nodes

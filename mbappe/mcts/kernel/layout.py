@@ -83,8 +83,9 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_CLOSE_ONCE,  # 1: a branch pays the headway / TTC penalty at most once (on its first such segment)
     F_TAIL_CROSSING,  # 1: the tail waits for a crossing car to pass instead of stopping short of it
     F_HEADWAY_SAME_WAY,  # 1: the headway gap counts only cars going the ego's way (within 45 degrees)
-) = range(51)
-NUM_F = 51
+    F_TERMINAL_FORFEIT,  # 1: a failed child forfeits its remaining decisions at the close penalty's rate
+) = range(52)
+NUM_F = 52
 LATERAL_GROWTH_MAX = 0.8  # m: the lateral_growth hedge never exceeds a quarter of a lane
 # The tracking law's lateral-acceleration cap rises linearly from F_TRACK_LAT_ACCEL at this speed
 # to F_TRACK_LAT_ACCEL_HIGH at that one (a human's budget in a junction turn, more on open roads).
