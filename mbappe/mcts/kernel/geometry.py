@@ -181,7 +181,7 @@ def collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.
         r = ego_radius + agents.radius[ti, a] + (grow if moving else 0.0)
         if dx * dx + dy * dy > r * r:
             continue
-        if moving and agents.cos[ti, a] * ec + agents.sin[ti, a] * es < min_cos:
+        if min_cos > -1.0 and moving and agents.cos[ti, a] * ec + agents.sin[ti, a] * es < min_cos:
             continue
         ehw = hw + grow if moving else hw
         if rear_ok and moving and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
