@@ -196,19 +196,27 @@ def collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.
 
 
 @njit(cache=True)
+def forecast_velocity(ti, a, dt, agents):
+    """Agent ``a``'s velocity (vx, vy) at time index ``ti``, from its forecast's last 0.3 s
+    (0, 0 at ti = 0)."""
+    back = min(3, ti)
+    if back == 0:
+        return 0.0, 0.0
+    return ((agents.x[ti, a] - agents.x[ti - back, a]) / (back * dt),
+            (agents.y[ti, a] - agents.y[ti - back, a]) / (back * dt))
+
+
+@njit(cache=True)
 def crossing_speed(ti, a, ch, dt, agents):
-    """The speed (m/s, over the forecast's last 0.3 s) of agent ``a`` at time index ``ti`` when it
-    crosses heading ``ch`` (30 to 150 degrees off it), else 0: leads, followers and oncoming cars
-    stay in the way, a crossing car drives out of it."""
+    """The speed (m/s) of agent ``a`` at time index ``ti`` when it crosses heading ``ch`` (30 to
+    150 degrees off it), else 0: leads, followers and oncoming cars stay in the way, a crossing car
+    drives out of it."""
     if agents.static[a] != 0:
         return 0.0
     if abs(agents.cos[ti, a] * math.cos(ch) + agents.sin[ti, a] * math.sin(ch)) > CROSSING_COS:
         return 0.0
-    back = min(3, ti)
-    if back == 0:
-        return 0.0
-    return math.hypot(agents.x[ti, a] - agents.x[ti - back, a], agents.y[ti, a] - agents.y[ti - back, a]) / (
-        back * dt)
+    vx, vy = forecast_velocity(ti, a, dt, agents)
+    return math.hypot(vx, vy)
 
 
 @njit(cache=True)
@@ -218,14 +226,12 @@ def collides_projected(cx, cy, ch, ti, lead, dt, hl, hw, ego_radius, agents, rea
     time-to-collision projection, which extends the ego and the agents alike. Against the
     forecast's later poses instead, a straight ego projection in a turn meets the car turning
     beside it in the next lane. Returns 0 or CAUSE_COLLISION (static objects: 0)."""
-    back = min(3, ti)
     ec = math.cos(ch)
     es = math.sin(ch)
     for a in range(agents.x.shape[1]):
-        if agents.static[a] != 0 or back == 0:
+        if agents.static[a] != 0 or ti == 0:
             continue
-        vx = (agents.x[ti, a] - agents.x[ti - back, a]) / (back * dt)
-        vy = (agents.y[ti, a] - agents.y[ti - back, a]) / (back * dt)
+        vx, vy = forecast_velocity(ti, a, dt, agents)
         ac = agents.cos[ti, a]
         asn = agents.sin[ti, a]
         speed = max(0.0, vx * ac + vy * asn)
