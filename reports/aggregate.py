@@ -401,3 +401,52 @@ def check_by(by: str) -> str:
     if by not in columns:
         raise MbappeError(f"--by {by}: expected 'type', 'map' or 'perturbation'")
     return columns[by]
+
+
+PAIRED_METRICS = {"Score": "score", "CR": "cr", "DA": "da_fail", "EP": "ep_ratio"}
+
+
+def reference_config(table: pd.DataFrame, reference: str) -> str:
+    """The config label that ``reference`` names: a run's name (its folder) or a config label."""
+    if table.empty:
+        raise MbappeError(f"--paired-to {reference}: the report has no rows")
+    labels = sorted(table["config"].unique())
+    if reference in labels:
+        return reference
+    by_run = table.loc[table["run"].astype(str) == reference, "config"].unique()
+    if len(by_run) == 1:
+        return str(by_run[0])
+    runs = sorted(table["run"].astype(str).unique())
+    raise MbappeError(f"--paired-to {reference}: no run or configuration of that name in the report "
+                      f"(runs: {', '.join(runs)})")
+
+
+def paired_table(table: pd.DataFrame, reference: str, by: str | None = None,
+                 n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """Per config (and per ``by`` value), the paired difference to ``reference`` (a config label)
+    on the scenarios both ran: mean of the per-scenario differences x100 and its 95 % percentile
+    bootstrap interval, for the score, CR, DA and EP; ``better``/``worse``: scenarios whose score
+    differs by more than 0.01. Paired, because two planners on the same scenes share the scenes'
+    difficulty: the interval of a difference is much narrower than the two scores' own."""
+    from .stats import bootstrap_ci
+
+    keys = ["scenario_id"] + ([by] if by else [])
+    values = list(PAIRED_METRICS.values())
+    ref = table[table["config"] == reference].set_index("scenario_id")[values]
+    records = []
+    for config, rows in table[table["config"] != reference].groupby("config", sort=True):
+        joined = rows[keys + values].merge(ref.add_suffix("_ref"), left_on="scenario_id", right_index=True,
+                                           how="inner")
+        groups = [(None, joined)] if by is None else list(joined.groupby(by, sort=True))
+        for value, part in groups:
+            record = {"config": config} | ({by: value} if by else {}) | {"n": len(part)}
+            for short, name in PAIRED_METRICS.items():
+                diff = 100.0 * (part[name] - part[f"{name}_ref"]).to_numpy(dtype=float)
+                est, low, high = bootstrap_ci(diff, n=n_boot, seed=seed)
+                record |= {f"d{short}": est, f"d{short}_low": low, f"d{short}_high": high}
+            delta = (part["score"] - part["score_ref"]).to_numpy(dtype=float)
+            record |= {"better": int((delta > 0.01).sum()), "worse": int((delta < -0.01).sum())}
+            records.append(record)
+    columns = ["config", *([by] if by else []), "n",
+               *[f"d{s}{x}" for s in PAIRED_METRICS for x in ("", "_low", "_high")], "better", "worse"]
+    return pd.DataFrame.from_records(records, columns=columns)

@@ -93,9 +93,52 @@ def _per_perturbation_section(table, by: str, aggregate, paper_columns: list[str
             "## Score per perturbation (mean x100)\n", _markdown(pivot.reset_index())]
 
 
+def _interval(est: float, low: float, high: float) -> str:
+    return f"{est:+.1f} [{low:+.1f}, {high:+.1f}]"
+
+
+def _paired_section(table, column: str, by: str, reference: str | None, aggregate, files: dict,
+                    out: Path) -> list[str]:
+    """``--paired-to``: every other config's difference to the reference on the same scenarios,
+    with 95 % bootstrap intervals, overall and per ``by`` group (paired.csv keeps every bound)."""
+    if reference is None:
+        return []
+    label = aggregate.reference_config(table, reference)
+    overall = aggregate.paired_table(table, label)
+    groups = [(by, column)]
+    if by != "perturbation" and (table["perturbation"] != "").any():
+        groups.append(("perturbation", "perturbation"))
+    frame = table.assign(perturbation=table["perturbation"].replace("", "none"))
+    per_group = [aggregate.paired_table(frame, label, by=col) for _, col in groups]
+    files["paired_csv"] = out / "paired.csv"
+    pd.concat([overall.assign(group="all")]
+              + [g.rename(columns={col: "group"}) for (_, col), g in zip(groups, per_group, strict=True)],
+              ignore_index=True).to_csv(files["paired_csv"], index=False)
+    shown = pd.DataFrame({
+        "config": overall["config"], "n": overall["n"],
+        **{f"Δ {m} [95% CI]": [_interval(*r) for r in
+                                overall[[f"d{m}", f"d{m}_low", f"d{m}_high"]].to_numpy()]
+           for m in aggregate.PAIRED_METRICS},
+        "better": overall["better"], "worse": overall["worse"]})
+    sections = [f"## Paired differences to {label}\n",
+                f"Each configuration minus {label} on the scenarios both ran (x100; CR and DA in points "
+                "of the share of scenarios): the mean of the per-scenario differences and its 95 % "
+                "percentile bootstrap interval (2,000 resamples, seed 0). better / worse: scenarios whose "
+                "score differs by more than 0.01.\n", _markdown(shown)]
+    for (name, col), grouped in zip(groups, per_group, strict=True):
+        cells = grouped.assign(cell=[_interval(*r) for r in
+                                     grouped[["dScore", "dScore_low", "dScore_high"]].to_numpy()])
+        pivot = cells.pivot_table(index=col, columns="config", values="cell", aggfunc="first")
+        sections += [f"## Paired score difference to {label} per {name}\n", _markdown(pivot.reset_index())]
+    return sections
+
+
 def write_report(run_dirs: list[str], out: Path, by: str = "type",
-                 allow_mixed: bool = False, viewer: Path | None = None) -> dict[str, Path]:
-    """``viewer``: a run viewer site (``mbappe view --out DIR``): each scenario row links to its replay."""
+                 allow_mixed: bool = False, viewer: Path | None = None,
+                 paired_to: str | None = None) -> dict[str, Path]:
+    """``viewer``: a run viewer site (``mbappe view --out DIR``): each scenario row links to its replay.
+    ``paired_to``: a run (folder name) or config label to give every other config's paired
+    differences to."""
     import os
 
     from . import aggregate, plots
@@ -105,6 +148,8 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
     runs = aggregate.load_sources(run_dirs)
     versions = aggregate.check_catalogue_versions(runs, allow_mixed)
     table = aggregate.combine_runs(runs)
+    if paired_to is not None:
+        aggregate.reference_config(table, paired_to)  # a wrong name fails before anything is written
     tracking = aggregate.tracking_table(table, by=column)
     out.mkdir(parents=True, exist_ok=True)
     counts = aggregate.run_counts(runs)
@@ -155,6 +200,7 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
         f"## Per {by}\n", _markdown(grouped[[column, *paper_columns]] if not grouped.empty else grouped),
         *_per_map_section(table, by, aggregate, paper_columns),
         *_per_perturbation_section(table, by, aggregate, paper_columns),
+        *_paired_section(table, column, by, paired_to, aggregate, files, out),
         *([f"## Tracking error of log replay per {by} (m)\n",
            "Distance of the ego's centre to the expert's at the same tick: mean of the scenario means, "
            "mean and max of the scenario maxima, share of scenarios that ever exceed 1 m, and the largest "
@@ -187,7 +233,7 @@ def _handle(args: argparse.Namespace) -> int:
     if args.viewer and not Path(args.viewer, "index.html").exists():
         raise MbappeError(f"--viewer {args.viewer}: no run viewer site there (mbappe view RUN... --out DIR)")
     files = write_report(args.run_dirs, out, by=args.by, allow_mixed=args.allow_mixed,
-                         viewer=Path(args.viewer) if args.viewer else None)
+                         viewer=Path(args.viewer) if args.viewer else None, paired_to=args.paired_to)
     print((out / "report.md").read_text().split("## Every metric")[0].rstrip())
     print(f"\nwritten: {', '.join(str(p) for p in files.values())}")
     return 0
@@ -212,4 +258,8 @@ def register(subparsers) -> None:
     parser.add_argument("--viewer", metavar="DIR",
                         help="a run viewer site of these runs (mbappe view RUN... --out DIR): each scenario "
                              "row of the report links to its replay")
+    parser.add_argument("--paired-to", metavar="RUN",
+                        help="a run (its folder name) or configuration label: add every other "
+                             "configuration's paired difference to it (score, CR, DA, EP on the scenarios "
+                             "both ran, 95 %% bootstrap intervals), overall and per --by group; paired.csv")
     parser.set_defaults(func=_handle)

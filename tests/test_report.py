@@ -166,3 +166,37 @@ def test_ok_row_without_metrics_counts_as_failed(tmp_path):
     assert (overall["ok"], overall["failed"]) == (1, 1)
     assert overall["Score"] == pytest.approx(30.0)
     assert aggregate.failed_rows(table)["error"].tolist() == ["metrics: KeyError: 'lane'"]
+
+
+def test_paired_differences_to_a_reference_run_by_hand(finished_run, tmp_path, capsys):
+    # A second planner on the same four scenarios: +0.0, +1.0, -0.5 and +0.8 (s4 failed for idm: 0).
+    other = tmp_path / "run_pdm"
+    other.mkdir()
+    rows = [row("s1", "changing_lane", "pdm_closed", score=1.0),
+            row("s2", "changing_lane", "pdm_closed", score=1.0),
+            row("s3", "stopping_with_lead", "pdm_closed", score=0.0, no_ego_at_fault_collisions=0.0),
+            row("s4", "stopping_with_lead", "pdm_closed", score=0.8)]
+    pd.DataFrame.from_records(rows).to_parquet(other / "results.parquet")
+    ids = ["s1", "s2", "s3", "s4"]
+    (other / "run.json").write_text(json.dumps({"planner": "pdm_closed", "scenario_ids": ids}))
+    out = tmp_path / "r"
+    assert main(["report", str(finished_run), str(other), "--out", str(out), "--paired-to", "run_idm"]) == 0
+    paired = pd.read_csv(out / "paired.csv")
+    overall = paired[paired["group"] == "all"].iloc[0]
+    assert overall["n"] == 4
+    assert overall["dScore"] == pytest.approx(100 * (0.0 + 1.0 - 0.5 + 0.8) / 4)  # 32.5
+    # CR: idm collides in s2 and fails s4 (both count), pdm collides in s3: (0 - 1 + 1 - 1) / 4
+    assert overall["dCR"] == pytest.approx(-25.0)
+    assert overall["dScore_low"] <= overall["dScore"] <= overall["dScore_high"]
+    assert (overall["better"], overall["worse"]) == (2, 1)
+    per_type = paired[paired["group"] == "changing_lane"].iloc[0]
+    assert per_type["n"] == 2 and per_type["dScore"] == pytest.approx(50.0)
+    text = (out / "report.md").read_text()
+    assert "## Paired differences to idm [non-reactive, lqr]" in text and "+32.5 [" in text
+
+
+def test_paired_to_an_unknown_run_fails_before_writing(finished_run, tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["report", str(finished_run), "--out", str(out), "--paired-to", "nosuch"]) == 2
+    assert "--paired-to nosuch: no run or configuration of that name" in capsys.readouterr().err
+    assert not out.exists()
