@@ -20,6 +20,7 @@ CONSTRAINT_BINS = ("paper", "reference")
 TERMINAL_NAMES = ("collision", "offroad", "offroute")
 DRIVABLE_CHECKS = ("corners", "centre")
 BACKUPS = ("mean", "max", "best")
+TRACKED_OUTPUTS = ("off", "tracked", "compensated")
 CENTRELINES = ("route", "all")
 SPEED_LIMITS = ("lane", "legal")
 STEERING_GRIDS = ("uniform", "curvature", "lane")
@@ -172,6 +173,11 @@ class MctsConfig:
                                              "take a stop at emergency_decel holding the lane if, as the "
                                              "LQR tracker drives it, it is clean for 8 s against the world "
                                              "model (an obstacle too close for the grid's comfort ramp)")
+    tracked_output: str = _option("off", "the plan handed to the tracker: `off` the tree's own "
+                                         "integration of the chosen path | `tracked` that path as "
+                                         "nuPlan's LQR tracker would drive it from the measured state "
+                                         "(PDM-Closed's output) | `compensated` poses moved so that the "
+                                         "LQR, driving them, drives the chosen path")
     preset: str = _option("paper", "which preset the other fields started from (for the record): "
                                    "`default`, `paper`, `reference`")
 
@@ -237,6 +243,7 @@ class MctsConfig:
         choice("root_centre", self.root_centre, ROOT_CENTRES)
         choice("red_light_wall", self.red_light_wall, ("lane", "junction"))
         choice("ttc_agents", self.ttc_agents, ("forecast", "straight"))
+        choice("tracked_output", self.tracked_output, TRACKED_OUTPUTS)
         choice("preset", self.preset, tuple(PRESETS))
         if self.ramp_steps < 0 or self.ramp_steps > 10 or self.recover_depth < 0:
             raise MbappeError("mbappe planner: ramp_steps must be in 0..10 and recover_depth >= 0")

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from mbappe.control import centre_poses_to_rear_axle, ego_to_rear_axle_state
+from mbappe.control import centre_poses_to_rear_axle, ego_to_rear_axle_state, wrap_angle
 from mbappe.errors import MbappeError
 from mbappe.geometry import box_corners, boxes_overlap
 from mbappe.mcts.actions import (
@@ -60,6 +60,10 @@ TRACKED_OFFROAD_M = 0.3  # nuPlan's drivable-area compliance threshold
 # at a standstill the devkit's lateral LQR has no authority and a 3 s open-loop rollout of a
 # pull-away swings wide where the re-planned closed loop does not: it held queued egos at a stop
 TRACKED_MIN_SPEED = 0.5  # m/s
+# tracked_output=compensated: fixed-point passes and how far a pose may be moved
+COMPENSATE_PASSES = 3
+COMPENSATE_MAX_M = 1.5
+COMPENSATE_MAX_RAD = 0.35
 IMMINENT_DECISIONS = 2  # stop_over_failure: a failure within 2 s of the chosen path (1 s decisions)
 
 log = logging.getLogger(__name__)
@@ -252,6 +256,10 @@ class MbappePlanner:
             trajectory = self.emergency_stop(tree, observation)
         elif trajectory is None:
             trajectory = self.trajectory(tree, observation)
+        if self.config.tracked_output == "tracked" and not braking and moving:
+            trajectory = self.as_tracked(observation, trajectory)
+        elif self.config.tracked_output == "compensated" and not braking:
+            trajectory = self.compensated(observation, trajectory)
         if tree.chosen.size:
             first = int(tree.chosen[0])
             # the tree constraint's centre at the next tick: the action executed now (with ramps,
@@ -471,6 +479,54 @@ class MbappePlanner:
             return None, plans[0]
         best = int(np.argmax(clean))
         return candidates[best], plans[best]
+
+    @staticmethod
+    def as_tracked(observation: Observation, plan: Trajectory) -> Trajectory:
+        """``plan`` as nuPlan's LQR tracker drives it from the measured state (tracked_output):
+        the tracker then follows a reference it can follow, as PDM-Closed's output is."""
+        vehicle = observation.vehicle
+        reference = np.stack([plan.x, plan.y, plan.heading], axis=-1)[None]
+        states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
+                                   centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase)[0]
+        heading = states[:, 2]
+        return Trajectory(
+            time=plan.time.copy(),
+            x=states[:, 0] + vehicle.rear_axle_to_center * np.cos(heading),
+            y=states[:, 1] + vehicle.rear_axle_to_center * np.sin(heading),
+            heading=np.pi - np.mod(np.pi - heading, 2 * np.pi),
+            speed=np.maximum(states[:, 3], 0.0), acceleration=states[:, 4], steering=states[:, 5])
+
+    @staticmethod
+    def compensated(observation: Observation, plan: Trajectory) -> Trajectory:
+        """``plan``'s poses moved so that nuPlan's LQR tracker, driving them from the measured
+        state, drives ``plan`` (tracked_output=compensated): the devkit's lateral LQR weighs only
+        the error 1 s ahead and unwinds its steering late at a turn exit, and its speed-only
+        longitudinal loop runs behind a speeding-up plan; a few fixed-point passes (each pose moved
+        by the tracked drive's error there, COMPENSATE_MAX_M / _RAD at most) lead it onto the
+        plan. The tracker is deterministic and the planner knows it, as PDM-Closed does."""
+        vehicle = observation.vehicle
+        state0 = ego_to_rear_axle_state(observation.ego, vehicle)
+        desired = centre_poses_to_rear_axle(np.stack([plan.x, plan.y, plan.heading], axis=-1), vehicle)
+        reference = desired.copy()
+        for _ in range(COMPENSATE_PASSES):
+            driven = simulate_compiled(state0, reference[None], vehicle.wheelbase)[0]
+            error_xy = desired[1:, :2] - driven[1:, :2]
+            error_heading = wrap_angle(desired[1:, 2] - driven[1:, 2])
+            reference[1:, :2] += error_xy
+            reference[1:, 2] += error_heading
+            offset = reference[1:, :2] - desired[1:, :2]
+            size = np.hypot(offset[:, 0], offset[:, 1])
+            scale = np.minimum(1.0, COMPENSATE_MAX_M / np.maximum(size, 1e-9))
+            reference[1:, :2] = desired[1:, :2] + offset * scale[:, None]
+            reference[1:, 2] = desired[1:, 2] + np.clip(wrap_angle(reference[1:, 2] - desired[1:, 2]),
+                                                        -COMPENSATE_MAX_RAD, COMPENSATE_MAX_RAD)
+        heading = reference[:, 2]
+        return Trajectory(
+            time=plan.time.copy(),
+            x=reference[:, 0] + vehicle.rear_axle_to_center * np.cos(heading),
+            y=reference[:, 1] + vehicle.rear_axle_to_center * np.sin(heading),
+            heading=np.pi - np.mod(np.pi - heading, 2 * np.pi),
+            speed=plan.speed, acceleration=plan.acceleration, steering=plan.steering)
 
     def trajectory(self, tree: Tree, observation: Observation, path: np.ndarray | None = None) -> Trajectory:
         """The chosen path's own integrated steps (as the tree simulated them), continued with its
