@@ -309,12 +309,15 @@ class MbappePlanner:
         return bool(tree.chosen.size) and bool(np.isin(tree.cause[tree.chosen[:decisions]], bad).any())
 
     def _clean(self, observation: Observation, world: WorldModel, *plans: Trajectory,
-               steps: int = PLAN_STEPS, tracked: bool = False) -> np.ndarray:
+               steps: int = PLAN_STEPS, tracked: bool = False, compensate: bool = False) -> np.ndarray:
         """(K,) bool: each plan's first ``steps`` poses stay on the road (every corner within
         TRACKED_OFFROAD_M) and clear of the world's agents while the ego moves. ``tracked``: the
-        plans as nuPlan's LQR tracker would drive them from the measured state, not as drawn."""
+        plans as nuPlan's LQR tracker would drive them from the measured state, not as drawn;
+        ``compensate``: handed to it compensated (``compensated``)."""
         vehicle = observation.vehicle
         if tracked:
+            if compensate:  # the references the tracker will be handed (tracked_output=compensated)
+                plans = tuple(self.compensated(observation, p) for p in plans)
             reference = np.stack([np.stack([p.x, p.y, p.heading], axis=-1)[: steps + 11] for p in plans])
             states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
                                        centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase,
@@ -474,7 +477,8 @@ class MbappePlanner:
         if len(candidates) < 2:
             return None, None
         plans = [self.trajectory(tree, observation, path) for path in candidates]
-        clean = self._clean(observation, world, *plans, steps=TRACKED_STEPS, tracked=True)
+        clean = self._clean(observation, world, *plans, steps=TRACKED_STEPS, tracked=True,
+                            compensate=config.tracked_output == "compensated")
         if clean[0] or not clean.any():
             return None, plans[0]
         best = int(np.argmax(clean))
@@ -500,20 +504,23 @@ class MbappePlanner:
     def compensated(observation: Observation, plan: Trajectory) -> Trajectory:
         """``plan``'s poses moved so that nuPlan's LQR tracker, driving them from the measured
         state, drives ``plan`` (tracked_output=compensated): the devkit's lateral LQR weighs only
-        the error 1 s ahead and unwinds its steering late at a turn exit, and its speed-only
-        longitudinal loop runs behind a speeding-up plan; a few fixed-point passes (each pose moved
-        by the tracked drive's error there, COMPENSATE_MAX_M / _RAD at most) lead it onto the
-        plan. The tracker is deterministic and the planner knows it, as PDM-Closed does."""
+        the error 1 s ahead and unwinds its steering late at a turn exit, and cuts a tight turn
+        it enters; a few fixed-point passes (each pose moved
+        across the path by the tracked drive's lateral error there, and turned by its heading
+        error, COMPENSATE_MAX_M / _RAD at most) lead it onto the plan. The tracker is
+        deterministic and the planner knows it, as PDM-Closed does."""
         vehicle = observation.vehicle
         state0 = ego_to_rear_axle_state(observation.ego, vehicle)
         desired = centre_poses_to_rear_axle(np.stack([plan.x, plan.y, plan.heading], axis=-1), vehicle)
         reference = desired.copy()
         for _ in range(COMPENSATE_PASSES):
             driven = simulate_compiled(state0, reference[None], vehicle.wheelbase)[0]
-            error_xy = desired[1:, :2] - driven[1:, :2]
-            error_heading = wrap_angle(desired[1:, 2] - driven[1:, 2])
-            reference[1:, :2] += error_xy
-            reference[1:, 2] += error_heading
+            # only across the path: moved along it, the poses would change the speed profile
+            # the speed-only longitudinal loop follows, and every correction would be a jerk
+            normal = np.stack([-np.sin(desired[1:, 2]), np.cos(desired[1:, 2])], axis=-1)
+            lateral = np.einsum("ij,ij->i", desired[1:, :2] - driven[1:, :2], normal)
+            reference[1:, :2] += lateral[:, None] * normal
+            reference[1:, 2] += wrap_angle(desired[1:, 2] - driven[1:, 2])
             offset = reference[1:, :2] - desired[1:, :2]
             size = np.hypot(offset[:, 0], offset[:, 1])
             scale = np.minimum(1.0, COMPENSATE_MAX_M / np.maximum(size, 1e-9))
