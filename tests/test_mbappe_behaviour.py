@@ -246,6 +246,32 @@ def test_takes_a_tight_right_turn_without_leaving_the_road(junction_net):
     assert lateral.max() < 4.89  # nuPlan's comfort bound on lateral acceleration
 
 
+def test_under_the_lqr_tracker_the_compensated_plan_keeps_the_tight_right_turn_on_the_road(junction_net):
+    """The same 5 m right turn, driven by nuPlan's LQR tracker instead of perfect tracking. Handed
+    the tree's plan as drawn, the devkit's LQR (its lateral loop weighs only the error 1 s ahead)
+    cuts the corner and leaves the turn 1.4 m over the kerb; with tracked_output=compensated the
+    poses it is handed are moved so that it drives the plan, and every corner of the box stays on
+    the drivable area, the ego ending on south_out near the lane centre."""
+    from mbappe.control import LQRController
+
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "south_out")
+    green = scenes.tls_lights(road_map, "C", "G")
+    outside, ends = {}, {}
+    for mode in ("off", "compensated"):
+        planner = planner_for(road_map, route, tracked_output=mode)
+        obs = scenes.observation(road_map, (-37.0, -1.6, 0.0, 8.0), route, lights=green)
+        observations, _ = scenes.closed_loop(planner, obs, ticks=110, controller=LQRController(obs.vehicle))
+        xs, ys, heads = (np.array([getattr(o.ego, k) for o in observations]) for k in ("x", "y", "heading"))
+        outside[mode] = float(road_map.distance_outside(box_corners(xs, ys, heads)).max())
+        ends[mode] = observations[-1].ego
+    assert outside["off"] > 0.3  # nuPlan's tolerance: a drivable-area failure
+    assert outside["compensated"] < 0.05
+    last = ends["compensated"]
+    assert last.y < -15.0 and abs(np.angle(np.exp(1j * (last.heading + np.pi / 2)))) < 0.15
+    assert road_map.project(np.array([[last.x, last.y]])).distance[0] < 0.7
+
+
 def test_follows_a_gentle_highway_curve_at_25_m_s(tmp_path):
     """A 400 m radius left curve on a 100 km/h road. From 25 m/s on the approach the ego keeps
     its speed through the curve (paper grid: every 7.5 deg bin is masked above 14.4 m/s, so it

@@ -159,16 +159,18 @@ def step_agents(agents: AgentsHistory) -> AgentsHistory:
     )
 
 
-def closed_loop(planner, first: Observation, ticks: int, lights_at=None):
-    """Run ``ticks`` ticks with perfect tracking (the ego takes the plan's pose at 0.1 s).
-    ``lights_at(tick)`` may give the TrafficLights of each tick. Returns the observations and plans."""
+def closed_loop(planner, first: Observation, ticks: int, lights_at=None, controller=None):
+    """Run ``ticks`` ticks with perfect tracking (the ego takes the plan's pose at 0.1 s), or
+    with ``controller`` (``mbappe.control``: e.g. ``LQRController(first.vehicle)``) driving each
+    plan. ``lights_at(tick)`` may give the TrafficLights of each tick. Returns the observations
+    and plans."""
     obs = first
     observations, plans = [], []
     for k in range(ticks):
         trajectory = planner.plan(obs)
         observations.append(obs)
         plans.append(trajectory)
-        nxt = EgoState(
+        nxt = controller.step(obs.ego, trajectory) if controller is not None else EgoState(
             obs.time + DT,
             float(trajectory.x[1]),
             float(trajectory.y[1]),
