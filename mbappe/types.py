@@ -205,4 +205,7 @@ class PlannerContext:
     # The whole logged window of the other agents (columns of sumo_scenarios.schema.OBJECT_COLUMNS
     # plus 'tick' relative to the scenario start). Only the oracle predictor may read the future.
     logged_agents: pd.DataFrame | None = None
+    # The controller that will drive the plans ('lqr', 'perfect', 'lqr_lateral'; None: not said),
+    # part of the ego's known dynamics, as the vehicle is: a planner may plan for its tracker.
+    controller: str | None = None
     options: dict[str, Any] = field(default_factory=dict)

@@ -83,3 +83,27 @@ def test_compensated_plan_on_a_straight_road_is_the_plan():
                       np.full(81, 10.0))
     out = MbappePlanner.compensated(SimpleNamespace(ego=ego, vehicle=vehicle), plan)
     assert np.abs(out.x - plan.x).max() < 1e-6 and np.abs(out.y).max() < 1e-9
+
+
+def test_compensation_is_for_the_lqr_only_a_perfect_tracker_gets_the_plan_as_drawn(junction_net):
+    """The run's controller is in the planner's context: under `perfect` the compensated option
+    hands over exactly the plan of tracked_output=off; under the LQR it moves the poses (in the
+    right turn's first seconds)."""
+    from dataclasses import replace
+
+    from mbappe.map.roadmap import RoadMap
+    from mbappe.mcts import scenes
+
+    road_map = RoadMap.load(junction_net)
+    route = ("west_in", "south_out")
+    green = scenes.tls_lights(road_map, "C", "G")
+    obs = scenes.observation(road_map, (-12.0, -1.6, 0.0, 5.0), route, lights=green)
+    plans = {}
+    for mode, controller in (("off", "perfect"), ("compensated", "perfect"), ("compensated", "lqr")):
+        planner = MbappePlanner(predictor="constant_velocity", tracked_output=mode)
+        planner.initialize(replace(scenes.context(road_map, route), controller=controller))
+        plans[mode, controller] = planner.plan(obs)
+    drawn, perfect = plans["off", "perfect"], plans["compensated", "perfect"]
+    lqr = plans["compensated", "lqr"]
+    assert np.array_equal(drawn.x, perfect.x) and np.array_equal(drawn.y, perfect.y)
+    assert np.hypot(lqr.x - drawn.x, lqr.y - drawn.y).max() > 0.05

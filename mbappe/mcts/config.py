@@ -177,7 +177,8 @@ class MctsConfig:
                                          "integration of the chosen path | `tracked` that path as "
                                          "nuPlan's LQR tracker would drive it from the measured state "
                                          "(PDM-Closed's output) | `compensated` poses moved so that the "
-                                         "LQR, driving them, drives the chosen path")
+                                         "LQR, driving them, drives the chosen path (not when the run's "
+                                         "controller is `perfect`)")
     preset: str = _option("paper", "which preset the other fields started from (for the record): "
                                    "`default`, `paper`, `reference`")
 

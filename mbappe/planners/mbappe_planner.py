@@ -123,6 +123,9 @@ class MbappePlanner:
     def initialize(self, context: PlannerContext) -> None:
         self.context = context
         self.route_edges = tuple(context.route_edges)
+        # compensated output is for nuPlan's LQR tracker; a perfect tracker drives the plan as drawn
+        self.compensate = (self.config.tracked_output == "compensated"
+                           and context.controller in (None, "lqr", "lqr_lateral"))
         self.previous_action = None
         self.previous_steerings = STEERINGS
         self.previous_offset = None
@@ -258,7 +261,7 @@ class MbappePlanner:
             trajectory = self.trajectory(tree, observation)
         if self.config.tracked_output == "tracked" and not braking and moving:
             trajectory = self.as_tracked(observation, trajectory)
-        elif self.config.tracked_output == "compensated" and not braking:
+        elif self.compensate and not braking:
             trajectory = self.compensated(observation, trajectory)
         if tree.chosen.size:
             first = int(tree.chosen[0])
@@ -478,7 +481,7 @@ class MbappePlanner:
             return None, None
         plans = [self.trajectory(tree, observation, path) for path in candidates]
         clean = self._clean(observation, world, *plans, steps=TRACKED_STEPS, tracked=True,
-                            compensate=config.tracked_output == "compensated")
+                            compensate=self.compensate)
         if clean[0] or not clean.any():
             return None, plans[0]
         best = int(np.argmax(clean))

@@ -165,7 +165,7 @@ class ClosedLoop:
         return PlannerContext(scenario_id=self.scenario.scenario_id, road_map=self.road_map,
                               route_edges=self.route_edges, vehicle=self.vehicle, expert=self.expert,
                               seed=self.config.seed, logged_agents=self.log.logged_agents(),
-                              options=dict(options or {}))
+                              options=dict(options or {}), controller=self.config.controller)
 
     # --- the loop -----------------------------------------------------------------------------
     def start(self) -> None:
