@@ -57,7 +57,7 @@ def drive(output: str, ticks: int = 90) -> np.ndarray:
         plan = Trajectory(times, x + vehicle.rear_axle_to_center * np.cos(heading),
                           y + vehicle.rear_axle_to_center * np.sin(heading), heading, np.full(81, SPEED))
         if output == "compensated":
-            plan = MbappePlanner.compensated(SimpleNamespace(ego=ego, vehicle=vehicle), plan)
+            plan = MbappePlanner.compensated(SimpleNamespace(ego=ego, vehicle=vehicle), plan)[0]
         ego = controller.step(ego, plan)
         states.append(ego_to_rear_axle_state(ego, vehicle))
     return np.array(states)
@@ -81,7 +81,7 @@ def test_compensated_plan_on_a_straight_road_is_the_plan():
     times = 0.1 * np.arange(81)
     plan = Trajectory(times, vehicle.rear_axle_to_center + 10.0 * times, np.zeros(81), np.zeros(81),
                       np.full(81, 10.0))
-    out = MbappePlanner.compensated(SimpleNamespace(ego=ego, vehicle=vehicle), plan)
+    out = MbappePlanner.compensated(SimpleNamespace(ego=ego, vehicle=vehicle), plan)[0]
     assert np.abs(out.x - plan.x).max() < 1e-6 and np.abs(out.y).max() < 1e-9
 
 
@@ -107,3 +107,18 @@ def test_compensation_is_for_the_lqr_only_a_perfect_tracker_gets_the_plan_as_dra
     lqr = plans["compensated", "lqr"]
     assert np.array_equal(drawn.x, perfect.x) and np.array_equal(drawn.y, perfect.y)
     assert np.hypot(lqr.x - drawn.x, lqr.y - drawn.y).max() > 0.05
+
+
+def test_plans_compensated_together_are_each_as_compensated_alone():
+    vehicle = VehicleParameters.from_box(4.6, 1.9)
+    ego = rear_axle_state_to_ego(np.array([0.0, 0.0, 0.0, SPEED, 0.0, 0.0, 0.0]), 0.0, vehicle)
+    times = 0.1 * np.arange(81)
+    plans = []
+    for speed in (2.0, 3.0, 4.0):
+        x, y, heading = rear_axle_path(speed * times)
+        plans.append(Trajectory(times, x, y, heading, np.full(81, speed)))
+    observation = SimpleNamespace(ego=ego, vehicle=vehicle)
+    together = MbappePlanner.compensated(observation, *plans)
+    for plan, batched in zip(plans, together, strict=True):
+        alone = MbappePlanner.compensated(observation, plan)[0]
+        assert np.array_equal(alone.x, batched.x) and np.array_equal(alone.heading, batched.heading)

@@ -262,7 +262,7 @@ class MbappePlanner:
         if self.config.tracked_output == "tracked" and not braking and moving:
             trajectory = self.as_tracked(observation, trajectory)
         elif self.compensate and not braking:
-            trajectory = self.compensated(observation, trajectory)
+            trajectory = self.compensated(observation, trajectory)[0]
         if tree.chosen.size:
             first = int(tree.chosen[0])
             # the tree constraint's centre at the next tick: the action executed now (with ramps,
@@ -320,7 +320,7 @@ class MbappePlanner:
         vehicle = observation.vehicle
         if tracked:
             if compensate:  # the references the tracker will be handed (tracked_output=compensated)
-                plans = tuple(self.compensated(observation, p) for p in plans)
+                plans = tuple(self.compensated(observation, *plans))
             reference = np.stack([np.stack([p.x, p.y, p.heading], axis=-1)[: steps + 11] for p in plans])
             states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
                                        centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase,
@@ -504,39 +504,39 @@ class MbappePlanner:
             speed=np.maximum(states[:, 3], 0.0), acceleration=states[:, 4], steering=states[:, 5])
 
     @staticmethod
-    def compensated(observation: Observation, plan: Trajectory) -> Trajectory:
-        """``plan``'s poses moved so that nuPlan's LQR tracker, driving them from the measured
-        state, drives ``plan`` (tracked_output=compensated): the devkit's lateral LQR weighs only
-        the error 1 s ahead and unwinds its steering late at a turn exit, and cuts a tight turn
-        it enters; a few fixed-point passes (each pose moved
-        across the path by the tracked drive's lateral error there, and turned by its heading
-        error, COMPENSATE_MAX_M / _RAD at most) lead it onto the plan. The tracker is
-        deterministic and the planner knows it, as PDM-Closed does."""
+    def compensated(observation: Observation, *plans: Trajectory) -> list[Trajectory]:
+        """Each plan's poses moved so that nuPlan's LQR tracker, driving them from the measured
+        state, drives the plan (tracked_output=compensated): the devkit's lateral LQR weighs only
+        the error 1 s ahead, so it cuts a tight turn it enters and unwinds its steering late at the
+        exit. A few fixed-point passes (each pose moved across the path by the driven path's
+        lateral error there and turned by its heading error, COMPENSATE_MAX_M / _RAD at most)
+        lead it onto the plan. The tracker is deterministic and the planner knows it, as
+        PDM-Closed does. The plans are driven together, one batch per pass."""
         vehicle = observation.vehicle
         state0 = ego_to_rear_axle_state(observation.ego, vehicle)
-        desired = centre_poses_to_rear_axle(np.stack([plan.x, plan.y, plan.heading], axis=-1), vehicle)
+        desired = centre_poses_to_rear_axle(
+            np.stack([np.stack([p.x, p.y, p.heading], axis=-1) for p in plans]), vehicle)  # (B, P, 3)
         reference = desired.copy()
+        normal = np.stack([-np.sin(desired[:, 1:, 2]), np.cos(desired[:, 1:, 2])], axis=-1)
         for _ in range(COMPENSATE_PASSES):
-            driven = simulate_compiled(state0, reference[None], vehicle.wheelbase)[0]
+            driven = simulate_compiled(state0, reference, vehicle.wheelbase)
             # only across the path: moved along it, the poses would change the speed profile
             # the speed-only longitudinal loop follows, and every correction would be a jerk
-            normal = np.stack([-np.sin(desired[1:, 2]), np.cos(desired[1:, 2])], axis=-1)
-            lateral = np.einsum("ij,ij->i", desired[1:, :2] - driven[1:, :2], normal)
-            reference[1:, :2] += lateral[:, None] * normal
-            reference[1:, 2] += wrap_angle(desired[1:, 2] - driven[1:, 2])
-            offset = reference[1:, :2] - desired[1:, :2]
-            size = np.hypot(offset[:, 0], offset[:, 1])
+            lateral = np.einsum("bij,bij->bi", desired[:, 1:, :2] - driven[:, 1:, :2], normal)
+            reference[:, 1:, :2] += lateral[..., None] * normal
+            reference[:, 1:, 2] += wrap_angle(desired[:, 1:, 2] - driven[:, 1:, 2])
+            offset = reference[:, 1:, :2] - desired[:, 1:, :2]
+            size = np.hypot(offset[..., 0], offset[..., 1])
             scale = np.minimum(1.0, COMPENSATE_MAX_M / np.maximum(size, 1e-9))
-            reference[1:, :2] = desired[1:, :2] + offset * scale[:, None]
-            reference[1:, 2] = desired[1:, 2] + np.clip(wrap_angle(reference[1:, 2] - desired[1:, 2]),
-                                                        -COMPENSATE_MAX_RAD, COMPENSATE_MAX_RAD)
-        heading = reference[:, 2]
-        return Trajectory(
-            time=plan.time.copy(),
-            x=reference[:, 0] + vehicle.rear_axle_to_center * np.cos(heading),
-            y=reference[:, 1] + vehicle.rear_axle_to_center * np.sin(heading),
-            heading=np.pi - np.mod(np.pi - heading, 2 * np.pi),
-            speed=plan.speed, acceleration=plan.acceleration, steering=plan.steering)
+            reference[:, 1:, :2] = desired[:, 1:, :2] + offset * scale[..., None]
+            reference[:, 1:, 2] = desired[:, 1:, 2] + np.clip(
+                wrap_angle(reference[:, 1:, 2] - desired[:, 1:, 2]), -COMPENSATE_MAX_RAD, COMPENSATE_MAX_RAD)
+        heading = reference[..., 2]
+        x = reference[..., 0] + vehicle.rear_axle_to_center * np.cos(heading)
+        y = reference[..., 1] + vehicle.rear_axle_to_center * np.sin(heading)
+        heading = np.pi - np.mod(np.pi - heading, 2 * np.pi)
+        return [Trajectory(time=p.time.copy(), x=x[k], y=y[k], heading=heading[k], speed=p.speed,
+                           acceleration=p.acceleration, steering=p.steering) for k, p in enumerate(plans)]
 
     def trajectory(self, tree: Tree, observation: Observation, path: np.ndarray | None = None) -> Trajectory:
         """The chosen path's own integrated steps (as the tree simulated them), continued with its
