@@ -15,9 +15,9 @@ from mbappe.types import AgentKind
 EGO_LENGTH, EGO_WIDTH = 5.0, 1.8
 
 
-def planner_for(road_map, route, **options):
+def planner_for(road_map, route, controller="perfect", **options):
     planner = MbappePlanner(predictor="constant_velocity", **options)
-    planner.initialize(scenes.context(road_map, route))
+    planner.initialize(scenes.context(road_map, route, controller=controller))
     return planner
 
 
@@ -259,7 +259,7 @@ def test_under_the_lqr_tracker_the_compensated_plan_keeps_the_tight_right_turn_o
     green = scenes.tls_lights(road_map, "C", "G")
     outside, ends = {}, {}
     for mode in ("off", "compensated"):
-        planner = planner_for(road_map, route, tracked_output=mode)
+        planner = planner_for(road_map, route, controller="lqr", tracked_output=mode)
         obs = scenes.observation(road_map, (-37.0, -1.6, 0.0, 8.0), route, lights=green)
         observations, _ = scenes.closed_loop(planner, obs, ticks=110, controller=LQRController(obs.vehicle))
         xs, ys, heads = (np.array([getattr(o.ego, k) for o in observations]) for k in ("x", "y", "heading"))

@@ -89,8 +89,6 @@ def test_compensation_is_for_the_lqr_only_a_perfect_tracker_gets_the_plan_as_dra
     """The run's controller is in the planner's context: under `perfect` the compensated option
     hands over exactly the plan of tracked_output=off; under the LQR it moves the poses (in the
     right turn's first seconds)."""
-    from dataclasses import replace
-
     from mbappe.map.roadmap import RoadMap
     from mbappe.mcts import scenes
 
@@ -101,7 +99,7 @@ def test_compensation_is_for_the_lqr_only_a_perfect_tracker_gets_the_plan_as_dra
     plans = {}
     for mode, controller in (("off", "perfect"), ("compensated", "perfect"), ("compensated", "lqr")):
         planner = MbappePlanner(predictor="constant_velocity", tracked_output=mode)
-        planner.initialize(replace(scenes.context(road_map, route), controller=controller))
+        planner.initialize(scenes.context(road_map, route, controller=controller))
         plans[mode, controller] = planner.plan(obs)
     drawn, perfect = plans["off", "perfect"], plans["compensated", "perfect"]
     lqr = plans["compensated", "lqr"]

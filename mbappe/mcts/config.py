@@ -344,6 +344,9 @@ PRESETS: dict[str, dict[str, object]] = {
         "brake_growth": True,
         # the plan checked as nuPlan's LQR tracker drives it (docs/mbappe.md design item 8)
         "tracked_check": 4,
+        # ... and handed to it compensated, so that it drives the plan (design item 11: the real
+        # split under LQR 81.1 -> 88.5, drivable-area failures 8.6 -> 2.3 %)
+        "tracked_output": "compensated",
         "jerk_limit": 3.0,
         "yaw_accel_limit": 1.5,
         "headway_penalty": -0.5,

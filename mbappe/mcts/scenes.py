@@ -121,8 +121,11 @@ def observation(
 
 
 def context(
-    road_map, route_edges: tuple[str, ...], vehicle: VehicleParameters | None = None, seed: int = 0
+    road_map, route_edges: tuple[str, ...], vehicle: VehicleParameters | None = None, seed: int = 0,
+    controller: str | None = "perfect",
 ) -> PlannerContext:
+    """A hand-made scene's context. ``controller``: what will drive the plans, as the runner says
+    it (``closed_loop`` tracks perfectly unless given a controller: then say ``"lqr"``)."""
     vehicle = vehicle or VehicleParameters.from_box(5.0, 1.8)
     expert = Trajectory(
         time=np.zeros(1), x=np.zeros(1), y=np.zeros(1), heading=np.zeros(1), speed=np.zeros(1)
@@ -134,6 +137,7 @@ def context(
         vehicle=vehicle,
         expert=expert,
         seed=seed,
+        controller=controller,
     )
 
 
