@@ -89,7 +89,7 @@ def main() -> int:
         for obs in observations:
             ticks, searches, digests = {}, {}, {}
             for key, planner in planners.items():
-                planner.initialize(scenes.context(obs.road_map, obs.route_edges))
+                planner.initialize(scenes.context(obs.road_map, obs.route_edges, controller="lqr"))
                 planner.plan(obs)  # caches warm (the first tick of a scenario builds them)
                 ticks[key] = np.inf
             for _ in range(args.reps):

@@ -251,7 +251,7 @@ class MbappePlanner:
         tracked_switch, trajectory = False, None
         moving = ego.speed >= TRACKED_MIN_SPEED
         if self.config.tracked_check > 0 and not braking and tree.chosen.size and moving:
-            path, trajectory = self.tracked_choice(tree, observation, world)
+            path, trajectory = self.tracked_choice(tree, observation, world)  # compensated there
             if path is not None:
                 tree.chosen, tracked_switch = path, True
         t3 = time.perf_counter()
@@ -259,10 +259,10 @@ class MbappePlanner:
             trajectory = self.emergency_stop(tree, observation)
         elif trajectory is None:
             trajectory = self.trajectory(tree, observation)
+            if self.compensate and not braking:
+                trajectory = self.compensated(observation, trajectory)[0]
         if self.config.tracked_output == "tracked" and not braking and moving:
             trajectory = self.as_tracked(observation, trajectory)
-        elif self.compensate and not braking:
-            trajectory = self.compensated(observation, trajectory)[0]
         if tree.chosen.size:
             first = int(tree.chosen[0])
             # the tree constraint's centre at the next tick: the action executed now (with ramps,
@@ -312,15 +312,12 @@ class MbappePlanner:
         return bool(tree.chosen.size) and bool(np.isin(tree.cause[tree.chosen[:decisions]], bad).any())
 
     def _clean(self, observation: Observation, world: WorldModel, *plans: Trajectory,
-               steps: int = PLAN_STEPS, tracked: bool = False, compensate: bool = False) -> np.ndarray:
+               steps: int = PLAN_STEPS, tracked: bool = False) -> np.ndarray:
         """(K,) bool: each plan's first ``steps`` poses stay on the road (every corner within
         TRACKED_OFFROAD_M) and clear of the world's agents while the ego moves. ``tracked``: the
-        plans as nuPlan's LQR tracker would drive them from the measured state, not as drawn;
-        ``compensate``: handed to it compensated (``compensated``)."""
+        plans as nuPlan's LQR tracker would drive them from the measured state, not as drawn."""
         vehicle = observation.vehicle
         if tracked:
-            if compensate:  # the references the tracker will be handed (tracked_output=compensated)
-                plans = tuple(self.compensated(observation, *plans))
             reference = np.stack([np.stack([p.x, p.y, p.heading], axis=-1)[: steps + 11] for p in plans])
             states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
                                        centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase,
@@ -480,8 +477,9 @@ class MbappePlanner:
         if len(candidates) < 2:
             return None, None
         plans = [self.trajectory(tree, observation, path) for path in candidates]
-        clean = self._clean(observation, world, *plans, steps=TRACKED_STEPS, tracked=True,
-                            compensate=self.compensate)
+        if self.compensate:  # checked as handed over: the references the tracker will be given
+            plans = self.compensated(observation, *plans)
+        clean = self._clean(observation, world, *plans, steps=TRACKED_STEPS, tracked=True)
         if clean[0] or not clean.any():
             return None, plans[0]
         best = int(np.argmax(clean))

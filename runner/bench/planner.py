@@ -20,6 +20,10 @@ import numpy as np
 from mbappe.errors import MbappeError
 from sumo_scenarios.data import BOLOGNA_NET
 
+# the planner is timed as a run under the default controller uses it: MBAPPE compensates its plan
+# for nuPlan's LQR tracker there (design item 11), which a perfect tracker does not need
+TIMED_CONTROLLER = "lqr"
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -169,12 +173,13 @@ def time_planner(observations, options: dict) -> dict:
     options = dict(options)  # the planner's own defaults (the learned predictor) unless given
     planner = MbappePlanner(**options)
     started = time.perf_counter()
-    planner.initialize(scenes.context(observations[0].road_map, observations[0].route_edges))
+    first = observations[0]
+    planner.initialize(scenes.context(first.road_map, first.route_edges, controller=TIMED_CONTROLLER))
     planner.plan(observations[0])  # numba warm-up (load / compile the cached search), map index
     warmup_s = time.perf_counter() - started
     totals, rows = [], []
     for obs in observations:
-        planner.initialize(scenes.context(obs.road_map, obs.route_edges))
+        planner.initialize(scenes.context(obs.road_map, obs.route_edges, controller=TIMED_CONTROLLER))
         planner.plan(obs)  # per-map/route caches warm (they are built once per scenario in a run)
         t0 = time.perf_counter()
         planner.plan(obs)
@@ -192,7 +197,7 @@ def time_planner(observations, options: dict) -> dict:
     # (same trees, same poses), timed apart; the rest is integration, prior, selection, backup.
     checks = {"collision_ms": [], "raster_ms": [], "centreline_ms": [], "search_ms": []}
     for obs in observations[: min(20, len(observations))]:
-        planner.initialize(scenes.context(obs.road_map, obs.route_edges))
+        planner.initialize(scenes.context(obs.road_map, obs.route_edges, controller=TIMED_CONTROLLER))
         planner.plan(obs)
         checks["search_ms"].append(planner.last_timing["search_ms"])
         tree, world = planner.last_tree, planner.last_world
@@ -232,12 +237,13 @@ def time_other_planner(observations, name: str, options: dict) -> dict:
 
     planner = make_planner(name, options)
     started = time.perf_counter()
-    planner.initialize(scenes.context(observations[0].road_map, observations[0].route_edges))
+    first = observations[0]
+    planner.initialize(scenes.context(first.road_map, first.route_edges, controller=TIMED_CONTROLLER))
     planner.plan(observations[0])
     warmup_s = time.perf_counter() - started
     totals = []
     for obs in observations:
-        planner.initialize(scenes.context(obs.road_map, obs.route_edges))
+        planner.initialize(scenes.context(obs.road_map, obs.route_edges, controller=TIMED_CONTROLLER))
         planner.plan(obs)
         t0 = time.perf_counter()
         planner.plan(obs)

@@ -102,7 +102,8 @@ def handle(args: argparse.Namespace) -> int:
 
         observations = collect_observations(scenario, ticks=range(args.tick + 1), agents_mode=args.agents)
         first = observations[0]
-        planner.initialize(scenes.context(first.road_map, first.route_edges, first.vehicle, args.seed))
+        planner.initialize(scenes.context(first.road_map, first.route_edges, first.vehicle, args.seed,
+                                          controller=args.controller))
         for obs in observations:
             planner.plan(obs)
     else:
