@@ -75,3 +75,20 @@ def test_select_hard_writes_the_split_and_how_it_was_drawn(smoke_cache, tmp_path
 def test_select_hard_checks_its_options(tmp_path, capsys, args, message):
     assert main(["scenarios", "select-hard", str(tmp_path), str(tmp_path), *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_shipped_hard14_is_twenty_of_each_type_from_the_pool():
+    """sumo_scenarios/splits/hard14.txt: the ids selected on 2026-12-24 (docs/scenarios.md), so a
+    fresh clone runs hard14 with `--split pool --scenarios @sumo_scenarios/splits/hard14.txt`."""
+    import json
+    from pathlib import Path
+
+    from sumo_scenarios.schema import SCENARIO_TYPES
+
+    folder = Path(__file__).resolve().parents[1] / "sumo_scenarios" / "splits"
+    ids = (folder / "hard14.txt").read_text().split()
+    meta = json.loads((folder / "hard14.json").read_text())
+    assert len(ids) == len(set(ids)) == 280
+    assert {c["scenario_type"] for c in meta["counts"]} == set(SCENARIO_TYPES)
+    assert all(c["chosen"] == 20 for c in meta["counts"])
+    assert (meta["per_type"], meta["min_expert"], meta["seed"]) == (20, 0.8, 0)
