@@ -96,6 +96,15 @@ def centre_poses_to_rear_axle(poses: np.ndarray, vehicle: VehicleParameters) -> 
     return out
 
 
+def rear_axle_poses_to_centre(poses: np.ndarray, vehicle: VehicleParameters) -> np.ndarray:
+    """(..., >=3) x, y, heading of the rear axle (a state's first columns) -> (..., 3) of the box
+    centre: ``centre_poses_to_rear_axle`` undone."""
+    out = np.array(poses[..., :3], dtype=float, copy=True)
+    out[..., 0] += vehicle.rear_axle_to_center * np.cos(out[..., 2])
+    out[..., 1] += vehicle.rear_axle_to_center * np.sin(out[..., 2])
+    return out
+
+
 # --- kinematic bicycle with actuator lag -------------------------------------------------------
 
 def propagate_bicycle(states: np.ndarray, accel_command: np.ndarray, steering_rate_command: np.ndarray,

@@ -9,8 +9,9 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from test_control import _track
 
-from mbappe.control import LQRController, ego_to_rear_axle_state, rear_axle_state_to_ego
+from mbappe.control import LQRController, rear_axle_state_to_ego
 from mbappe.planners.mbappe_planner import MbappePlanner
 from mbappe.types import Trajectory, VehicleParameters
 
@@ -44,23 +45,28 @@ def distance_to_path(x, y):
     return np.min(np.hypot(px[None] - np.asarray(x)[:, None], py[None] - np.asarray(y)[:, None]), axis=1)
 
 
+class CompensatingLQR(LQRController):
+    """The LQR tracker handed each plan compensated, as MBAPPE hands it over."""
+
+    def step(self, ego, trajectory):
+        observation = SimpleNamespace(ego=ego, vehicle=self.vehicle)
+        return super().step(ego, MbappePlanner.compensated(observation, trajectory)[0])
+
+
 def drive(output: str, ticks: int = 90) -> np.ndarray:
-    """Closed loop: each tick the plan is the path ahead from where the ego should be by now (3 m/s),
-    handed to the LQR as drawn or compensated. Returns the rear-axle states."""
+    """Closed loop (test_control's ``_track``): each tick the plan is the path ahead from where
+    the ego should be by now (3 m/s), handed to the LQR as drawn or compensated. Returns the
+    rear-axle states."""
     vehicle = VehicleParameters.from_box(4.6, 1.9)
-    controller = LQRController(vehicle)
+    controller = (CompensatingLQR if output == "compensated" else LQRController)(vehicle)
     ego = rear_axle_state_to_ego(np.array([0.0, 0.0, 0.0, SPEED, 0.0, 0.0, 0.0]), 0.0, vehicle)
-    times = 0.1 * np.arange(81)
-    states = []
-    for tick in range(ticks):
-        x, y, heading = rear_axle_path(SPEED * (0.1 * tick + times))
-        plan = Trajectory(times, x + vehicle.rear_axle_to_center * np.cos(heading),
-                          y + vehicle.rear_axle_to_center * np.sin(heading), heading, np.full(81, SPEED))
-        if output == "compensated":
-            plan = MbappePlanner.compensated(SimpleNamespace(ego=ego, vehicle=vehicle), plan)[0]
-        ego = controller.step(ego, plan)
-        states.append(ego_to_rear_axle_state(ego, vehicle))
-    return np.array(states)
+
+    def path(t):
+        x, y, heading = rear_axle_path(SPEED * t)
+        return x, y, heading, np.full_like(t, SPEED)
+
+    states, _ = _track(vehicle, path, ego, ticks, controller=controller)
+    return states
 
 
 def test_compensated_plan_keeps_the_lqr_on_a_tight_turn_it_cuts_as_drawn():

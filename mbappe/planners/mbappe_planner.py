@@ -19,7 +19,12 @@ import time
 
 import numpy as np
 
-from mbappe.control import centre_poses_to_rear_axle, ego_to_rear_axle_state, wrap_angle
+from mbappe.control import (
+    centre_poses_to_rear_axle,
+    ego_to_rear_axle_state,
+    rear_axle_poses_to_centre,
+    wrap_angle,
+)
 from mbappe.errors import MbappeError
 from mbappe.geometry import box_corners, boxes_overlap
 from mbappe.mcts.actions import (
@@ -322,9 +327,8 @@ class MbappePlanner:
             states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
                                        centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase,
                                        steps)[:, 1:]
-            heading, speed = states[..., 2], states[..., 3]
-            cx = states[..., 0] + vehicle.rear_axle_to_center * np.cos(heading)
-            cy = states[..., 1] + vehicle.rear_axle_to_center * np.sin(heading)
+            cx, cy, heading = np.moveaxis(rear_axle_poses_to_centre(states, vehicle), -1, 0)
+            speed = states[..., 3]
         else:
             cx, cy, heading, speed = (np.stack([getattr(p, name)[1: steps + 1] for p in plans])
                                       for name in ("x", "y", "heading", "speed"))
@@ -493,13 +497,10 @@ class MbappePlanner:
         reference = np.stack([plan.x, plan.y, plan.heading], axis=-1)[None]
         states = simulate_compiled(ego_to_rear_axle_state(observation.ego, vehicle),
                                    centre_poses_to_rear_axle(reference, vehicle), vehicle.wheelbase)[0]
-        heading = states[:, 2]
-        return Trajectory(
-            time=plan.time.copy(),
-            x=states[:, 0] + vehicle.rear_axle_to_center * np.cos(heading),
-            y=states[:, 1] + vehicle.rear_axle_to_center * np.sin(heading),
-            heading=np.pi - np.mod(np.pi - heading, 2 * np.pi),
-            speed=np.maximum(states[:, 3], 0.0), acceleration=states[:, 4], steering=states[:, 5])
+        x, y, heading = rear_axle_poses_to_centre(states, vehicle).T
+        return Trajectory(time=plan.time.copy(), x=x, y=y, heading=plan_heading(heading),
+                          speed=np.maximum(states[:, 3], 0.0), acceleration=states[:, 4],
+                          steering=states[:, 5])
 
     @staticmethod
     def compensated(observation: Observation, *plans: Trajectory) -> list[Trajectory]:
@@ -529,10 +530,8 @@ class MbappePlanner:
             reference[:, 1:, :2] = desired[:, 1:, :2] + offset * scale[..., None]
             reference[:, 1:, 2] = desired[:, 1:, 2] + np.clip(
                 wrap_angle(reference[:, 1:, 2] - desired[:, 1:, 2]), -COMPENSATE_MAX_RAD, COMPENSATE_MAX_RAD)
-        heading = reference[..., 2]
-        x = reference[..., 0] + vehicle.rear_axle_to_center * np.cos(heading)
-        y = reference[..., 1] + vehicle.rear_axle_to_center * np.sin(heading)
-        heading = np.pi - np.mod(np.pi - heading, 2 * np.pi)
+        x, y, heading = np.moveaxis(rear_axle_poses_to_centre(reference, vehicle), -1, 0)
+        heading = plan_heading(heading)
         return [Trajectory(time=p.time.copy(), x=x[k], y=y[k], heading=heading[k], speed=p.speed,
                            acceleration=p.acceleration, steering=p.steering) for k, p in enumerate(plans)]
 
@@ -568,11 +567,16 @@ class MbappePlanner:
             time=DT * np.arange(PLAN_STEPS + 1),
             x=np.concatenate([[ego.x], poses[:, 0]]),
             y=np.concatenate([[ego.y], poses[:, 1]]),
-            heading=np.pi - np.mod(np.pi - heading, 2 * np.pi),
+            heading=plan_heading(heading),
             speed=np.concatenate([[max(0.0, ego.speed)], controls[:, 0]]),
             acceleration=np.concatenate([controls[:1, 1], controls[:, 1]]),
             steering=np.concatenate([controls[:1, 2], controls[:, 2]]),
         )
+
+
+def plan_heading(heading: np.ndarray) -> np.ndarray:
+    """Headings of a returned plan, in (-pi, pi]."""
+    return np.pi - np.mod(np.pi - heading, 2 * np.pi)
 
 
 def tree_depths(tree: Tree) -> dict[str, float]:
