@@ -421,6 +421,21 @@ def reference_config(table: pd.DataFrame, reference: str) -> str:
                       f"(runs: {', '.join(runs)})")
 
 
+def paired_references(table: pd.DataFrame, references: list[str]) -> dict[str, str]:
+    """Which reference config each other config is paired to: the one with the same agents and
+    controller (a reactive MBAPPE to a reactive PDM-Closed), else the first reference."""
+    def mode(config: str) -> tuple:
+        rows = table.loc[table["config"] == config]
+        return tuple(str(rows[c].iloc[0]) if c in rows and len(rows) else ""
+                     for c in ("agents", "controller"))
+
+    by_mode: dict[tuple, str] = {}
+    for reference in references:
+        by_mode.setdefault(mode(reference), reference)
+    return {config: by_mode.get(mode(config), references[0])
+            for config in sorted(table["config"].unique()) if config not in references}
+
+
 def paired_table(table: pd.DataFrame, reference: str, by: str | None = None,
                  n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
     """Per config (and per ``by`` value), the paired difference to ``reference`` (a config label)

@@ -97,31 +97,45 @@ def _interval(est: float, low: float, high: float) -> str:
     return f"{est:+.1f} [{low:+.1f}, {high:+.1f}]"
 
 
-def _paired_section(table, column: str, by: str, reference: str | None, aggregate, files: dict,
+def _paired_section(table, column: str, by: str, references: list[str], aggregate, files: dict,
                     out: Path) -> list[str]:
-    """``--paired-to``: every other config's difference to the reference on the same scenarios,
-    with 95 % bootstrap intervals, overall and per ``by`` group (paired.csv keeps every bound)."""
-    if reference is None:
+    """``--paired-to``: every other config's difference to its reference on the same scenarios,
+    with 95 % bootstrap intervals, overall and per ``by`` group (paired.csv keeps every bound).
+    With several references (one per agent mode, say), a config is paired to the one that shares
+    its agents and controller, else to the first."""
+    if not references:
         return []
-    label = aggregate.reference_config(table, reference)
-    overall = aggregate.paired_table(table, label)
+    labels = [aggregate.reference_config(table, r) for r in references]
+    members = aggregate.paired_references(table, labels)
     groups = [(by, column)]
     if by != "perturbation" and (table["perturbation"] != "").any():
         groups.append(("perturbation", "perturbation"))
     frame = table.assign(perturbation=table["perturbation"].replace("", "none"))
-    per_group = [aggregate.paired_table(frame, label, by=col) for _, col in groups]
+    overall_parts, group_parts = [], [[] for _ in groups]
+    for label in labels:
+        configs = [label] + [c for c, ref in members.items() if ref == label]
+        part = frame[frame["config"].isin(configs)]
+        overall_parts.append(aggregate.paired_table(part, label).assign(reference=label))
+        for i, (_, col) in enumerate(groups):
+            group_parts[i].append(aggregate.paired_table(part, label, by=col).assign(reference=label))
+    overall = pd.concat(overall_parts, ignore_index=True)
+    per_group = [pd.concat(parts, ignore_index=True) for parts in group_parts]
     files["paired_csv"] = out / "paired.csv"
     pd.concat([overall.assign(group="all")]
               + [g.rename(columns={col: "group"}) for (_, col), g in zip(groups, per_group, strict=True)],
               ignore_index=True).to_csv(files["paired_csv"], index=False)
     shown = pd.DataFrame({
-        "config": overall["config"], "n": overall["n"],
+        "config": overall["config"], **({"minus": overall["reference"]} if len(labels) > 1 else {}),
+        "n": overall["n"],
         **{f"Δ {m} [95% CI]": [_interval(*r) for r in
                                 overall[[f"d{m}", f"d{m}_low", f"d{m}_high"]].to_numpy()]
            for m in aggregate.PAIRED_METRICS},
         "better": overall["better"], "worse": overall["worse"]})
-    sections = [f"## Paired differences to {label}\n",
-                f"Each configuration minus {label} on the scenarios both ran (x100; CR and DA in points "
+    named = " and ".join(labels)
+    minus = "its reference (the one of its agent mode)" if len(labels) > 1 else labels[0]
+    sections = [f"## Paired differences to {named}\n",
+                f"Each configuration minus {minus} "
+                "on the scenarios both ran (x100; CR and DA in points "
                 "of the share of scenarios): the mean of the per-scenario differences and its 95 % "
                 "percentile bootstrap interval (2,000 resamples, seed 0). better / worse: scenarios whose "
                 "score differs by more than 0.01.\n", _markdown(shown)]
@@ -129,16 +143,16 @@ def _paired_section(table, column: str, by: str, reference: str | None, aggregat
         cells = grouped.assign(cell=[_interval(*r) for r in
                                      grouped[["dScore", "dScore_low", "dScore_high"]].to_numpy()])
         pivot = cells.pivot_table(index=col, columns="config", values="cell", aggfunc="first")
-        sections += [f"## Paired score difference to {label} per {name}\n", _markdown(pivot.reset_index())]
+        sections += [f"## Paired score difference to {named} per {name}\n", _markdown(pivot.reset_index())]
     return sections
 
 
 def write_report(run_dirs: list[str], out: Path, by: str = "type",
                  allow_mixed: bool = False, viewer: Path | None = None,
-                 paired_to: str | None = None) -> dict[str, Path]:
+                 paired_to: str | list[str] | None = None) -> dict[str, Path]:
     """``viewer``: a run viewer site (``mbappe view --out DIR``): each scenario row links to its replay.
-    ``paired_to``: a run (folder name) or config label to give every other config's paired
-    differences to."""
+    ``paired_to``: a run (folder name) or config label, or several (one per agent mode), to give
+    every other config's paired differences to."""
     import os
 
     from . import aggregate, plots
@@ -148,8 +162,9 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
     runs = aggregate.load_sources(run_dirs)
     versions = aggregate.check_catalogue_versions(runs, allow_mixed)
     table = aggregate.combine_runs(runs)
-    if paired_to is not None:
-        aggregate.reference_config(table, paired_to)  # a wrong name fails before anything is written
+    references = [paired_to] if isinstance(paired_to, str) else list(paired_to or [])
+    for reference in references:  # a wrong name fails before anything is written
+        aggregate.reference_config(table, reference)
     tracking = aggregate.tracking_table(table, by=column)
     out.mkdir(parents=True, exist_ok=True)
     counts = aggregate.run_counts(runs)
@@ -200,7 +215,7 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
         f"## Per {by}\n", _markdown(grouped[[column, *paper_columns]] if not grouped.empty else grouped),
         *_per_map_section(table, by, aggregate, paper_columns),
         *_per_perturbation_section(table, by, aggregate, paper_columns),
-        *_paired_section(table, column, by, paired_to, aggregate, files, out),
+        *_paired_section(table, column, by, references, aggregate, files, out),
         *([f"## Tracking error of log replay per {by} (m)\n",
            "Distance of the ego's centre to the expert's at the same tick: mean of the scenario means, "
            "mean and max of the scenario maxima, share of scenarios that ever exceed 1 m, and the largest "
@@ -258,8 +273,10 @@ def register(subparsers) -> None:
     parser.add_argument("--viewer", metavar="DIR",
                         help="a run viewer site of these runs (mbappe view RUN... --out DIR): each scenario "
                              "row of the report links to its replay")
-    parser.add_argument("--paired-to", metavar="RUN",
+    parser.add_argument("--paired-to", metavar="RUN", action="append",
                         help="a run (its folder name) or configuration label: add every other "
                              "configuration's paired difference to it (score, CR, DA, EP on the scenarios "
-                             "both ran, 95 %% bootstrap intervals), overall and per --by group; paired.csv")
+                             "both ran, 95 %% bootstrap intervals), overall and per --by group; paired.csv. "
+                             "Repeat it with one reference per agent mode: each configuration is then "
+                             "paired to the reference of its own agents and controller")
     parser.set_defaults(func=_handle)

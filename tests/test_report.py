@@ -195,6 +195,36 @@ def test_paired_differences_to_a_reference_run_by_hand(finished_run, tmp_path, c
     assert "## Paired differences to idm [non-reactive, lqr]" in text and "+32.5 [" in text
 
 
+def _run(tmp_path, name, planner, agents, scores):
+    path = tmp_path / name
+    path.mkdir()
+    rows = [row(f"s{i}", "changing_lane", planner, score=v) | {"agents": agents}
+            for i, v in enumerate(scores)]
+    pd.DataFrame.from_records(rows).to_parquet(path / "results.parquet")
+    ids = [r["scenario_id"] for r in rows]
+    (path / "run.json").write_text(json.dumps({"planner": planner, "scenario_ids": ids}))
+    return path
+
+
+def test_each_agent_mode_is_paired_to_its_own_reference(tmp_path):
+    # Two references, one per agent mode: the reactive MBAPPE minus the reactive PDM-Closed (+0.2
+    # on each scene), the non-reactive one minus the non-reactive PDM-Closed (-0.1), never across.
+    runs = [_run(tmp_path, "pdm-nr", "pdm_closed", "non-reactive", [0.5, 0.6]),
+            _run(tmp_path, "pdm-r", "pdm_closed", "reactive", [0.1, 0.2]),
+            _run(tmp_path, "mb-nr", "mbappe", "non-reactive", [0.4, 0.5]),
+            _run(tmp_path, "mb-r", "mbappe", "reactive", [0.3, 0.4])]
+    out = tmp_path / "r"
+    assert main(["report", *map(str, runs), "--out", str(out),
+                 "--paired-to", "pdm-nr", "--paired-to", "pdm-r"]) == 0
+    paired = pd.read_csv(out / "paired.csv")
+    overall = paired[paired["group"] == "all"].set_index("config")
+    assert set(overall.index) == {"mbappe [non-reactive, lqr]", "mbappe [reactive, lqr]"}
+    assert overall.loc["mbappe [reactive, lqr]", "reference"] == "pdm_closed [reactive, lqr]"
+    assert overall.loc["mbappe [reactive, lqr]", "dScore"] == pytest.approx(20.0)
+    assert overall.loc["mbappe [non-reactive, lqr]", "dScore"] == pytest.approx(-10.0)
+    assert "minus" in (out / "report.md").read_text()
+
+
 def test_paired_to_an_unknown_run_fails_before_writing(finished_run, tmp_path, capsys):
     out = tmp_path / "r"
     assert main(["report", str(finished_run), "--out", str(out), "--paired-to", "nosuch"]) == 2
