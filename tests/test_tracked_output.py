@@ -126,3 +126,90 @@ def test_plans_compensated_together_are_each_as_compensated_alone():
     for plan, batched in zip(plans, together, strict=True):
         alone = MbappePlanner.compensated(observation, plan)[0]
         assert np.array_equal(alone.x, batched.x) and np.array_equal(alone.heading, batched.heading)
+
+
+def _ramping_plan(ego, target, jerk: float = 3.0) -> Trajectory:
+    """A straight plan from the measured state whose acceleration moves towards ``target(t)`` at
+    ``jerk`` (the tree's jerk limit), as MBAPPE's plans do."""
+    accel, speed, x = [ego.acceleration], [ego.speed], [ego.x]
+    for k in range(80):
+        step = float(np.clip(target(ego.time + 0.1 * k) - accel[-1], -0.1 * jerk, 0.1 * jerk))
+        accel.append(accel[-1] + step)
+        x.append(x[-1] + 0.1 * speed[-1])
+        speed.append(max(0.0, speed[-1] + 0.1 * accel[-1]))
+    accel[0] = accel[1]
+    return Trajectory(0.1 * np.arange(81), np.array(x), np.full(81, ego.y), np.zeros(81), np.array(speed),
+                      acceleration=np.array(accel), steering=np.zeros(81))
+
+
+def drive_speed(target, speed_loop: bool, ticks: int = 150, accel0: float = -2.84, start_jerk: float = 0.0):
+    """Closed loop through the LQR on a straight road, the plan re-issued every tick from the
+    measured state and handed over compensated, with or without its first second re-timed;
+    ``start_jerk``: the plans' jerk limit over the first 1.5 s (else 3). Returns the ego's
+    (lagged) accelerations and its comfort signals."""
+    from mbappe.types import EgoState
+    from reports.metrics.comfort import comfort_signals
+    from reports.metrics.tracks import EgoTrack
+
+    vehicle = VehicleParameters.from_box(5.0, 1.8)
+    controller = LQRController(vehicle)
+    ego = EgoState(0.0, 0.0, 0.0, 0.0, 7.8, accel0)
+    accel, speed, x = [ego.acceleration], [ego.speed], [ego.x]
+    for tick in range(ticks):
+        plan = _ramping_plan(ego, target, jerk=start_jerk if start_jerk and tick < 15 else 3.0)
+        observation = SimpleNamespace(ego=ego, vehicle=vehicle)
+        handed = MbappePlanner.compensated(observation, plan, speed=speed_loop)[0]
+        ego = controller.step(ego, handed)
+        accel.append(ego.acceleration)
+        speed.append(ego.speed)
+        x.append(ego.x)
+    n = len(accel)
+    track = EgoTrack(np.arange(n), 0.1 * np.arange(n), np.array(x), np.zeros(n), np.zeros(n), np.array(speed),
+                     np.array(accel), 5.0, 1.8, 0.1)
+    return np.array(accel), comfort_signals(track)
+
+
+def test_the_speed_loop_retimed_follows_the_plans_acceleration_ramp():
+    # Coming in braking at -2.84 m/s^2, the plan eases off to 0 at 3 m/s^3 (0.3 per tick). The
+    # devkit's speed loop commands the next second's mean acceleration and its lag passes a third
+    # of the change per tick: as drawn the ego's acceleration rose ~0.58 in the first tick.
+    drawn, _ = drive_speed(lambda t: 0.0, speed_loop=False)
+    retimed, _ = drive_speed(lambda t: 0.0, speed_loop=True)
+    assert drawn[1] - drawn[0] > 0.5
+    assert retimed[1] - retimed[0] == pytest.approx(0.3, abs=0.05)
+    assert np.abs(np.diff(retimed[:9]) - 0.3).max() < 0.06  # it holds the plan's ramp
+
+
+@pytest.mark.parametrize("accel0, target", [(-2.84, 0.0), (-2.84, 1.0), (0.0, -3.0)])
+def test_a_scenarios_first_seconds_pass_the_comfort_metrics_jerk_bound(accel0, target):
+    # nuPlan's jerk filter fits a history's first 1.4 s with one polynomial: a change of
+    # acceleration begun there reads steeper than it is. Coming in at accel0 and going to target
+    # at the tree's 3 m/s^3, as drawn the tracker's response fails the 4.13 m/s^3 bound (measured
+    # 5.1, 6.3, 4.7); eased at 1.5 m/s^3 and re-timed for the speed loop it stays well inside.
+    _, drawn = drive_speed(lambda t: target, speed_loop=False, accel0=accel0)
+    _, eased = drive_speed(lambda t: target, speed_loop=True, accel0=accel0, start_jerk=1.5)
+    assert np.abs(drawn.lon_jerk[:15]).max() > 4.13
+    assert np.abs(eased.lon_jerk[:15]).max() < 2.5
+
+
+def test_start_jerk_limit_holds_over_a_scenarios_first_seconds_only(straight_net):
+    # Coming in braking at -2.84 m/s^2 on an empty road: the tree eases off at start_jerk_limit
+    # (0.15 per tick) through the scenario's first 1.5 s, where nuPlan's jerk filter fits one
+    # polynomial, then at jerk_limit (0.3 per tick).
+    from mbappe.map.roadmap import RoadMap
+    from mbappe.mcts import scenes
+    from mbappe.planners.mbappe_planner import START_JERK_S
+
+    road_map = RoadMap.load(straight_net)
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 8.0), ("E0",), acceleration=-2.84)
+    rises = {}
+    for start in (0.0, 1.5):
+        planner = MbappePlanner(predictor="constant_velocity", start_jerk_limit=start)
+        planner.initialize(scenes.context(road_map, ("E0",)))
+        observations, _ = scenes.closed_loop(planner, obs, ticks=25)
+        rises[start] = np.diff([o.ego.acceleration for o in observations])
+    first = int(START_JERK_S / 0.1)
+    assert rises[0.0][:3].max() == pytest.approx(0.3, abs=1e-6)  # the default's jerk limit
+    assert np.abs(rises[1.5][:first]).max() <= 0.15 + 1e-6
+    assert rises[1.5][:first].min() > 0.1  # easing off all along, at the start limit
+    assert np.abs(rises[1.5][first:]).max() > 0.2  # past the start: the full jerk limit again

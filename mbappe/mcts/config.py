@@ -137,6 +137,10 @@ class MctsConfig:
                                          "the forecast does not show (a car cutting in)")
     jerk_limit: float = _option(0.0, "m/s^3, the acceleration moves towards the action's at this rate "
                                      "(0: off)")
+    start_jerk_limit: float = _option(0.0, "m/s^3, the jerk limit over a scenario's first "
+                                           "START_JERK_S seconds (0: jerk_limit): nuPlan's comfort "
+                                           "filters fit those frames with one polynomial, so a ramp "
+                                           "begun there reads up to 1.5x steeper than it is")
     yaw_accel_limit: float = _option(0.0, "rad/s^2, steering rate capped at this yaw acceleration "
                                           "(lane mode)")
     headway_time: float = _option(1.0, "s, the gap kept ahead: min gap + v x this (with headway_penalty)")
@@ -179,6 +183,12 @@ class MctsConfig:
                                          "(PDM-Closed's output) | `compensated` poses moved so that the "
                                          "LQR, driving them, drives the chosen path (not when the run's "
                                          "controller is `perfect`)")
+    compensate_speed: bool = _option(False, "with tracked_output=compensated under the full LQR: the "
+                                            "first second of the plan re-timed so that the tracker's "
+                                            "speed loop, through the actuator lag, reaches the plan's "
+                                            "next acceleration (its one-step command follows the mean "
+                                            "acceleration of the next second, so a ramp came out twice "
+                                            "as steep, a jerk the comfort metric fails)")
     preset: str = _option("paper", "which preset the other fields started from (for the record): "
                                    "`default`, `paper`, `reference`")
 

@@ -12,6 +12,7 @@ field of ``mbappe.mcts.config.MctsConfig`` plus ``predictor`` and ``seed``; see 
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import logging
 import math
@@ -20,6 +21,9 @@ import time
 import numpy as np
 
 from mbappe.control import (
+    BicycleParameters,
+    LQRParameters,
+    StateIndex,
     centre_poses_to_rear_axle,
     ego_to_rear_axle_state,
     rear_axle_poses_to_centre,
@@ -69,6 +73,11 @@ TRACKED_MIN_SPEED = 0.5  # m/s
 COMPENSATE_PASSES = 3
 COMPENSATE_MAX_M = 1.5
 COMPENSATE_MAX_RAD = 0.35
+# start_jerk_limit holds this long: nuPlan's jerk filter (windows 7 and 15 frames) fits the first
+# 1.4 s of a history with one polynomial
+START_JERK_S = 1.5
+# compensate_speed: the speed-loop command asked for, m/s^2 (emergency stops are not re-timed)
+RETIME_COMMAND_BOUNDS = (-8.0, 4.0)
 IMMINENT_DECISIONS = 2  # stop_over_failure: a failure within 2 s of the chosen path (1 s decisions)
 
 log = logging.getLogger(__name__)
@@ -131,7 +140,11 @@ class MbappePlanner:
         # compensated output is for nuPlan's LQR tracker; a perfect tracker drives the plan as drawn
         self.compensate = (self.config.tracked_output == "compensated"
                            and context.controller in (None, "lqr", "lqr_lateral"))
+        # the speed loop is the full LQR's; lqr_lateral tracks the plan's speed perfectly
+        self.compensate_speed = (self.compensate and self.config.compensate_speed
+                                 and context.controller in (None, "lqr"))
         self.previous_action = None
+        self.ticks = 0  # plan() calls since initialize: the scenario's time
         self.previous_steerings = STEERINGS
         self.previous_offset = None
         self._route_key, self._route = None, ()
@@ -220,8 +233,13 @@ class MbappePlanner:
         early, late = self.prior_tables(observation, prediction, world, steerings, reference)
         root_action = self.root_window_centre(observation, steerings, reference)
 
-        def search(root):
-            return grow_tree(world, vehicle, (ego.x, ego.y, ego.heading), ego.speed, self.config, early, late,
+        config = self.config
+        if config.start_jerk_limit > 0 and self.ticks * DT < START_JERK_S:
+            config = dataclasses.replace(config, jerk_limit=config.start_jerk_limit)
+        self.ticks += 1
+
+        def search(root, config=config):
+            return grow_tree(world, vehicle, (ego.x, ego.y, ego.heading), ego.speed, config, early, late,
                              root, steerings, reference, (float(ego.acceleration), float(ego.steering)),
                              self.speed_cap(observation, world), self.previous_offset)
 
@@ -232,7 +250,7 @@ class MbappePlanner:
             # every branch the tree constraint allows ends in a collision (e.g. it centres on last
             # tick's acceleration and a lead brakes hard): search again with the whole grid at
             # the root, so that a hard brake is among the choices
-            tree, widened = search(None), True
+            tree, widened = search(None, self.config), True  # the whole grid at full jerk
         braking = False
         if self.config.widen_when_doomed and self._doomed(tree):
             # still no branch without a collision: every choice is as bad to the tree, which then
@@ -265,7 +283,7 @@ class MbappePlanner:
         elif trajectory is None:
             trajectory = self.trajectory(tree, observation)
             if self.compensate and not braking:
-                trajectory = self.compensated(observation, trajectory)[0]
+                trajectory = self.compensated(observation, trajectory, speed=self.compensate_speed)[0]
         if self.config.tracked_output == "tracked" and not braking and moving:
             trajectory = self.as_tracked(observation, trajectory)
         if tree.chosen.size:
@@ -482,7 +500,7 @@ class MbappePlanner:
             return None, None
         plans = [self.trajectory(tree, observation, path) for path in candidates]
         if self.compensate:  # checked as handed over: the references the tracker will be given
-            plans = self.compensated(observation, *plans)
+            plans = self.compensated(observation, *plans, speed=self.compensate_speed)
         clean = self._clean(observation, world, *plans, steps=TRACKED_STEPS, tracked=True)
         if clean[0] or not clean.any():
             return None, plans[0]
@@ -503,18 +521,24 @@ class MbappePlanner:
                           steering=states[:, 5])
 
     @staticmethod
-    def compensated(observation: Observation, *plans: Trajectory) -> list[Trajectory]:
+    def compensated(observation: Observation, *plans: Trajectory, speed: bool = False) -> list[Trajectory]:
         """Each plan's poses moved so that nuPlan's LQR tracker, driving them from the measured
         state, drives the plan (tracked_output=compensated): the devkit's lateral LQR weighs only
         the error 1 s ahead, so it cuts a tight turn it enters and unwinds its steering late at the
         exit. A few fixed-point passes (each pose moved across the path by the driven path's
         lateral error there and turned by its heading error, COMPENSATE_MAX_M / _RAD at most)
         lead it onto the plan. The tracker is deterministic and the planner knows it, as
-        PDM-Closed does. The plans are driven together, one batch per pass."""
+        PDM-Closed does. The plans are driven together, one batch per pass. ``speed``: the first
+        second re-timed first (``retimed_for_speed_loop``)."""
         vehicle = observation.vehicle
         state0 = ego_to_rear_axle_state(observation.ego, vehicle)
         desired = centre_poses_to_rear_axle(
             np.stack([np.stack([p.x, p.y, p.heading], axis=-1) for p in plans]), vehicle)  # (B, P, 3)
+        if speed:
+            next_accel = np.array([float(p.acceleration[1]) if p.acceleration is not None
+                                   and len(p.acceleration) > 1 else 0.0 for p in plans])
+            desired = retimed_for_speed_loop(desired, float(state0[StateIndex.SPEED]),
+                                             float(state0[StateIndex.ACCELERATION]), next_accel)
         reference = desired.copy()
         normal = np.stack([-np.sin(desired[:, 1:, 2]), np.cos(desired[:, 1:, 2])], axis=-1)
         for _ in range(COMPENSATE_PASSES):
@@ -572,6 +596,45 @@ class MbappePlanner:
             acceleration=np.concatenate([controls[:1, 1], controls[:, 1]]),
             steering=np.concatenate([controls[:1, 2], controls[:, 2]]),
         )
+
+
+def retimed_for_speed_loop(poses: np.ndarray, speed: float, accel: float, next_accel: np.ndarray,
+                           lqr: LQRParameters | None = None, bicycle: BicycleParameters | None = None
+                           ) -> np.ndarray:
+    """Rear-axle poses (B, P, 3), one per 0.1 s, moved along their own path so that nuPlan's LQR
+    speed loop, driving them now, makes the ego's acceleration the plan's ``next_accel`` (B,) at
+    the next tick. The loop's one-step command is k (v_ref - v), v_ref the speed fitted to the
+    poses ``tracking_horizon`` ahead: the mean acceleration of the next second, not the next
+    tick's, and the actuator lag lets a third of the command's change through per tick. A plan
+    that ramps its acceleration (the tree's jerk limit) came out of the tracker at about twice
+    the ramp; here the first second's speeds are set to the command the lag needs, then faded
+    back to the plan's over the next second."""
+    lqr, bicycle = lqr or LQRParameters(), bicycle or BicycleParameters()
+    dt, horizon = lqr.discretization_time, lqr.tracking_horizon
+    span = horizon * dt
+    gain = span * lqr.q_longitudinal / (span * span * lqr.q_longitudinal + lqr.r_longitudinal)
+    lag = dt / (dt + bicycle.accel_time_constant)
+    command = np.clip(accel + (next_accel - accel) / lag, *RETIME_COMMAND_BOUNDS)  # (B,)
+    batch, count = poses.shape[:2]
+    steps = np.arange(count - 1)
+    plan_speed = np.hypot(*np.moveaxis(np.diff(poses[:, :, :2], axis=1), -1, 0)) / dt  # (B, P-1)
+    ramp = speed + (command / gain)[:, None] * dt * np.minimum(steps, horizon)[None]
+    fade = np.clip(1.0 - (steps - horizon) / horizon, 0.0, 1.0)[None]  # 1 over the first second, then to 0
+    at_horizon = plan_speed[:, min(horizon, count - 2)][:, None]
+    offset = np.where(steps[None] <= horizon, ramp - plan_speed, (ramp[:, -1:] - at_horizon) * fade)
+    new_speed = np.maximum(plan_speed + offset, 0.0)
+    along = np.concatenate([np.zeros((batch, 1)), np.cumsum(plan_speed * dt, axis=1)], axis=1)
+    wanted = np.concatenate([np.zeros((batch, 1)), np.cumsum(new_speed * dt, axis=1)], axis=1)
+    out = np.empty_like(poses)
+    for b in range(batch):
+        # strictly increasing arc length (a stopped plan repeats its pose), then straight on past the end
+        s = along[b] + 1e-9 * np.arange(count)
+        beyond = np.maximum(wanted[b] - s[-1], 0.0)
+        heading = np.unwrap(poses[b, :, 2])
+        out[b, :, 0] = np.interp(wanted[b], s, poses[b, :, 0]) + beyond * np.cos(heading[-1])
+        out[b, :, 1] = np.interp(wanted[b], s, poses[b, :, 1]) + beyond * np.sin(heading[-1])
+        out[b, :, 2] = np.interp(wanted[b], s, heading)
+    return out
 
 
 def plan_heading(heading: np.ndarray) -> np.ndarray:
