@@ -106,6 +106,15 @@ def two_lane_road(directory, length: float = 300.0, speed: float = DEFAULT_SPEED
     return straight_road(directory, length=length, lanes=2, speed=speed, name=name)
 
 
+def two_way_road(directory, length: float = 300.0, speed: float = DEFAULT_SPEED,
+                 name: str = "two_way") -> str:
+    """One lane each way between ``A`` (0, 0) and ``B`` (length, 0): ``E0`` east (``E0_0`` at
+    y = -1.6) and ``-E0`` west (``-E0_0`` at y = 1.6), a road whose overtakes use the oncoming lane."""
+    nodes = _nodes_xml([("A", 0.0, 0.0, "priority"), ("B", float(length), 0.0, "priority")])
+    edges = _edges_xml([_edge("E0", "A", "B", 1, speed), _edge("-E0", "B", "A", 1, speed)])
+    return _netconvert(directory, name, nodes, edges)
+
+
 def four_way_junction(directory, traffic_light: bool = True, sidewalks: bool = True, crossings: bool = True,
                       lanes: int = 1, arm_length: float = 100.0, speed: float = DEFAULT_SPEED,
                       minor_speed: float | None = None, internal_links: bool = True,

@@ -27,6 +27,12 @@ def two_lane_net(net_dir) -> str:
 
 
 @pytest.fixture(scope="session")
+def two_way_net(net_dir) -> str:
+    """``netfixtures.two_way_road``: E0 east (E0_0 at y=-1.6) and -E0 west (-E0_0 at y=1.6), 300 m."""
+    return netfixtures.two_way_road(net_dir)
+
+
+@pytest.fixture(scope="session")
 def junction_net(net_dir) -> str:
     """``netfixtures.four_way_junction``: traffic light C, sidewalks, crossings, one car lane per arm."""
     return netfixtures.four_way_junction(net_dir)

@@ -9,4 +9,5 @@ from sumo_scenarios.testnets import (  # noqa: F401
     straight_road,
     t_junction,
     two_lane_road,
+    two_way_road,
 )

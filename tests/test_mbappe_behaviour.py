@@ -705,3 +705,36 @@ def test_a_failed_branch_forfeits_the_rest_of_its_horizon(straight_net):
     assert np.abs(plan.y + 1.6).max() < 0.3
     lead_rear = lead_x - 2.25 + 2.0 * plan.time  # the lead's rear at constant speed
     assert np.all(plan.x + EGO_LENGTH / 2 < lead_rear)
+
+
+def test_wrong_way_m_keeps_the_ego_out_of_the_oncoming_lane_at_speed(two_way_net):
+    """A car stalled in the ego's lane (E0_0, y=-1.6) of a road with one lane each way. With
+    leaving the route not terminal, nothing but the lane's direction keeps the tree out of the
+    oncoming lane: as before it overtakes there at 12-13 m/s with its centre 0.7 m over the line,
+    which nuPlan's driving-direction compliance scores 0 (13 m of backward progress in 1 s). With
+    wrong_way_m=2 (a segment of 1 s travelling more than 2 m against a road lane fails) it stops
+    behind the car: compliant, and it touches nothing."""
+    from reports.metrics import assign_lanes
+    from reports.metrics.map_metrics import driving_direction_compliance
+    from reports.metrics.tracks import EgoTrack
+
+    road_map = RoadMap.load(two_way_net)
+    stalled = AgentSpec("stalled", 70.0, -1.6, 0.0, 0.0, length=4.5)
+    results = {}
+    for wrong_way in (0.0, 2.0):
+        planner = planner_for(road_map, ("E0",), wrong_way_m=wrong_way, terminal="collision,offroad")
+        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 8.0), ("E0",), [stalled])
+        observations, _ = scenes.closed_loop(planner, obs, ticks=120)
+        xs, ys, heads, speeds = (np.array([getattr(o.ego, k) for o in observations])
+                                 for k in ("x", "y", "heading", "speed"))
+        n = len(xs)
+        track = EgoTrack(np.arange(n), 0.1 * np.arange(n), xs, ys, heads, speeds, np.zeros(n), EGO_LENGTH,
+                         EGO_WIDTH, 0.1)
+        results[wrong_way] = (driving_direction_compliance(road_map, track, assign_lanes(road_map, track)),
+                              xs, observations)
+    before, _, _ = results[0.0]
+    after, xs, observations = results[2.0]
+    assert before.score == 0.0 and before.max_backward_m > 6.0
+    assert after.score == 1.0
+    assert np.all(xs + EGO_LENGTH / 2 < 70.0 - 2.25) and observations[-1].ego.speed < 0.5
+    assert not _boxes_meet(observations, 0)

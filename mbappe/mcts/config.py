@@ -141,6 +141,11 @@ class MctsConfig:
                                            "START_JERK_S seconds (0: jerk_limit): nuPlan's comfort "
                                            "filters fit those frames with one polynomial, so a ramp "
                                            "begun there reads up to 1.5x steeper than it is")
+    wrong_way_m: float = _option(0.0, "m: a segment (1 s) that travels more than this against the "
+                                      "direction of the road lane under the ego's centre fails as "
+                                      "leaving the road does (nuPlan's driving-direction compliance "
+                                      "halves the score at 2 m of backward progress in 1 s, zeroes "
+                                      "it at 6); 0: off")
     yaw_accel_limit: float = _option(0.0, "rad/s^2, steering rate capped at this yaw acceleration "
                                           "(lane mode)")
     headway_time: float = _option(1.0, "s, the gap kept ahead: min gap + v x this (with headway_penalty)")

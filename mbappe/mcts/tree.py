@@ -258,6 +258,7 @@ def pack_parameters(
     fp[S.F_SPEED_CAP] = math.inf
     fp[S.F_JERK_LIMIT] = config.jerk_limit
     fp[S.F_YAW_ACCEL_LIMIT] = config.yaw_accel_limit
+    fp[S.F_WRONG_WAY] = config.wrong_way_m
     fp[S.F_HEADWAY_TIME] = config.headway_time
     fp[S.F_HEADWAY_MIN_GAP] = config.headway_min_gap
     fp[S.F_HEADWAY_PENALTY] = config.headway_penalty

@@ -109,7 +109,7 @@ class TileRaster:
 
 def _segment_grid(road_map, cell: float, margin: float, lane_speed: str = "legal"):
     """Centreline segments of every car lane and a uniform grid: each cell lists the segments
-    within ``margin`` of it. Returns (seg (S, 7), cell_start, cell_items, x0, y0, nx, ny)."""
+    within ``margin`` of it. Returns (seg (S, 8), cell_start, cell_items, x0, y0, nx, ny)."""
     rows, owners = [], []
     for lane in road_map.lanes.values():
         if not lane.allows_car:
@@ -126,7 +126,8 @@ def _segment_grid(road_map, cell: float, margin: float, lane_speed: str = "legal
         if not np.any(keep):
             continue
         p0, d, length2 = shape[:-1][keep], d[keep], length2[keep]
-        rows.append(np.column_stack([p0, d, length2, np.arctan2(d[:, 1], d[:, 0]), np.full(len(p0), speed)]))
+        rows.append(np.column_stack([p0, d, length2, np.arctan2(d[:, 1], d[:, 0]), np.full(len(p0), speed),
+                                     np.full(len(p0), 1.0 if lane.is_internal else 0.0)]))
         owners.extend([lane.id] * len(p0))
     if not rows:
         raise MbappeError(f"{road_map.net_file}: the network has no car lanes")
@@ -264,7 +265,7 @@ class MapIndex:
         no_route = np.zeros(len(self.seg), dtype=np.uint8)
         grid = (float(self.grid_x0), float(self.grid_y0), GRID_CELL, int(self.grid_nx), int(self.grid_ny))
         lanes = Lanes(self.seg, no_route, self.cell_start, self.cell_items, *grid, CENTRE_MAX_DIST)
-        _, _, speed = centreline(lanes, x, y, heading)
+        _, _, speed, _ = centreline(lanes, x, y, heading)
         return speed if speed > 0 else DEFAULT_SPEED_LIMIT
 
 

@@ -51,6 +51,7 @@ from mbappe.mcts.kernel.layout import (
     F_TTC_PENALTY,
     F_TTC_STRAIGHT,
     F_WHEELBASE,
+    F_WRONG_WAY,
     I_BACKUP,
     I_DRIVABLE_CORNERS,
     I_MAX_DEPTH,
@@ -238,6 +239,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
         sum_dist = 0.0
         speed_limit = -1.0
         v_top = 0.0
+        backward = 0.0  # m travelled against a road lane's direction (nuPlan's driving direction)
         cx = start_cx
         cy = start_cy
         for step in range(steps):
@@ -287,7 +289,8 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                 off_road = off_drivable(raster, cx, cy, yaw, dhl, dhw, corners_mode)
             if not off_route and (raster_bits(raster, cx, cy) & 2) == 0:
                 off_route = True
-            d, s_abs, lane_speed = centreline(lanes, cx, cy, yaw)
+            d, s_abs, lane_speed, against = centreline(lanes, cx, cy, yaw)
+            backward += against * controls[c, step, 0] * dt
             sum_sin += s_abs
             sum_dist += d
             if lane_speed > 0.0:
@@ -300,6 +303,10 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                 off_road = off_drivable(raster, cx, cy, yaw_end, dhl, dhw, corners_mode)
             if root_flags[1]:
                 off_route = (raster_bits(raster, cx, cy) & 2) == 0
+        if fp[F_WRONG_WAY] > 0.0 and not root_flags[2] and backward > fp[F_WRONG_WAY]:
+            # a segment is 1 s: nuPlan's driving-direction metric halves a scenario's score for 2 m
+            # of backward progress in 1 s and zeroes it for 6; here it fails as leaving the road does
+            off_road = True
         if speed_limit <= 0.0:
             speed_limit = fp[F_DEFAULT_SPEED_LIMIT]
         moved = math.sqrt((cx - start_cx) ** 2 + (cy - start_cy) ** 2)

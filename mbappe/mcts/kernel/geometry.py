@@ -20,6 +20,7 @@ from mbappe.mcts.kernel.layout import (
     F_RASTER_Y0,
     I_GRID_NX,
     I_GRID_NY,
+    WRONG_WAY_REACH,
     Lanes,
     Raster,
 )
@@ -82,8 +83,11 @@ def centreline(lanes, x, y, heading):
     """Distance to the nearest centreline segment whose direction is within 90 deg of ``heading``,
     |sin| of the heading difference and that lane's speed limit (-1 when none within reach).
     Segments of the route (``lanes.on_route`` 1) win when one is within reach, so that inside a
-    junction the ego is measured against the route's connector, not the straightest one.
-    ``lanes.seg`` columns: x0, y0, dx, dy, length^2, heading, speed limit."""
+    junction the ego is measured against the route's connector, not the straightest one. Fourth:
+    ``against``, -cos of the heading difference to the nearest road (not junction) lane when that
+    lane runs the other way and its centreline is within WRONG_WAY_REACH (the share of the ego's
+    speed that nuPlan's driving-direction metric counts as backward progress), else 0.
+    ``lanes.seg`` columns: x0, y0, dx, dy, length^2, heading, speed limit, 1 on a junction lane."""
     seg, on_route, cell_start, cell_items = lanes.seg, lanes.on_route, lanes.cell_start, lanes.cell_items
     max_dist = lanes.max_dist
     ix = int(math.floor((x - lanes.x0) / lanes.cell))
@@ -94,8 +98,10 @@ def centreline(lanes, x, y, heading):
     route_d2 = max_dist * max_dist
     route_sin = 0.0
     route_speed = -1.0
+    road_d2 = WRONG_WAY_REACH * WRONG_WAY_REACH
+    road_cos = 1.0
     if ix < 0 or iy < 0 or ix >= lanes.nx or iy >= lanes.ny:
-        return max_dist, best_sin, best_speed
+        return max_dist, best_sin, best_speed, 0.0
     c = iy * lanes.nx + ix
     for j in range(cell_start[c], cell_start[c + 1]):
         s = cell_items[j]
@@ -110,6 +116,9 @@ def centreline(lanes, x, y, heading):
         ey = py - t * seg[s, 3]
         d2 = ex * ex + ey * ey
         route = on_route[s] != 0
+        if d2 < road_d2 and seg[s, 7] == 0.0:
+            road_d2 = d2
+            road_cos = math.cos(heading - seg[s, 5])
         if d2 >= best_d2 and not (route and d2 < route_d2):
             continue  # farther than both bests: its heading cannot matter (the modulo is the cost)
         diff = wrap(heading - seg[s, 5])
@@ -123,9 +132,10 @@ def centreline(lanes, x, y, heading):
             route_d2 = d2
             route_sin = abs(math.sin(diff))
             route_speed = seg[s, 6]
+    against = -road_cos if road_cos < 0.0 else 0.0
     if route_speed > 0.0:
-        return math.sqrt(route_d2), route_sin, route_speed
-    return math.sqrt(best_d2), best_sin, best_speed
+        return math.sqrt(route_d2), route_sin, route_speed, against
+    return math.sqrt(best_d2), best_sin, best_speed, against
 
 
 @njit(cache=True)

@@ -84,8 +84,12 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_TAIL_CROSSING,  # 1: the tail waits for a crossing car to pass instead of stopping short of it
     F_HEADWAY_SAME_WAY,  # 1: the headway gap counts only cars going the ego's way (within 45 degrees)
     F_TERMINAL_FORFEIT,  # 1: a failed child forfeits its remaining decisions at the close penalty's rate
-) = range(52)
-NUM_F = 52
+    F_WRONG_WAY,  # m: a segment travelling more than this against a road lane's direction fails (0: off)
+) = range(53)
+NUM_F = 53
+# wrong_way_m: the road lane nearest the ego centre counts when its centreline is this close (m;
+# about half a lane: the lane the centre is on, as the metric assigns it)
+WRONG_WAY_REACH = 2.0
 LATERAL_GROWTH_MAX = 0.8  # m: the lateral_growth hedge never exceeds a quarter of a lane
 # The tracking law's lateral-acceleration cap rises linearly from F_TRACK_LAT_ACCEL at this speed
 # to F_TRACK_LAT_ACCEL_HIGH at that one (a human's budget in a junction turn, more on open roads).

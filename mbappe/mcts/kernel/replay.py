@@ -43,6 +43,6 @@ def replay_checks(poses, depth, n_nodes, fp, ip, agents, world, which):
                     total += raster_bits(raster, cx + lon * cosh - lat * sinh, cy + lon * sinh + lat * cosh)
                 total += raster_bits(raster, cx, cy)
             else:
-                d, s_abs, sp = centreline(lanes, cx, cy, yaw)
-                total += d + s_abs + sp
+                d, s_abs, sp, against = centreline(lanes, cx, cy, yaw)
+                total += d + s_abs + sp + against
     return total

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from mbappe.mcts.kernel.expand import expand
-from mbappe.mcts.kernel.geometry import map_views, nearest_ref_global, off_drivable, raster_bits
+from mbappe.mcts.kernel.geometry import centreline, map_views, nearest_ref_global, off_drivable, raster_bits
 from mbappe.mcts.kernel.layout import (
     BACKUP_BEST,
     BACKUP_MAX,
@@ -32,6 +32,7 @@ from mbappe.mcts.kernel.layout import (
     F_ROOT_ACCEL,
     F_ROOT_OFFSET,
     F_ROOT_STEER,
+    F_WRONG_WAY,
     I_BACKUP,
     I_DRIVABLE_CORNERS,
     I_GREEDY_FIRST,
@@ -46,12 +47,12 @@ from mbappe.mcts.kernel.layout import (
 
 
 @njit(cache=True)
-def _root_flags(fp, ip, root_state, raster):
+def _root_flags(fp, ip, root_state, raster, lanes):
     """Is the root already off-road / off-route? Then those conditions do not end branches."""
     hl = fp[F_HALF_LENGTH]
     hw = fp[F_HALF_WIDTH]
     r2c = fp[F_REAR_TO_CENTER]
-    root_flags = np.zeros(2, dtype=np.bool_)
+    root_flags = np.zeros(3, dtype=np.bool_)  # off the road, off the route, against a road lane
     yaw = root_state[2]
     cx = root_state[0] + r2c * math.cos(yaw)
     cy = root_state[1] + r2c * math.sin(yaw)
@@ -66,6 +67,10 @@ def _root_flags(fp, ip, root_state, raster):
     )
     if (raster_bits(raster, cx, cy) & 2) == 0:
         root_flags[1] = True
+    if fp[F_WRONG_WAY] > 0.0:
+        # already against a lane (an overtake under way): the check would fail every branch, and
+        # the centreline term leads the way back
+        root_flags[2] = centreline(lanes, cx, cy, yaw)[3] > 0.0
     return root_flags
 
 
@@ -207,7 +212,7 @@ def run_search(fp, ip, root_state, grid, agents, world, ref, nodes, run_state, m
     (every branch explored or the greedy descent reached 8 s); all 0 on the first call."""
     raster, lanes = map_views(fp, ip, world)
     backup = ip[I_BACKUP]
-    root_flags = _root_flags(fp, ip, root_state, raster)
+    root_flags = _root_flags(fp, ip, root_state, raster, lanes)
     n_nodes = run_state[0]
     if n_nodes == 0:
         _init_root(fp, root_state, ref, nodes)
