@@ -387,6 +387,10 @@ PRESETS: dict[str, dict[str, object]] = {
         "stopped_ego_speed": 0.05,
         "widen_when_doomed": True,
         "rear_collisions_ok": True,
+        # the lane's direction as nuPlan's driving-direction metric reads it: a 1 s segment going
+        # more than 2 m against a road lane fails (design item 12: val14 92.6 -> 93.9, test14
+        # 91.7 -> 92.7, driving-direction failures 7 -> 3 on each)
+        "wrong_way_m": 2.0,
     },
 }
 
