@@ -140,7 +140,8 @@ class MctsConfig:
     start_jerk_limit: float = _option(0.0, "m/s^3, the jerk limit over a scenario's first "
                                            "START_JERK_S seconds (0: jerk_limit): nuPlan's comfort "
                                            "filters fit those frames with one polynomial, so a ramp "
-                                           "begun there reads up to 1.5x steeper than it is")
+                                           "begun there reads up to 1.5x steeper than it is; "
+                                           "not kept, see compensate_speed)")
     wrong_way_m: float = _option(0.0, "m: a segment (1 s) that travels more than this against the "
                                       "direction of the road lane under the ego's centre fails as "
                                       "leaving the road does (nuPlan's driving-direction compliance "
@@ -193,7 +194,8 @@ class MctsConfig:
                                             "speed loop, through the actuator lag, reaches the plan's "
                                             "next acceleration (its one-step command follows the mean "
                                             "acceleration of the next second, so a ramp came out twice "
-                                            "as steep, a jerk the comfort metric fails)")
+                                            "as steep, a jerk the comfort metric fails; tried with "
+                                            "start_jerk_limit: val14 -1.9, not kept)")
     preset: str = _option("paper", "which preset the other fields started from (for the record): "
                                    "`default`, `paper`, `reference`")
 
