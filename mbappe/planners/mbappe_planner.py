@@ -144,7 +144,6 @@ class MbappePlanner:
         self.compensate_speed = (self.compensate and self.config.compensate_speed
                                  and context.controller in (None, "lqr"))
         self.previous_action = None
-        self.ticks = 0  # plan() calls since initialize: the scenario's time
         self.previous_steerings = STEERINGS
         self.previous_offset = None
         self._route_key, self._route = None, ()
@@ -234,9 +233,8 @@ class MbappePlanner:
         root_action = self.root_window_centre(observation, steerings, reference)
 
         config = self.config
-        if config.start_jerk_limit > 0 and self.ticks * DT < START_JERK_S:
+        if config.start_jerk_limit > 0 and observation.time < START_JERK_S:  # time 0: the first tick
             config = dataclasses.replace(config, jerk_limit=config.start_jerk_limit)
-        self.ticks += 1
 
         def search(root, config=config):
             return grow_tree(world, vehicle, (ego.x, ego.y, ego.heading), ego.speed, config, early, late,
