@@ -699,12 +699,15 @@ def test_a_failed_branch_forfeits_the_rest_of_its_horizon(straight_net):
     default = planner_for(road_map, ("E0",))
     default.plan(obs)
     assert CAUSE_NAMES[default.last_tree.cause[default.last_tree.chosen[0]]] == "offroad"
-    forfeit = planner_for(road_map, ("E0",), terminal_forfeit=True)
-    plan = forfeit.plan(obs)
-    assert forfeit.last_tree.cause[forfeit.last_tree.chosen[0]] == 0
-    assert np.abs(plan.y + 1.6).max() < 0.3
-    lead_rear = lead_x - 2.25 + 2.0 * plan.time  # the lead's rear at constant speed
-    assert np.all(plan.x + EGO_LENGTH / 2 < lead_rear)
+    # the whole horizon forfeited, or (forfeit_decisions=1) one decision's worth: either way the
+    # failure is worth less than braking behind the lead
+    for options in ({"terminal_forfeit": True}, {"terminal_forfeit": True, "forfeit_decisions": 1}):
+        forfeit = planner_for(road_map, ("E0",), **options)
+        plan = forfeit.plan(obs)
+        assert forfeit.last_tree.cause[forfeit.last_tree.chosen[0]] == 0, options
+        assert np.abs(plan.y + 1.6).max() < 0.3
+        lead_rear = lead_x - 2.25 + 2.0 * plan.time  # the lead's rear at constant speed
+        assert np.all(plan.x + EGO_LENGTH / 2 < lead_rear)
 
 
 def test_wrong_way_m_keeps_the_ego_out_of_the_oncoming_lane_at_speed(two_way_net):
@@ -738,3 +741,42 @@ def test_wrong_way_m_keeps_the_ego_out_of_the_oncoming_lane_at_speed(two_way_net
     assert after.score == 1.0
     assert np.all(xs + EGO_LENGTH / 2 < 70.0 - 2.25) and observations[-1].ego.speed < 0.5
     assert not _boxes_meet(observations, 0)
+
+
+def test_tail_contact_does_not_doom_a_brake_that_ends_slow_behind_a_stopped_car(straight_net):
+    """An ego at 4 m/s 7 m behind a stopped car on a one-lane road (test14's
+    arterial_a.s4-veh169-4751 under LQR, a bus stopping ahead). The tail dooms every child that
+    cannot stop 2 m short of where its 0.5 s look-ahead first meets the car, so the braking
+    children that end at 1-2 m/s behind it are worth a collision and the default's choice leaves
+    the road. With ``tail_contact`` the contact is found to 0.1 s and a child is doomed only if a
+    3 m/s^2 stop, reached at the jerk limit, cannot end before it: the plan brakes in its lane and
+    the closed loop stops short of the car."""
+    road_map = RoadMap.load(straight_net)
+    car_x = 20.0 + 2.25 + 7.0 + 2.25
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 4.0), ("E0",),
+                             [AgentSpec("stopped", car_x, -1.6, 0.0, 0.0, length=4.5)])
+    default = planner_for(road_map, ("E0",))
+    default.plan(obs)
+    assert CAUSE_NAMES[default.last_tree.cause[default.last_tree.chosen[0]]] == "offroad"
+    contact = planner_for(road_map, ("E0",), tail_contact=True)
+    plan = contact.plan(obs)
+    assert contact.last_tree.cause[contact.last_tree.chosen[0]] == 0
+    assert np.abs(plan.y + 1.6).max() < 0.3
+    planner = planner_for(road_map, ("E0",), tail_contact=True)
+    observations, _ = scenes.closed_loop(planner, obs, ticks=60)
+    assert not _boxes_meet(observations, 0)
+    assert observations[-1].ego.speed < 0.5 and abs(observations[-1].ego.y + 1.6) < 0.5
+
+
+def test_stop_distance_reaches_the_brake_at_the_jerk_limit():
+    """tail_contact's stop: 3 m/s^2 reached at the jerk limit from the applied acceleration,
+    worked out by hand (v = 4 m/s, a = 0, 3 m/s^3: 1 s of ramp covers 4 - 0.5 = 3.5 m and leaves
+    2.5 m/s, then 2.5^2 / 6)."""
+    from mbappe.mcts.kernel.tail import _stop_distance
+
+    assert _stop_distance(4.0, 0.0, 3.0) == pytest.approx(3.5 + 2.5 ** 2 / 6.0)
+    assert _stop_distance(4.0, -3.0, 3.0) == pytest.approx(16.0 / 6.0)
+    assert _stop_distance(4.0, 1.0, 0.0) == pytest.approx(16.0 / 6.0)  # no limit: at once
+    # a slow ego stops during the ramp: v t - j t^3 / 6 with v = j t^2 / 2 (a = 0)
+    t = np.sqrt(2.0 * 0.5 / 3.0)
+    assert _stop_distance(0.5, 0.0, 3.0) == pytest.approx(0.5 * t - 3.0 * t ** 3 / 6.0, rel=1e-6)

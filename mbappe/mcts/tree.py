@@ -267,8 +267,10 @@ def pack_parameters(
     fp[S.F_CLOSE_ONCE] = float(config.close_once)
     fp[S.F_TAIL_TURN_SPEED] = float(config.tail_turn_speed)
     fp[S.F_TAIL_CROSSING] = float(config.tail_crossing)
+    fp[S.F_TAIL_CONTACT] = float(config.tail_contact)
     fp[S.F_HEADWAY_SAME_WAY] = float(config.headway_same_way)
     fp[S.F_TERMINAL_FORFEIT] = float(config.terminal_forfeit)
+    fp[S.F_FORFEIT_DECISIONS] = float(config.forfeit_decisions)
     fp[S.F_STOPPED_EGO_SPEED] = config.stopped_ego_speed
     fp[S.F_REAR_OK] = float(config.rear_collisions_ok)
     return fp, ip

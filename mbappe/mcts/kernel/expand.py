@@ -29,6 +29,7 @@ from mbappe.mcts.kernel.layout import (
     F_DEFAULT_SPEED_LIMIT,
     F_DRIVABLE_MARGIN,
     F_DT,
+    F_FORFEIT_DECISIONS,
     F_HALF_LENGTH,
     F_HALF_WIDTH,
     F_HEADWAY_MIN_GAP,
@@ -359,6 +360,9 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                 # at the close penalty's rate, so leaving the road is never worth more than
                 # staying close behind a car until the horizon (nuPlan zeroes a scenario for the
                 # one, takes a share off for the other)
-                nodes.q[c] += (ip[I_MAX_DEPTH] - child_depth) * min(fp[F_HEADWAY_PENALTY], fp[F_TTC_PENALTY])
+                lost = ip[I_MAX_DEPTH] - child_depth
+                if fp[F_FORFEIT_DECISIONS] > 0.0:
+                    lost = min(lost, fp[F_FORFEIT_DECISIONS])  # a bounded forfeit
+                nodes.q[c] += lost * min(fp[F_HEADWAY_PENALTY], fp[F_TTC_PENALTY])
     nodes.num_children[node] = n_nodes - first
     return n_nodes

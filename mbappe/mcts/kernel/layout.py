@@ -85,8 +85,10 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_HEADWAY_SAME_WAY,  # 1: the headway gap counts only cars going the ego's way (within 45 degrees)
     F_TERMINAL_FORFEIT,  # 1: a failed child forfeits its remaining decisions at the close penalty's rate
     F_WRONG_WAY,  # m: a segment travelling more than this against a road lane's direction fails (0: off)
-) = range(53)
-NUM_F = 53
+    F_TAIL_CONTACT,  # 1: the tail's doom test uses the refined contact distance, no 2 m margin
+    F_FORFEIT_DECISIONS,  # terminal_forfeit: at most this many remaining decisions lost (0: all)
+) = range(55)
+NUM_F = 55
 # wrong_way_m: the road lane nearest the ego centre counts when its centreline is this close (m;
 # about half a lane: the lane the centre is on, as the metric assigns it)
 WRONG_WAY_REACH = 2.0

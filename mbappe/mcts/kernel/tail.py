@@ -17,11 +17,13 @@ from mbappe.mcts.kernel.layout import (
     F_DT,
     F_HALF_LENGTH,
     F_HALF_WIDTH,
+    F_JERK_LIMIT,
     F_OFFROAD_PENALTY,
     F_REAR_OK,
     F_REAR_TO_CENTER,
     F_SPEED_CAP,
     F_STATIC_PENALTY,
+    F_TAIL_CONTACT,
     F_TAIL_CROSSING,
     F_TAIL_TURN_SPEED,
     F_TAIL_WEIGHT,
@@ -29,6 +31,7 @@ from mbappe.mcts.kernel.layout import (
     I_MAX_DEPTH,
     I_STEER_MODE,
     I_STEPS,
+    ST_ACCEL,
     ST_OFFSET,
     ST_REF,
     ST_V,
@@ -66,6 +69,7 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
     if lane and ref.shape[0] > 1:
         ref_ds = math.hypot(ref[1, 0] - ref[0, 0], ref[1, 1] - ref[0, 1])
     blocked = -1.0
+    contact = -1.0  # tail_contact: the travel at which an agent is first touched (-1: none met)
     hit_penalty = 0.0
     wait = 0.0  # s lost waiting for crossing cars to pass (tail_crossing)
     waited_for = -1  # the last of them (met again at the next steps while it crosses)
@@ -119,6 +123,9 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
                 if hit != 0:
                     blocked = travel
                     hit_penalty = fp[F_COLLISION_PENALTY] if hit == 1 else fp[F_STATIC_PENALTY]
+                    if fp[F_TAIL_CONTACT] > 0.0:
+                        contact = _contact_travel(fp, ip, end, ref, agents, lane, hint, offset, ref_ds,
+                                                  v, k, base_ti, hl, hw, ego_radius)
                     break
             # the box's front edge, where a road end or a red-light wall is met first
             bits = raster_bits(raster, cx + hl * math.cos(heading), cy + hl * math.sin(heading))
@@ -128,9 +135,68 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
                 break
     if blocked < 0.0:
         return fp[F_TAIL_WEIGHT] * (max(remaining - wait, 0.0) / seg_time) * min(1.0, v * seg_time / norm)
+    if contact >= 0.0:
+        # doomed only if a 3 m/s^2 stop (reached at the jerk limit from the child's last applied
+        # acceleration) cannot end before the ego first touches it; short of
+        # that, the progress that fits 2 m before it (a slow ego behind a lead is not doomed)
+        if _stop_distance(v, end[ST_ACCEL], fp[F_JERK_LIMIT]) > contact:
+            return hit_penalty
+        room = max(contact - 2.0, 0.0)
+        return fp[F_TAIL_WEIGHT] * min(room / norm, (remaining / seg_time) * min(1.0, v * seg_time / norm))
     # the obstacle lies up to 0.5 s of travel before where it was found: can the ego still stop
     # 2 m short of it at 3 m/s^2? If not the branch is doomed; if so, the progress that fits
     if v * v / (2.0 * 3.0) > blocked - 0.5 * v - 2.0:
         return hit_penalty
     room = max(blocked - 2.0, 0.0)
     return fp[F_TAIL_WEIGHT] * min(room / norm, (remaining / seg_time) * min(1.0, v * seg_time / norm))
+
+
+@njit(cache=True)
+def _contact_travel(fp, ip, end, ref, agents, lane, hint, offset, ref_ds, v, k, base_ti, hl, hw,
+                    ego_radius):
+    """tail_contact: the travel (m) at which the look-ahead's ego first touches an agent, found
+    at 0.1 s steps between look-ahead steps k - 1 and k (0.5 s apart; step 0 is the child's end,
+    which its segment found clear). Agents are read at their forecast time for each sub-step."""
+    last_free = v * 0.5 * (k - 1)
+    for j in range(1, 6):
+        travel = v * 0.5 * (k - 1) + v * 0.1 * j
+        if lane:
+            idx = min(ref.shape[0] - 1, hint + int(travel / ref_ds))
+            heading = ref[idx, 2]
+            rx = ref[idx, 0] - offset * math.sin(heading)
+            ry = ref[idx, 1] + offset * math.cos(heading)
+        else:
+            heading = end[ST_YAW]
+            rx = end[ST_X] + travel * math.cos(heading)
+            ry = end[ST_Y] + travel * math.sin(heading)
+        cx = rx + fp[F_REAR_TO_CENTER] * math.cos(heading)
+        cy = ry + fp[F_REAR_TO_CENTER] * math.sin(heading)
+        ti = min(base_ti + 5 * (k - 1) + j, agents.x.shape[0] - 1)
+        hit, _ = collision(cx, cy, heading, ti, hl, hw, ego_radius, agents, fp[F_REAR_OK] > 0.0)
+        if hit != 0:
+            return last_free
+        last_free = travel
+    return last_free
+
+
+@njit(cache=True)
+def _stop_distance(v, accel, jerk):
+    """m to a standstill at 3 m/s^2 from speed v and applied acceleration accel, the deceleration
+    reached at ``jerk`` m/s^3 (0: at once)."""
+    a = min(accel, 0.0)
+    travel = 0.0
+    if jerk > 0.0 and a > -3.0:
+        t = (a + 3.0) / jerk
+        v_end = v + a * t - 0.5 * jerk * t * t
+        if v_end <= 0.0:  # stops during the ramp: bisect the time it does
+            lo, hi = 0.0, t
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                if v + a * mid - 0.5 * jerk * mid * mid > 0.0:
+                    lo = mid
+                else:
+                    hi = mid
+            return v * lo + 0.5 * a * lo * lo - jerk * lo * lo * lo / 6.0
+        travel = v * t + 0.5 * a * t * t - jerk * t * t * t / 6.0
+        v = v_end
+    return travel + v * v / 6.0
