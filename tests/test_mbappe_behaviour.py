@@ -700,12 +700,14 @@ def test_a_failed_branch_forfeits_the_rest_of_its_horizon(straight_net):
     default.plan(obs)
     assert CAUSE_NAMES[default.last_tree.cause[default.last_tree.chosen[0]]] == "offroad"
     # the whole horizon forfeited, or (forfeit_decisions=1) one decision's worth: either way the
-    # failure is worth less than braking behind the lead
-    for options in ({"terminal_forfeit": True}, {"terminal_forfeit": True, "forfeit_decisions": 1}):
+    # failure is worth less than braking behind the lead, in the lane (the box inside the 3.2 m
+    # lane; the bounded forfeit's plan drifts up to 0.45 m within it)
+    for options, drift in (({"terminal_forfeit": True}, 0.3),
+                           ({"terminal_forfeit": True, "forfeit_decisions": 1}, 0.6)):
         forfeit = planner_for(road_map, ("E0",), **options)
         plan = forfeit.plan(obs)
         assert forfeit.last_tree.cause[forfeit.last_tree.chosen[0]] == 0, options
-        assert np.abs(plan.y + 1.6).max() < 0.3
+        assert np.abs(plan.y + 1.6).max() < drift
         lead_rear = lead_x - 2.25 + 2.0 * plan.time  # the lead's rear at constant speed
         assert np.all(plan.x + EGO_LENGTH / 2 < lead_rear)
 
@@ -780,3 +782,25 @@ def test_stop_distance_reaches_the_brake_at_the_jerk_limit():
     # a slow ego stops during the ramp: v t - j t^3 / 6 with v = j t^2 / 2 (a = 0)
     t = np.sqrt(2.0 * 0.5 / 3.0)
     assert _stop_distance(0.5, 0.0, 3.0) == pytest.approx(0.5 * t - 3.0 * t ** 3 / 6.0, rel=1e-6)
+
+
+def test_a_bounded_forfeit_does_not_make_a_road_exit_read_as_doomed():
+    """The doomed test (widen, then brake hardest) reads a best root child worth no more than a
+    static collision (-2) as doomed. A bounded terminal_forfeit adds up to one close penalty
+    (-1) to a failed child: a road exit near a car is then worth about -2.7 and must not read as
+    doomed (on val14 it stopped the ego on an open curve, curvy_b.s1-veh85-5352), while a
+    continuation that collides (-5 and less) still does."""
+    from mbappe.mcts.search import CAUSE_OFFROAD
+
+    class FakeTree:
+        chosen = np.array([1])
+        cause = np.array([0, CAUSE_OFFROAD])
+        q = np.array([0.0, -2.7])
+
+    bounded = MbappePlanner(predictor="constant_velocity", terminal_forfeit=True, forfeit_decisions=1)
+    assert bounded.forfeit_bound == pytest.approx(-1.0)
+    assert MbappePlanner(predictor="constant_velocity").forfeit_bound == 0.0
+    assert MbappePlanner._doomed(FakeTree(), 0.0)
+    assert not MbappePlanner._doomed(FakeTree(), bounded.forfeit_bound)
+    FakeTree.q = np.array([0.0, -5.6])
+    assert MbappePlanner._doomed(FakeTree(), bounded.forfeit_bound)

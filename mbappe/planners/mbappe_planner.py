@@ -244,13 +244,13 @@ class MbappePlanner:
         tree = search(root_action)
         widened = False
         if self.config.widen_when_doomed and root_action is not None and self.config.tree_constraint \
-                and self._doomed(tree):
+                and self._doomed(tree, self.forfeit_bound):
             # every branch the tree constraint allows ends in a collision (e.g. it centres on last
             # tick's acceleration and a lead brakes hard): search again with the whole grid at
             # the root, so that a hard brake is among the choices
             tree, widened = search(None, self.config), True  # the whole grid at full jerk
         braking = False
-        if self.config.widen_when_doomed and self._doomed(tree):
+        if self.config.widen_when_doomed and self._doomed(tree, self.forfeit_bound):
             # still no branch without a collision: every choice is as bad to the tree, which then
             # picks by progress and drives on through what it hits. Brake as hard as the grid
             # allows and keep the lateral target, to end the danger (and any damage) soonest.
@@ -368,15 +368,26 @@ class MbappePlanner:
                 np.logical_or.at(collides, k[hit], True)
         return ~(offroad | collides)
 
+    @property
+    def forfeit_bound(self) -> float:
+        """What a failed child's terminal_forfeit can add to its value at most (<= 0): with a
+        bounded forfeit a road exit that is also close to a car is worth -1 - 1 - 1, below a
+        static collision, and must not read as doomed."""
+        config = self.config
+        if not config.terminal_forfeit or config.forfeit_decisions <= 0:
+            return 0.0
+        return config.forfeit_decisions * min(config.headway_penalty, config.ttc_penalty)
+
     @staticmethod
-    def _doomed(tree: Tree) -> bool:
+    def _doomed(tree: Tree, forfeit: float = 0.0) -> bool:
         """The chosen path ends in a collision, or the best root child is worth no more than a
-        collision with a static object (its best continuation collides: backup=best values)."""
+        collision with a static object (its best continuation collides: backup=best values),
+        ``forfeit`` (a bounded terminal_forfeit, <= 0) included."""
         if not tree.chosen.size:
             return False
         if np.isin(tree.cause[tree.chosen], (CAUSE_COLLISION, CAUSE_COLLISION_STATIC)).any():
             return True
-        return float(tree.q[int(tree.chosen[0])]) <= PENALTY_STATIC
+        return float(tree.q[int(tree.chosen[0])]) <= PENALTY_STATIC + forfeit
 
     def route_for(self, observation: Observation) -> tuple[str, ...]:
         """The observation's route, with the ego's own edge first when the route starts past it
