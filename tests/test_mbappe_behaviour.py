@@ -804,3 +804,26 @@ def test_a_bounded_forfeit_does_not_make_a_road_exit_read_as_doomed():
     assert not MbappePlanner._doomed(FakeTree(), bounded.forfeit_bound)
     FakeTree.q = np.array([0.0, -5.6])
     assert MbappePlanner._doomed(FakeTree(), bounded.forfeit_bound)
+
+
+def test_start_jerk_rise_eases_off_a_brake_slowly_at_the_start_only(straight_net):
+    """An ego at 8 m/s braking at -2 m/s^2 on a free road (test14's starts: the logged ego brakes,
+    the plan eases off at the 3 m/s^2/s jerk limit and nuPlan's comfort filter reads more). With
+    ``start_jerk_rise`` 1.5 the chosen segment's acceleration rises at 1.5 m/s^3 over the first
+    START_JERK_S seconds, and at the jerk limit again after them."""
+    from mbappe.planners.mbappe_planner import START_JERK_S
+
+    road_map = RoadMap.load(straight_net)
+
+    def rise_per_step(tick, **options):
+        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 8.0), ("E0",), [], acceleration=-2.0,
+                                 tick=tick)
+        planner = planner_for(road_map, ("E0",), **options)
+        planner.plan(obs)
+        tree = planner.last_tree
+        return float(np.diff(tree.controls[int(tree.chosen[0]), :, 1]).max())
+
+    assert rise_per_step(0) == pytest.approx(0.3, abs=1e-6)  # 3 m/s^3
+    assert rise_per_step(0, start_jerk_rise=1.5) == pytest.approx(0.15, abs=1e-6)
+    late = int(round(START_JERK_S / 0.1)) + 1
+    assert rise_per_step(late, start_jerk_rise=1.5) == pytest.approx(0.3, abs=1e-6)

@@ -142,6 +142,9 @@ class MctsConfig:
                                            "filters fit those frames with one polynomial, so a ramp "
                                            "begun there reads up to 1.5x steeper than it is; "
                                            "not kept, see compensate_speed)")
+    start_jerk_rise: float = _option(0.0, "m/s^3: over the first START_JERK_S seconds the acceleration "
+                                          "rises (eases off a brake, speeds up) at most this fast; "
+                                          "braking harder keeps jerk_limit (0: off)")
     wrong_way_m: float = _option(0.0, "m: a segment (1 s) that travels more than this against the "
                                       "direction of the road lane under the ego's centre fails as "
                                       "leaving the road does (nuPlan's driving-direction compliance "

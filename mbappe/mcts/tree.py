@@ -257,6 +257,8 @@ def pack_parameters(
     fp[S.F_TAIL_WEIGHT] = config.tail_weight
     fp[S.F_SPEED_CAP] = math.inf
     fp[S.F_JERK_LIMIT] = config.jerk_limit
+    # the planner zeroes start_jerk_rise after the scenario's first START_JERK_S seconds
+    fp[S.F_JERK_RISE] = config.start_jerk_rise
     fp[S.F_YAW_ACCEL_LIMIT] = config.yaw_accel_limit
     fp[S.F_WRONG_WAY] = config.wrong_way_m
     fp[S.F_HEADWAY_TIME] = config.headway_time

@@ -235,6 +235,8 @@ class MbappePlanner:
         config = self.config
         if config.start_jerk_limit > 0 and observation.time < START_JERK_S:  # time 0: the first tick
             config = dataclasses.replace(config, jerk_limit=config.start_jerk_limit)
+        if config.start_jerk_rise > 0 and observation.time >= START_JERK_S:
+            config = dataclasses.replace(config, start_jerk_rise=0.0)  # the start's limit is over
 
         def search(root, config=config):
             return grow_tree(world, vehicle, (ego.x, ego.y, ego.heading), ego.speed, config, early, late,
@@ -248,7 +250,9 @@ class MbappePlanner:
             # every branch the tree constraint allows ends in a collision (e.g. it centres on last
             # tick's acceleration and a lead brakes hard): search again with the whole grid at
             # the root, so that a hard brake is among the choices
-            tree, widened = search(None, self.config), True  # the whole grid at full jerk
+            full = dataclasses.replace(self.config, start_jerk_rise=0.0) if self.config.start_jerk_rise \
+                else self.config
+            tree, widened = search(None, full), True  # the whole grid at full jerk
         braking = False
         if self.config.widen_when_doomed and self._doomed(tree, self.forfeit_bound):
             # still no branch without a collision: every choice is as bad to the tree, which then

@@ -17,6 +17,7 @@ from mbappe.mcts.kernel.geometry import lateral_offset, nearest_ref, wrap
 from mbappe.mcts.kernel.layout import (
     F_DT,
     F_JERK_LIMIT,
+    F_JERK_RISE,
     F_MAX_STEER,
     F_REAR_TO_CENTER,
     F_ROAD_LAT_ACCEL,
@@ -100,6 +101,7 @@ def integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_c
     if ref.shape[0] > 1:
         ref_ds = max(1e-3, math.hypot(ref[1, 0] - ref[0, 0], ref[1, 1] - ref[0, 1]))
     jerk = fp[F_JERK_LIMIT] * dt
+    rise = fp[F_JERK_RISE] * dt if fp[F_JERK_RISE] > 0.0 else jerk
     kappa_steer_max = math.tan(fp[F_MAX_STEER]) / wheelbase  # the steering limit as a curvature
     a = a_start
     for step in range(steps):
@@ -108,7 +110,7 @@ def integrate(fp, ip, start, a_target, steer_value, steps, ref, out_poses, out_c
         else:
             w = 1.0
         if jerk > 0.0:
-            a = a + min(max(a_target - a, -jerk), jerk)  # jerk-limited, from the last applied value
+            a = a + min(max(a_target - a, -jerk), rise)  # jerk-limited, from the last applied value
             if a < 0.0:
                 # a smooth stop: the deceleration fades out as the speed does (sqrt(2 j v)), so the
                 # acceleration does not jump from braking to 0 when the car comes to rest
