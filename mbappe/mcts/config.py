@@ -172,10 +172,11 @@ class MctsConfig:
     tail_crossing: bool = _option(False, "the tail meets a car crossing the path (30-150 degrees, over "
                                          "1 m/s) as a wait until it has passed, not as a wall to stop short "
                                          "of")
-    tail_contact: bool = _option(False, "the tail finds where the ego would first touch an obstacle (to "
-                                        "0.1 s of travel) and dooms the branch only when a 3 m/s^2 stop, "
-                                        "reached at the jerk limit, cannot end before it (off: unless it "
-                                        "stops 2 m short of the 0.5 s step it was found at)")
+    tail_contact: bool = _option(False, "the tail finds where the ego would first touch an agent, a road "
+                                        "end or a red-light wall (to 0.1 s of travel) and dooms the branch "
+                                        "only when a 3 m/s^2 stop, reached at the jerk limit, cannot end "
+                                        "before it (off: unless it stops 2 m short of the 0.5 s step it "
+                                        "was found at)")
     stopped_ego_speed: float = _option(-1.0, "m/s: collisions are not counted while the ego is at or below "
                                              "this speed (nor the headway penalty), as nuPlan does not count "
                                              "them against it (its stopped-ego class); -1: every overlap "

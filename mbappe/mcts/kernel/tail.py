@@ -124,14 +124,17 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
                     blocked = travel
                     hit_penalty = fp[F_COLLISION_PENALTY] if hit == 1 else fp[F_STATIC_PENALTY]
                     if fp[F_TAIL_CONTACT] > 0.0:
-                        contact = _contact_travel(fp, ip, end, ref, agents, lane, hint, offset, ref_ds,
-                                                  v, k, base_ti, hl, hw, ego_radius)
+                        contact = _contact_travel(fp, ip, end, ref, agents, raster, False, lane, hint, offset,
+                                                  ref_ds, v, k, base_ti, hl, hw, ego_radius)
                     break
             # the box's front edge, where a road end or a red-light wall is met first
             bits = raster_bits(raster, cx + hl * math.cos(heading), cy + hl * math.sin(heading))
             if check_road and (bits & 1) == 0:
                 blocked = travel
                 hit_penalty = fp[F_OFFROAD_PENALTY]
+                if fp[F_TAIL_CONTACT] > 0.0:
+                    contact = _contact_travel(fp, ip, end, ref, agents, raster, True, lane, hint, offset,
+                                              ref_ds, v, k, base_ti, hl, hw, ego_radius)
                 break
     if blocked < 0.0:
         return fp[F_TAIL_WEIGHT] * (max(remaining - wait, 0.0) / seg_time) * min(1.0, v * seg_time / norm)
@@ -152,11 +155,12 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
 
 
 @njit(cache=True)
-def _contact_travel(fp, ip, end, ref, agents, lane, hint, offset, ref_ds, v, k, base_ti, hl, hw,
-                    ego_radius):
-    """tail_contact: the travel (m) at which the look-ahead's ego first touches an agent, found
-    at 0.1 s steps between look-ahead steps k - 1 and k (0.5 s apart; step 0 is the child's end,
-    which its segment found clear). Agents are read at their forecast time for each sub-step."""
+def _contact_travel(fp, ip, end, ref, agents, raster, wall, lane, hint, offset, ref_ds, v, k, base_ti, hl,
+                    hw, ego_radius):
+    """tail_contact: the travel (m) at which the look-ahead's ego first touches an agent (``wall``
+    False; agents read at their forecast time for each sub-step) or its front edge first leaves
+    the road or meets a red-light wall (``wall`` True), found at 0.1 s steps between look-ahead
+    steps k - 1 and k (0.5 s apart; step 0 is the child's end, which its segment found clear)."""
     last_free = v * 0.5 * (k - 1)
     for j in range(1, 6):
         travel = v * 0.5 * (k - 1) + v * 0.1 * j
@@ -171,9 +175,12 @@ def _contact_travel(fp, ip, end, ref, agents, lane, hint, offset, ref_ds, v, k, 
             ry = end[ST_Y] + travel * math.sin(heading)
         cx = rx + fp[F_REAR_TO_CENTER] * math.cos(heading)
         cy = ry + fp[F_REAR_TO_CENTER] * math.sin(heading)
-        ti = min(base_ti + 5 * (k - 1) + j, agents.x.shape[0] - 1)
-        hit, _ = collision(cx, cy, heading, ti, hl, hw, ego_radius, agents, fp[F_REAR_OK] > 0.0)
-        if hit != 0:
+        if wall:
+            met = (raster_bits(raster, cx + hl * math.cos(heading), cy + hl * math.sin(heading)) & 1) == 0
+        else:
+            ti = min(base_ti + 5 * (k - 1) + j, agents.x.shape[0] - 1)
+            met = collision(cx, cy, heading, ti, hl, hw, ego_radius, agents, fp[F_REAR_OK] > 0.0)[0] != 0
+        if met:
             return last_free
         last_free = travel
     return last_free
