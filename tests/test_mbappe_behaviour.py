@@ -827,3 +827,23 @@ def test_start_jerk_rise_eases_off_a_brake_slowly_at_the_start_only(straight_net
     assert rise_per_step(0, start_jerk_rise=1.5) == pytest.approx(0.15, abs=1e-6)
     late = int(round(START_JERK_S / 0.1)) + 1
     assert rise_per_step(late, start_jerk_rise=1.5) == pytest.approx(0.3, abs=1e-6)
+
+
+def test_tail_contact_does_not_doom_a_crawl_towards_a_road_end(straight_net):
+    """An ego at 0.5 m/s 5.5 m before its road's end (E0 ends at x = 300). The default tail meets
+    the end within its first 0.5 s step and asks for a stop 2 m short of it, which no speed above
+    0 allows: most unexpanded children are worth a road exit. With ``tail_contact`` the end is
+    found to 0.1 s and a child is doomed only if it cannot stop before it: a third as many, and
+    the plan still stops on the road."""
+    road_map = RoadMap.load(straight_net)
+    obs = scenes.observation(road_map, (292.0, -1.6, 0.0, 0.5), ("E0",), [])
+
+    def doomed(tree):  # unexpanded children valued at a road exit or worse by the tail alone
+        return int(np.sum((tree.visits[1:] == 0) & (tree.cause[1:] == 0) & (tree.q[1:] < -0.9)))
+
+    default = planner_for(road_map, ("E0",))
+    default.plan(obs)
+    contact = planner_for(road_map, ("E0",), tail_contact=True)
+    plan = contact.plan(obs)
+    assert doomed(contact.last_tree) * 2 < doomed(default.last_tree)
+    assert plan.x.max() + EGO_LENGTH / 2 <= 300.3
