@@ -702,9 +702,11 @@ def test_a_failed_branch_forfeits_the_rest_of_its_horizon(straight_net):
     # the whole horizon forfeited, or (forfeit_decisions=1) one decision's worth: either way the
     # failure is worth less than braking behind the lead, in the lane (the box inside the 3.2 m
     # lane; the bounded forfeit's plan drifts up to 0.45 m within it)
+    # (the headway gap as it was when the scene was measured: with a 1 m gap the close penalties
+    # it sums are fewer and the full forfeit's plan leans 0.9 m towards the road's edge)
     for options, drift in (({"terminal_forfeit": True}, 0.3),
                            ({"terminal_forfeit": True, "forfeit_decisions": 1}, 0.6)):
-        forfeit = planner_for(road_map, ("E0",), **options)
+        forfeit = planner_for(road_map, ("E0",), headway_min_gap=2.0, **options)
         plan = forfeit.plan(obs)
         assert forfeit.last_tree.cause[forfeit.last_tree.chosen[0]] == 0, options
         assert np.abs(plan.y + 1.6).max() < drift

@@ -377,6 +377,10 @@ PRESETS: dict[str, dict[str, object]] = {
         "jerk_limit": 3.0,
         "yaw_accel_limit": 1.5,
         "headway_penalty": -0.5,
+        # the headway box's constant part: at 2 m it already reached the car ahead in a crawling
+        # queue, so any motion behind a slow lead paid the close penalty and waiting paid nothing
+        # (design item 13: real subset +4.2 [+0.3, +10.4], val14 +0.3, test14 +0.8)
+        "headway_min_gap": 1.0,
         "ttc_penalty": -1.0,
         "drivable_check": "corners",
         "drivable_margin": 0.0,  # the 0.5 m raster already tolerates up to ~0.35 m
