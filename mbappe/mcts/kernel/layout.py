@@ -85,7 +85,7 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_HEADWAY_SAME_WAY,  # 1: the headway gap counts only cars going the ego's way (within 45 degrees)
     F_TERMINAL_FORFEIT,  # 1: a failed child forfeits its remaining decisions at the close penalty's rate
     F_WRONG_WAY,  # m: a segment travelling more than this against a road lane's direction fails (0: off)
-    F_TAIL_CONTACT,  # 1: the tail's doom test uses the refined contact distance, no 2 m margin
+    F_TAIL_CONTACT,  # 1: the tail's doom test at the refined contact (agent or wall), no 2 m margin
     F_FORFEIT_DECISIONS,  # terminal_forfeit: at most this many remaining decisions lost (0: all)
     F_JERK_RISE,  # m/s^3, the acceleration rises at most this fast (0: F_JERK_LIMIT; start_jerk_rise)
 ) = range(56)

@@ -69,7 +69,7 @@ def tail_value(fp, ip, end, child_depth, speed_limit, ref, agents, raster, check
     if lane and ref.shape[0] > 1:
         ref_ds = math.hypot(ref[1, 0] - ref[0, 0], ref[1, 1] - ref[0, 1])
     blocked = -1.0
-    contact = -1.0  # tail_contact: the travel at which an agent is first touched (-1: none met)
+    contact = -1.0  # tail_contact: the travel at which an agent or a wall is first met (-1: none)
     hit_penalty = 0.0
     wait = 0.0  # s lost waiting for crossing cars to pass (tail_crossing)
     waited_for = -1  # the last of them (met again at the next steps while it crosses)
