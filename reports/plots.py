@@ -72,6 +72,38 @@ def score_bars(table: pd.DataFrame, path: Path, by: str = "scenario_type") -> Pa
     return path
 
 
+def study_curve(points: pd.DataFrame, series: str, x: str, path: Path) -> Path:
+    """Score x100 (with its bootstrap 95 % interval) over option ``x``, one line per value of
+    option ``series`` (``reports.study.curve_table``'s frame), x on a log axis when it doubles."""
+    plt = _pyplot()
+    values = sorted(points[series].unique(), key=str)
+    colours = config_colours(values)
+    fig, ax = plt.subplots(figsize=(7.0, 4.5))
+    xs = sorted(points[x].unique())
+    log = len(xs) > 2 and min(xs) > 0
+    for k, value in enumerate(values):
+        line = points[points[series] == value].sort_values(x)
+        error = [line["Score"] - line["Score_low"], line["Score_high"] - line["Score"]]
+        # the lines side by side around each x, so that their intervals do not hide each other
+        dodge = (k - (len(values) - 1) / 2) * 0.03
+        at = line[x] * 2.0 ** dodge if log else line[x] + dodge * (max(xs) - min(xs) or 1.0)
+        ax.errorbar(at, line["Score"], yerr=error, marker="o", capsize=3, label=f"{series} {value}",
+                    color=colours[value])
+    if log:
+        ax.set_xscale("log", base=2)
+    ax.set_xticks(xs)
+    ax.set_xticklabels([f"{v:g}" for v in xs])
+    ax.set_xlabel(x.replace("_", " "))
+    ax.set_ylabel("score x100 (mean, bootstrap 95 % interval)")
+    ax.set_title(f"Score over {x.replace('_', ' ')}, per {series}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 FIRST_FAILURE_COLUMNS = {
     "nc_first_failure_s": "at-fault collision (NC)", "dac_first_failure_s": "off road (DAC)",
     "ddc_first_failure_s": "wrong way (DDC)", "ttc_first_failure_s": "TTC < 0.95 s",

@@ -208,11 +208,52 @@ def breakdowns(scenarios: pd.DataFrame) -> str:
     return "".join(sections)
 
 
+def curve_table(summary: pd.DataFrame, series: str, x: str) -> pd.DataFrame:
+    """The finished configurations' score with its interval and the median plan-time p95, one row
+    per (series value, x value), from each row's options: the data of the study's curve."""
+    rows = []
+    for _, row in summary[summary["status"] != "not run"].iterrows():
+        options = json.loads(row["options"])
+        if series not in options or x not in options:
+            continue
+        rows.append({series: str(options[series]), x: float(options[x]), "Score": row["Score"],
+                     "Score_low": row["Score_low"], "Score_high": row["Score_high"],
+                     "plan_p95_ms": row.get("plan_p95_ms", np.nan), "n": int(row["n"])})
+    return pd.DataFrame(rows, columns=[series, x, "Score", "Score_low", "Score_high", "plan_p95_ms", "n"])
+
+
+def curve_section(curve: pd.DataFrame, series: str, x: str, figure: str | None) -> str:
+    """Markdown: one row per series value, one column per x value, each cell the score [95 %]
+    and the median of the scenarios' plan-time p95 (what the budget bought on this machine)."""
+    if curve.empty:
+        return ""
+    xs = sorted(curve[x].unique())
+    header = f"| {series} | " + " | ".join(f"{x} {v:g}" for v in xs) + " |"
+    lines = [f"\n## Score over {x}, per {series}\n",
+             f"Each cell: score x100 [95 % bootstrap interval]; in parentheses after it, the median over the "
+             f"scenarios of their plan-time p95 (ms).{f' Figure: `{figure}`.' if figure else ''}\n",
+             header, "|" + "---|" * (len(xs) + 1)]
+    for value in sorted(curve[series].unique(), key=str):
+        cells = []
+        for v in xs:
+            hit = curve[(curve[series] == value) & (curve[x] == v)]
+            if hit.empty:
+                cells.append("not run")
+                continue
+            r = hit.iloc[0]
+            score = _interval(r["Score"], r["Score_low"], r["Score_high"])
+            cells.append(f"{score} ({_fmt(r['plan_p95_ms'])} ms)")
+        lines.append(f"| {value} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write_study_report(study_dir, title: str, entries: list[StudyEntry], settings: dict[str, Any],
                        reference: str | None = None, notes=(), paper_source: str = "",
-                       timings: dict[str, dict] | None = None, description: str = "") -> dict[str, Path]:
+                       timings: dict[str, dict] | None = None, description: str = "",
+                       curve: tuple[str, str] | None = None) -> dict[str, Path]:
     """study.md, study.csv, study.parquet (and study_scenarios.parquet: every scenario row) in
-    ``study_dir``. Returns the files written."""
+    ``study_dir``; with ``curve=(series, x)`` also study_curve.png and a section with the score
+    over option ``x`` per value of option ``series``. Returns the files written."""
     study_dir = Path(study_dir)
     if not study_dir.is_dir():
         raise MbappeError(f"{study_dir}: no study folder there (run the study first, or give --out)")
@@ -225,8 +266,17 @@ def write_study_report(study_dir, title: str, entries: list[StudyEntry], setting
                           f"(expected {', '.join(e.name for e in entries)})")
     files = {"markdown": study_dir / "study.md", "csv": study_dir / "study.csv",
              "parquet": study_dir / "study.parquet"}
+    extra = ""
+    if curve is not None:
+        series, x = curve
+        points = curve_table(summary, series, x)
+        if not points.empty:
+            from .plots import study_curve
+
+            files["curve"] = study_curve(points, series, x, study_dir / "study_curve.png")
+            extra = curve_section(points, series, x, files["curve"].name)
     files["markdown"].write_text(render(title, summary, settings, reference, notes, paper_source,
-                                        description) + breakdowns(scenarios))
+                                        description) + extra + breakdowns(scenarios))
     summary.to_csv(files["csv"], index=False)
     summary.to_parquet(files["parquet"], index=False)
     if not scenarios.empty:

@@ -64,7 +64,7 @@ def test_unknown_study_or_configuration_is_one_line_and_exit_2(capsys, tmp_path)
     assert main(["study", "nope", "--out", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["mbappe: error: unknown study 'nope' (known: paper-comparison, prior-ablation, "
-                   "constraints-ablation)"]
+                   "constraints-ablation, anytime)"]
     assert main(["study", "prior-ablation", "--only", "prior-bogus", "--dry-run"]) == 2
     assert "unknown configuration 'prior-bogus'" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
@@ -234,6 +234,36 @@ def test_a_study_on_perturbed_scenes_breaks_the_score_down_per_perturbation(tmp_
     assert "## Score per perturbation (mean x100)" in md
     assert "| jaywalker | 2 | 100.0 | 50.0 |" in md and "| stalled | 2 | 75.0 | 75.0 |" in md
     assert "perturbation" in pd.read_csv(files["scenarios"]).columns
+
+
+def test_the_anytime_study_crosses_every_prior_with_every_budget():
+    study = STUDIES["anytime"]
+    grid = {(c.options["prior"], c.options["time_budget_ms"]) for c in study.configs}
+    assert grid == {(p, float(b)) for p in studies.ANYTIME_PRIORS for b in studies.ANYTIME_BUDGETS_MS}
+    assert len(study.configs) == len(grid) and study.curve == ("prior", "time_budget_ms")
+    assert study.studied_options() == {"prior", "time_budget_ms"}
+    # the paper preset can be laid over it, the studied options cannot
+    assert study.with_mbappe_options({"preset": "paper"}).configs[0].options["preset"] == "paper"
+    with pytest.raises(studies.MbappeError, match="time_budget_ms"):
+        study.with_mbappe_options({"time_budget_ms": 7})
+
+
+def test_a_curve_study_reports_the_score_over_the_budget_per_prior(tmp_path):
+    from reports.study import StudyEntry, write_study_report
+
+    scores = {("none", 5.0): [0.5, 0.5], ("none", 40.0): [0.9, 0.9], ("both", 5.0): [0.8, 0.8]}
+    entries = []
+    for (prior, budget), values in scores.items():
+        name = f"{prior}-{budget:g}"
+        _fake_run(tmp_path / name, values)
+        entries.append(StudyEntry(name, name, "mbappe", {"prior": prior, "time_budget_ms": budget}))
+    entries.append(StudyEntry("both-40", "both-40", "mbappe", {"prior": "both", "time_budget_ms": 40.0}))
+    files = write_study_report(tmp_path, "T", entries, {"split": "x"}, curve=("prior", "time_budget_ms"))
+    md = files["markdown"].read_text()
+    assert "## Score over time_budget_ms, per prior" in md and "| prior | time_budget_ms 5 | time_budget_ms 40 |" in md
+    assert "| both | 80.0 [80.0, 80.0] (- ms) | not run |" in md
+    assert "| none | 50.0 [50.0, 50.0] (- ms) | 90.0 [90.0, 90.0] (- ms) |" in md
+    assert files["curve"].name == "study_curve.png" and files["curve"].stat().st_size > 5000
 
 
 def test_mbappe_opt_reaches_every_mbappe_row_and_not_the_baselines(capsys):

@@ -134,7 +134,8 @@ def write_report(study, out: Path, settings: dict) -> dict:
 
     return write_study_report(out, study.title, _entries_for(study, settings.get("agents", "non-reactive")),
                               settings, reference=study.reference, notes=study.notes,
-                              paper_source=study.paper_source, description=study.description)
+                              paper_source=study.paper_source, description=study.description,
+                              curve=study.curve)
 
 
 def _read_json(path: Path) -> dict:

@@ -59,6 +59,9 @@ class Study:
     reference: str | None = None  # config the paired differences are measured against
     paper_source: str = ""
     notes: tuple[str, ...] = ()
+    # (series option, x option): the report adds a curve of the score over the x option, one line
+    # per value of the series option (the anytime study: prior over time_budget_ms)
+    curve: tuple[str, str] | None = None
 
     def config(self, name: str) -> StudyConfig:
         for config in self.configs:
@@ -201,7 +204,30 @@ CONSTRAINTS_ABLATION = Study(
     notes=("The paper's order: both > node, tree > none.",),
 )
 
-STUDIES: dict[str, Study] = {s.name: s for s in (PAPER_COMPARISON, PRIOR_ABLATION, CONSTRAINTS_ABLATION)}
+ANYTIME_PRIORS = ("none", "learned", "crafted", "both")
+ANYTIME_BUDGETS_MS = (5, 10, 20, 40)
+
+ANYTIME = Study(
+    name="anytime",
+    title="Anytime curve per prior: the score when the search stops after 5 / 10 / 20 / 40 ms a tick",
+    description="MBAPPE, default preset, learned predictor, both continuity constraints; each prior of "
+                "the prior ablation under a search budget of `time_budget_ms` 5, 10, 20 and 40 (the "
+                "default, 0, runs every one of its simulations: the prior ablation is that column). "
+                "Where a prior pays, it pays at small budgets: it decides which children the first "
+                "simulations refine.",
+    configs=tuple(_mbappe(f"prior-{prior}-{budget}ms", f"prior {prior}, {budget} ms a tick", None,
+                          predictor="learned", prior=prior, time_budget_ms=float(budget))
+                  for prior in ANYTIME_PRIORS for budget in ANYTIME_BUDGETS_MS),
+    reference=f"prior-both-{ANYTIME_BUDGETS_MS[-1]}ms",
+    paper_source="the paper gives no anytime figures; its prior ablation is at a fixed simulation count",
+    notes=("A time budget is not bit-reproducible: the simulations that fit in it depend on the machine "
+           "and its load (the report's plan p95 column says what each configuration got). Run it on "
+           "quiet cores, one worker per core, and compare configurations of one run only.",),
+    curve=("prior", "time_budget_ms"),
+)
+
+STUDIES: dict[str, Study] = {s.name: s for s in (PAPER_COMPARISON, PRIOR_ABLATION, CONSTRAINTS_ABLATION,
+                                                 ANYTIME)}
 
 
 def get_study(name: str) -> Study:
