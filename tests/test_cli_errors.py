@@ -515,6 +515,8 @@ def test_bench_metrics_checks_its_numbers(capsys, option, value):
     (["bench", "harness", "--split", "smoke", "--repeat", "0"], "--repeat must be at least 1, got 0"),
     (["bench", "planner", "--split", "smoke", "--simulations", "0"],
      "--simulations must be at least 1, got 0"),
+    (["bench", "planner", "--split", "smoke", "--simulations", "64", "--planner-opt", "simulations=128"],
+     "--simulations 64 and --planner-opt simulations=128 disagree: give one"),
     (["bench", "predictor", "--agents", "abc"], "--agents 'abc': expected comma-separated agent counts"),
     (["bench", "predictor", "--repeats", "0"], "--repeats must be at least 1, got 0"),
     (["bench", "predictor", "--predictors", "constant_velocity", "--checkpoint", "x.pt"],

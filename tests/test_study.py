@@ -260,7 +260,8 @@ def test_a_curve_study_reports_the_score_over_the_budget_per_prior(tmp_path):
     entries.append(StudyEntry("both-40", "both-40", "mbappe", {"prior": "both", "time_budget_ms": 40.0}))
     files = write_study_report(tmp_path, "T", entries, {"split": "x"}, curve=("prior", "time_budget_ms"))
     md = files["markdown"].read_text()
-    assert "## Score over time_budget_ms, per prior" in md and "| prior | time_budget_ms 5 | time_budget_ms 40 |" in md
+    assert "## Score over time_budget_ms, per prior" in md
+    assert "| prior | time_budget_ms 5 | time_budget_ms 40 |" in md
     assert "| both | 80.0 [80.0, 80.0] (- ms) | not run |" in md
     assert "| none | 50.0 [50.0, 50.0] (- ms) | 90.0 [90.0, 90.0] (- ms) |" in md
     assert files["curve"].name == "study_curve.png" and files["curve"].stat().st_size > 5000

@@ -36,7 +36,8 @@ def register(subparsers) -> None:
     add("--ticks", type=int, default=100, metavar="N", help="observations to time (default 100)")
     add("--planner", default="mbappe",
         help="planner to time (built-in name or package.module:Class; default mbappe)")
-    add("--simulations", type=int, default=256, help="MBAPPE simulations (mbappe only)")
+    add("--simulations", type=int, default=None,
+        help="MBAPPE simulations (mbappe only; default: the preset's, as --planner-opt simulations=N)")
     add("--agents", type=int, default=30, help="agents per hand-built scene (default 30)")
     add("--net", default=str(BOLOGNA_NET), help="network of the hand-built scenes")
     add(
@@ -264,11 +265,17 @@ def handle(args: argparse.Namespace) -> int:
             raise MbappeError(f"--cpu {args.cpu}: cannot pin the process ({exc})") from exc
     if args.ticks < 1:
         raise MbappeError(f"--ticks must be at least 1, got {args.ticks}")
-    if args.simulations < 1:
+    if args.simulations is not None and args.simulations < 1:
         raise MbappeError(f"--simulations must be at least 1, got {args.simulations}")
     options = parse_options(args.planner_opt)
     if args.planner == "mbappe":
-        options["simulations"] = args.simulations
+        # one number of simulations, never one silently replacing the other
+        if args.simulations is not None:
+            given = options.get("simulations")
+            if given is not None and int(given) != args.simulations:
+                raise MbappeError(f"--simulations {args.simulations} and --planner-opt simulations={given} "
+                                  "disagree: give one")
+            options["simulations"] = args.simulations
         options.setdefault("seed", args.seed)
     else:
         from mbappe.planning import make_planner
