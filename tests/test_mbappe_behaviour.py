@@ -849,3 +849,29 @@ def test_tail_contact_does_not_doom_a_crawl_towards_a_road_end(straight_net):
     plan = contact.plan(obs)
     assert doomed(contact.last_tree) * 2 < doomed(default.last_tree)
     assert plan.x.max() + EGO_LENGTH / 2 <= 300.3
+
+
+def test_follows_a_crawling_bus_instead_of_waiting_for_it_to_leave(straight_net):
+    """Design item 13. The ego stands 2.5 m behind a bus that crawls away at 0.6 m/s (a queue
+    moving off, a bus entering a roundabout). The headway box is the ego stretched forward by
+    ``headway_min_gap`` + v x 1 s: at the old 2 m its constant part alone already reached the bus
+    at a crawl, so every moving branch paid the close penalty and waiting paid nothing. At the
+    default 1 m the ego creeps after the bus (over 5 s, about two thirds of the bus's 3 m) and
+    still never closes the gap."""
+    road_map = RoadMap.load(straight_net)
+    bus_length, gap = 12.0, 2.5
+    bus_x = 20.0 + EGO_LENGTH / 2 + gap + bus_length / 2
+
+    def follow(**options):
+        planner = planner_for(road_map, ("E0",), **options)
+        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 0.0), ("E0",),
+                                 [AgentSpec("bus", bus_x, -1.6, 0.0, 0.6, length=bus_length, width=2.5)])
+        observations, _ = scenes.closed_loop(planner, obs, ticks=50)
+        xs = np.array([o.ego.x for o in observations])
+        bus_rear = bus_x - bus_length / 2 + 0.6 * 0.1 * np.arange(len(xs))
+        return xs[-1] - xs[0], float(np.min(bus_rear - (xs + EGO_LENGTH / 2)))
+
+    moved, closest = follow()
+    assert moved > 1.8 and closest > 2.0
+    old_moved, _ = follow(headway_min_gap=2.0)
+    assert old_moved < moved - 0.6
