@@ -875,3 +875,60 @@ def test_follows_a_crawling_bus_instead_of_waiting_for_it_to_leave(straight_net)
     assert moved > 1.8 and closest > 2.0
     old_moved, _ = follow(headway_min_gap=2.0)
     assert old_moved < moved - 0.6
+
+
+class DriftingPredictor:
+    """Constant velocity, except that stopped vehicles drift to their left at 0.5 m/s: the learned
+    forecasts of parked and queued cars drift 0.3-1.8 m in 2 s (MBAPPE's stopped-car collisions
+    on val14, test14, the real cities and the hard splits)."""
+
+    name = "drifting"
+
+    def __init__(self):
+        from mbappe.predictors.constant_velocity import ConstantVelocityPredictor
+
+        self._cv = ConstantVelocityPredictor()
+
+    def initialize(self, context):
+        self._cv.initialize(context)
+
+    def predict(self, observation, num_steps=80):
+        from mbappe.types import DT
+
+        prediction = self._cv.predict(observation, num_steps)
+        agents = observation.agents
+        stopped = agents.speed[:, -1] < 0.2
+        t = DT * np.arange(1, num_steps + 1)[None, :]
+        heading = agents.heading[stopped, -1][:, None]
+        prediction.x[stopped] -= 0.5 * np.sin(heading) * t
+        prediction.y[stopped] += 0.5 * np.cos(heading) * t
+        return prediction
+
+
+def test_hedge_stopped_keeps_a_parked_car_where_it_stands_when_its_forecast_drifts_it_away(two_lane_net):
+    """A car stopped across the lane line 40 m ahead (y=-3.0, 0.9 m into each lane), the ego at
+    8 m/s in the left lane (E0_1, y=-1.6). The forecast drifts the stopped car to its left, into
+    the ego's lane, so the tree goes round it on the right, through where the car really stands:
+    without ``hedge_stopped`` the ego runs into it. With it, the car is also kept where it stands
+    for the hedge horizon, and the ego passes it on the right clear of both, on the road."""
+    from mbappe.geometry import boxes_overlap
+
+    road_map = RoadMap.load(two_lane_net)
+    parked = AgentSpec("parked", 60.0, -3.0, 0.0, 0.0, length=4.5)
+
+    def drive(hedge_stopped):
+        planner = MbappePlanner(predictor="test_mbappe_behaviour:DriftingPredictor",
+                                hedge_stopped=hedge_stopped)
+        planner.initialize(scenes.context(road_map, ("E0",), controller="perfect"))
+        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 8.0), ("E0",), [parked])
+        observations, _ = scenes.closed_loop(planner, obs, ticks=80)
+        xs, ys, heads = (np.array([getattr(o.ego, k) for o in observations]) for k in ("x", "y", "heading"))
+        ego = box_corners(xs, ys, heads)
+        car = box_corners(np.full(len(xs), 60.0), np.full(len(xs), -3.0), np.zeros(len(xs)), 4.5, 1.8)
+        return xs, ego, bool(np.any(boxes_overlap(ego, car)))
+
+    _, _, met = drive(False)
+    assert met
+    xs, ego, met = drive(True)
+    assert not met and xs[-1] - EGO_LENGTH / 2 > 60.0 + 2.25
+    assert np.all(road_map.distance_outside(ego) <= 0.3)

@@ -421,24 +421,36 @@ def braking_shortfall(agents, ax, ay, ah, kind, brake_decel: float = -BRAKING_AC
     return out
 
 
-HEDGE_MIN_SPEED = 1.0  # m/s: slower vehicles keep their forecast only
+HEDGE_MIN_SPEED = 1.0  # m/s: slower vehicles keep their forecast only (unless stopped, below)
 HEDGE_MIN_OFFSET = 0.5  # m: a constant-velocity future closer than this to the forecast adds nothing
+# hedge_stopped: a vehicle this slow is stopped; a forecast that moves it this far within the
+# horizon is hedged (the learned forecasts drift parked and queued cars 0.3-1.8 m in 2 s, and an
+# ego passing one at a few decimetres clipped it where the forecast had moved it away)
+HEDGE_STOPPED_SPEED = 0.2  # m/s
+HEDGE_STOPPED_DRIFT = 0.2  # m
 
 
-def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float) -> np.ndarray:
+def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: bool = False) -> np.ndarray:
     """(A,) which moving vehicles' constant-velocity futures leave their forecast's path by more
-    than ``HEDGE_MIN_OFFSET`` sideways (measured across the forecast's heading) within ``horizon``."""
+    than ``HEDGE_MIN_OFFSET`` sideways (measured across the forecast's heading) within ``horizon``;
+    with ``stopped``, also the stopped vehicles whose forecast moves them more than
+    ``HEDGE_STOPPED_DRIFT`` from where they stand (their constant-velocity future)."""
     upto = min(int(round(horizon / DT)) + 1, ax.shape[1])
     v = agents.speed[:, -1].astype(float)
-    moving = (v > HEDGE_MIN_SPEED) & (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
-    if not moving.any():
-        return moving
+    vehicle = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
+    moving = (v > HEDGE_MIN_SPEED) & vehicle
+    held = (v < HEDGE_STOPPED_SPEED) & vehicle if stopped else np.zeros_like(moving)
+    if not (moving | held).any():
+        return moving | held
     t = DT * np.arange(upto)[None, :]
     cx = ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1])
     cy = ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1])
     side = np.abs(-(cx - ax[:, :upto]) * np.sin(ah[:, :upto]) + (cy - ay[:, :upto]) * np.cos(ah[:, :upto]))
+    finite = np.all(np.isfinite(side), axis=1)
     departs = np.max(np.nan_to_num(side), axis=1) > HEDGE_MIN_OFFSET
-    return moving & np.all(np.isfinite(side), axis=1) & departs
+    drift = np.hypot(cx - ax[:, :upto], cy - ay[:, :upto])
+    drifts = np.max(np.nan_to_num(drift), axis=1) > HEDGE_STOPPED_DRIFT
+    return (moving & finite & departs) | (held & finite & drifts)
 
 
 def build_world(
@@ -458,6 +470,7 @@ def build_world(
     brake_growth: bool = False,
     hedge_horizon: float = 0.0,
     brake_decel: float = -BRAKING_ACCEL,
+    hedge_stopped: bool = False,
 ) -> WorldModel:
     """The world model of one tick (see the module docstring). ``red_light_wall``: behind a stop
     signal, the junction lanes of the stopped links are walls (``lane``, the paper's reading), or
@@ -485,7 +498,11 @@ def build_world(
     that follows the constant-velocity future up to the horizon (and the forecast after it): the
     tree must then be safe under both, for the first seconds. A car already angling into the
     ego's lane is kept where its heading takes it even when the forecast puts it back in its lane
-    (the cut-ins of val14's collisions), at the cost of yielding to some that do not come."""
+    (the cut-ins of val14's collisions), at the cost of yielding to some that do not come.
+    ``hedge_stopped``: with ``hedge_horizon``, a stopped vehicle (below 0.2 m/s) whose forecast
+    moves it more than 0.2 m within the horizon is also kept where it stands that long: the ego
+    does not pass close to a parked or queued car on the strength of a forecast that drifts it
+    away, nor start after a lead before the lead starts."""
     road_map = observation.road_map
     index = map_index(road_map, res, lane_speed)
     ego = observation.ego
@@ -596,7 +613,7 @@ def build_world(
         ay = ay + 0.5 * stretch * np.sin(ah)
         half_length = half_length + 0.5 * stretch
     if hedge_horizon > 0 and len(ax):
-        hedge = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon)
+        hedge = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon, hedge_stopped)
         if hedge.any():
             hx, hy, hh = ax[hedge].copy(), ay[hedge].copy(), ah[hedge].copy()
             upto = int(round(hedge_horizon / DT)) + 1

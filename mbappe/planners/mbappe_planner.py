@@ -213,6 +213,7 @@ class MbappePlanner:
             self.config.brake_growth,
             self.config.hedge_horizon,
             brake_decel=self.config.brake_decel,
+            hedge_stopped=self.config.hedge_stopped,
         )
         t2 = time.perf_counter()
         ego = observation.ego
