@@ -182,6 +182,36 @@ def test_hedge_keeps_a_car_angling_into_the_lane_where_its_heading_takes_it(junc
     assert hedged.agent_y[2, 21] == pytest.approx(1.6)  # the forecast again after 2 s
 
 
+def test_hedge_stopped_follows_where_a_stopped_car_went_not_its_speed(junction):
+    """Three cars whose speed reads 0: "shifting", which SUMO moved 0.25 m sideways over the
+    last 0.5 s (a lane change at a standstill), "drifting", which stands still while its forecast
+    creeps it 1 m forward in 2 s, and "parked", still and forecast still. With hedge_stopped
+    (and the 2 s hedge horizon) the first gets a second box that goes on sideways at 0.5 m/s
+    (1 m at 2 s), the second one held where it stands; the parked car and every car without
+    hedge_stopped get none."""
+    specs = [AgentSpec("shifting", -20.0, 1.6, 0.0, 0.0), AgentSpec("drifting", -30.0, -1.6, 0.0, 0.0),
+             AgentSpec("parked", -12.0, -1.6, 0.0, 0.0)]
+    agents = scenes.agents_history(specs)
+    y = agents.y.copy()
+    y[0, -6:] = np.linspace(1.35, 1.6, 6)
+    agents = AgentsHistory(agents.ids, agents.kind, agents.length, agents.width, agents.x, y,
+                           agents.heading, agents.speed, agents.valid)
+    obs = scenes.observation(junction, (-40.0, -1.6, 0.0, 0.0), ROUTE, agents)
+    t = 0.1 * np.arange(1, 81)
+    prediction = Prediction(x=np.stack([np.full(80, -20.0), -30.0 + 0.5 * t, np.full(80, -12.0)]),
+                            y=np.stack([np.full(80, 1.6), np.full(80, -1.6), np.full(80, -1.6)]),
+                            heading=np.zeros((3, 80)), speed=np.zeros((3, 80)))
+    plain = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, hedge_horizon=2.0)
+    assert list(plain.agent_ids) == ["shifting", "drifting", "parked"]
+    hedged = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, hedge_horizon=2.0, hedge_stopped=True)
+    assert list(hedged.agent_ids) == ["shifting", "drifting", "parked", "shifting", "drifting"]
+    np.testing.assert_allclose(hedged.agent_y[:3], plain.agent_y)
+    assert hedged.agent_y[3, 20] == pytest.approx(1.6 + 1.0)  # on sideways at 0.5 m/s
+    assert hedged.agent_x[3, 20] == pytest.approx(-20.0)
+    assert hedged.agent_x[4, 20] == pytest.approx(-30.0)  # held where it stands
+    assert hedged.agent_x[4, 21] == pytest.approx(-30.0 + 0.5 * 2.1)  # the forecast again after 2 s
+
+
 def test_slivers_between_route_lane_polygons_stay_route(junction_net, tmp_path, monkeypatch):
     """Lane polygons drawn one by one need not meet: on the imported cities (internal lanes
     redrawn smooth) slivers of a few decimetres were left between neighbours and at joints, and a

@@ -132,9 +132,10 @@ class MctsConfig:
                                     "item 8)")
     hedge_horizon: float = _option(0.0, "s: vehicles angling off their forecast also kept on their "
                                         "constant-velocity future this long (0: off)")
-    hedge_stopped: bool = _option(False, "with hedge_horizon: a stopped vehicle whose forecast moves it "
-                                         "also kept where it stands that long (a forecast drifting a "
-                                         "parked or queued car out of the ego's way)")
+    hedge_stopped: bool = _option(False, "with hedge_horizon: a vehicle below 1 m/s also kept on the "
+                                         "velocity of its last 0.5 s of positions that long, when its "
+                                         "forecast leaves it (a car shifted sideways at a standstill, a "
+                                         "forecast drifting a parked car)")
     lateral_growth: float = _option(0.0, "m/s^2: against moving agents the ego's half width grows by "
                                          "0.5 g t^2 (t: forecast time, max 0.8 m), a hedge on lateral moves "
                                          "the forecast does not show (a car cutting in)")

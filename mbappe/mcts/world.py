@@ -421,36 +421,57 @@ def braking_shortfall(agents, ax, ay, ah, kind, brake_decel: float = -BRAKING_AC
     return out
 
 
-HEDGE_MIN_SPEED = 1.0  # m/s: slower vehicles keep their forecast only (unless stopped, below)
+HEDGE_MIN_SPEED = 1.0  # m/s: slower vehicles keep their forecast only (unless hedge_stopped, below)
 HEDGE_MIN_OFFSET = 0.5  # m: a constant-velocity future closer than this to the forecast adds nothing
-# hedge_stopped: a vehicle this slow is stopped; a forecast that moves it this far within the
-# horizon is hedged (the learned forecasts drift parked and queued cars 0.3-1.8 m in 2 s, and an
-# ego passing one at a few decimetres clipped it where the forecast had moved it away)
-HEDGE_STOPPED_SPEED = 0.2  # m/s
-HEDGE_STOPPED_DRIFT = 0.2  # m
+# hedge_stopped: below HEDGE_MIN_SPEED a vehicle's motion is read from where it went over the last
+# HEDGE_DISPLACEMENT_S, not from its speed and heading: SUMO shifts a queued car sideways through
+# a lane change while its speed reads 0 (and the learned forecasts drift parked cars 0.3-1.8 m in
+# 2 s); a forecast that leaves that future by more than HEDGE_STOPPED_OFFSET is hedged
+HEDGE_DISPLACEMENT_S = 0.5
+HEDGE_STOPPED_OFFSET = 0.2  # m
 
 
-def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: bool = False) -> np.ndarray:
-    """(A,) which moving vehicles' constant-velocity futures leave their forecast's path by more
-    than ``HEDGE_MIN_OFFSET`` sideways (measured across the forecast's heading) within ``horizon``;
-    with ``stopped``, also the stopped vehicles whose forecast moves them more than
-    ``HEDGE_STOPPED_DRIFT`` from where they stand (their constant-velocity future)."""
+def displacement_velocity(agents) -> tuple[np.ndarray, np.ndarray]:
+    """(vx, vy), m/s: each agent's mean velocity over the last HEDGE_DISPLACEMENT_S of its history
+    (0 where it was not observed then)."""
+    k = int(round(HEDGE_DISPLACEMENT_S / DT))
+    if agents.x.shape[1] <= k:
+        zero = np.zeros(agents.num_agents)
+        return zero, zero.copy()
+    seen = agents.valid[:, -1] & agents.valid[:, -1 - k]
+    vx = np.where(seen, (agents.x[:, -1] - agents.x[:, -1 - k]) / (k * DT), 0.0)
+    vy = np.where(seen, (agents.y[:, -1] - agents.y[:, -1 - k]) / (k * DT), 0.0)
+    return vx, vy
+
+
+def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: bool = False
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(hedged (A,), vx (A,), vy (A,)): which vehicles get a second box, and the velocity it keeps
+    up to ``horizon``. A moving vehicle (above ``HEDGE_MIN_SPEED``) is hedged on its current speed
+    and heading when that future leaves its forecast's path by more than ``HEDGE_MIN_OFFSET``
+    sideways (measured across the forecast's heading); with ``stopped``, a slower one on its
+    displacement over the last ``HEDGE_DISPLACEMENT_S`` when its forecast leaves that future by
+    more than ``HEDGE_STOPPED_OFFSET``."""
     upto = min(int(round(horizon / DT)) + 1, ax.shape[1])
     v = agents.speed[:, -1].astype(float)
     vehicle = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
     moving = (v > HEDGE_MIN_SPEED) & vehicle
-    held = (v < HEDGE_STOPPED_SPEED) & vehicle if stopped else np.zeros_like(moving)
-    if not (moving | held).any():
-        return moving | held
+    vx, vy = v * np.cos(ah[:, 0]), v * np.sin(ah[:, 0])
+    slow = (v <= HEDGE_MIN_SPEED) & vehicle if stopped else np.zeros_like(moving)
+    if slow.any():
+        dx, dy = displacement_velocity(agents)
+        vx, vy = np.where(slow, dx, vx), np.where(slow, dy, vy)
+    if not (moving | slow).any():
+        return moving | slow, vx, vy
     t = DT * np.arange(upto)[None, :]
-    cx = ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1])
-    cy = ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1])
+    cx = np.where(slow[:, None], ax[:, :1] + vx[:, None] * t, ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1]))
+    cy = np.where(slow[:, None], ay[:, :1] + vy[:, None] * t, ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1]))
     side = np.abs(-(cx - ax[:, :upto]) * np.sin(ah[:, :upto]) + (cy - ay[:, :upto]) * np.cos(ah[:, :upto]))
     finite = np.all(np.isfinite(side), axis=1)
     departs = np.max(np.nan_to_num(side), axis=1) > HEDGE_MIN_OFFSET
     drift = np.hypot(cx - ax[:, :upto], cy - ay[:, :upto])
-    drifts = np.max(np.nan_to_num(drift), axis=1) > HEDGE_STOPPED_DRIFT
-    return (moving & finite & departs) | (held & finite & drifts)
+    drifts = np.max(np.nan_to_num(drift), axis=1) > HEDGE_STOPPED_OFFSET
+    return (moving & finite & departs) | (slow & finite & drifts), vx, vy
 
 
 def build_world(
@@ -499,10 +520,10 @@ def build_world(
     tree must then be safe under both, for the first seconds. A car already angling into the
     ego's lane is kept where its heading takes it even when the forecast puts it back in its lane
     (the cut-ins of val14's collisions), at the cost of yielding to some that do not come.
-    ``hedge_stopped``: with ``hedge_horizon``, a stopped vehicle (below 0.2 m/s) whose forecast
-    moves it more than 0.2 m within the horizon is also kept where it stands that long: the ego
-    does not pass close to a parked or queued car on the strength of a forecast that drifts it
-    away, nor start after a lead before the lead starts."""
+    ``hedge_stopped``: with ``hedge_horizon``, a vehicle below 1 m/s is hedged on where it went
+    over the last 0.5 s (a queued car SUMO shifts sideways while its speed reads 0, a parked one
+    that does not move at all) when its forecast leaves that future by more than 0.2 m: the ego
+    does not pass close to a stopped car on the strength of a forecast that moves it away."""
     road_map = observation.road_map
     index = map_index(road_map, res, lane_speed)
     ego = observation.ego
@@ -613,7 +634,7 @@ def build_world(
         ay = ay + 0.5 * stretch * np.sin(ah)
         half_length = half_length + 0.5 * stretch
     if hedge_horizon > 0 and len(ax):
-        hedge = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon, hedge_stopped)
+        hedge, hvx, hvy = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon, hedge_stopped)
         if hedge.any():
             hx, hy, hh = ax[hedge].copy(), ay[hedge].copy(), ah[hedge].copy()
             upto = int(round(hedge_horizon / DT)) + 1
@@ -621,6 +642,10 @@ def build_world(
             v = agents.speed[hedge, -1].astype(float)[:, None]
             hx[:, :upto] = ax[hedge, :1] + v * t * np.cos(ah[hedge, :1])
             hy[:, :upto] = ay[hedge, :1] + v * t * np.sin(ah[hedge, :1])
+            slow = v[:, 0] <= HEDGE_MIN_SPEED  # hedge_stopped: on their displacement instead
+            if slow.any():
+                hx[slow, :upto] = ax[hedge, :1][slow] + hvx[hedge][slow, None] * t
+                hy[slow, :upto] = ay[hedge, :1][slow] + hvy[hedge][slow, None] * t
             hh[:, :upto] = ah[hedge, :1]
             ax, ay, ah = np.vstack([ax, hx]), np.vstack([ay, hy]), np.vstack([ah, hh])
             half_length = np.vstack([half_length, half_length[hedge]])
