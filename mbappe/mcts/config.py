@@ -401,6 +401,10 @@ PRESETS: dict[str, dict[str, object]] = {
         "road_lat_accel": 4.0,
         # vehicles angling out of their forecast also kept on their constant-velocity future (cut-ins)
         "hedge_horizon": 2.0,
+        # ... and slow ones on where they went over the last 0.5 s: SUMO shifts queued cars sideways
+        # at speed 0 and the learned forecasts drift parked ones (design item 14: test14 CR 2.5 ->
+        # 1.8 %, 93.4 -> 94.3; val14 94.2 -> 94.3)
+        "hedge_stopped": True,
         # a tree doomed even when widened stops at 6 m/s^2, not the grid's -3 (val14, on top of the
         # two above: CR 7 -> 6 under LQR, 9 -> 6 with perfect tracking)
         "emergency_decel": 6.0,
