@@ -446,32 +446,33 @@ def displacement_velocity(agents) -> tuple[np.ndarray, np.ndarray]:
 
 def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: bool = False
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(hedged (A,), vx (A,), vy (A,)): which vehicles get a second box, and the velocity it keeps
-    up to ``horizon``. A moving vehicle (above ``HEDGE_MIN_SPEED``) is hedged on its current speed
-    and heading when that future leaves its forecast's path by more than ``HEDGE_MIN_OFFSET``
-    sideways (measured across the forecast's heading); with ``stopped``, a slower one on its
-    displacement over the last ``HEDGE_DISPLACEMENT_S`` when its forecast leaves that future by
-    more than ``HEDGE_STOPPED_OFFSET``."""
+    """(hedged (A,), x (A, U), y (A, U)): which vehicles get a second box, and where that box is
+    at the first U = horizon / DT + 1 times (their hedge future). A moving vehicle (above
+    ``HEDGE_MIN_SPEED``) is hedged on its current speed and heading when that future leaves its
+    forecast's path by more than ``HEDGE_MIN_OFFSET`` sideways (measured across the forecast's
+    heading); with ``stopped``, a slower one on its displacement over the last
+    ``HEDGE_DISPLACEMENT_S`` when its forecast leaves that future by more than
+    ``HEDGE_STOPPED_OFFSET``."""
     upto = min(int(round(horizon / DT)) + 1, ax.shape[1])
     v = agents.speed[:, -1].astype(float)
     vehicle = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
     moving = (v > HEDGE_MIN_SPEED) & vehicle
-    vx, vy = v * np.cos(ah[:, 0]), v * np.sin(ah[:, 0])
     slow = (v <= HEDGE_MIN_SPEED) & vehicle if stopped else np.zeros_like(moving)
-    if slow.any():
-        dx, dy = displacement_velocity(agents)
-        vx, vy = np.where(slow, dx, vx), np.where(slow, dy, vy)
-    if not (moving | slow).any():
-        return moving | slow, vx, vy
     t = DT * np.arange(upto)[None, :]
-    cx = np.where(slow[:, None], ax[:, :1] + vx[:, None] * t, ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1]))
-    cy = np.where(slow[:, None], ay[:, :1] + vy[:, None] * t, ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1]))
+    if not (moving | slow).any():
+        return moving | slow, np.zeros((len(v), upto)), np.zeros((len(v), upto))
+    cx = ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1])
+    cy = ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1])
+    if slow.any():  # on their displacement instead of their speed and heading
+        vx, vy = displacement_velocity(agents)
+        cx = np.where(slow[:, None], ax[:, :1] + vx[:, None] * t, cx)
+        cy = np.where(slow[:, None], ay[:, :1] + vy[:, None] * t, cy)
     side = np.abs(-(cx - ax[:, :upto]) * np.sin(ah[:, :upto]) + (cy - ay[:, :upto]) * np.cos(ah[:, :upto]))
     finite = np.all(np.isfinite(side), axis=1)
     departs = np.max(np.nan_to_num(side), axis=1) > HEDGE_MIN_OFFSET
     drift = np.hypot(cx - ax[:, :upto], cy - ay[:, :upto])
     drifts = np.max(np.nan_to_num(drift), axis=1) > HEDGE_STOPPED_OFFSET
-    return (moving & finite & departs) | (slow & finite & drifts), vx, vy
+    return (moving & finite & departs) | (slow & finite & drifts), cx, cy
 
 
 def build_world(
@@ -634,18 +635,13 @@ def build_world(
         ay = ay + 0.5 * stretch * np.sin(ah)
         half_length = half_length + 0.5 * stretch
     if hedge_horizon > 0 and len(ax):
-        hedge, hvx, hvy = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon, hedge_stopped)
+        hedge, future_x, future_y = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon,
+                                                             hedge_stopped)
         if hedge.any():
             hx, hy, hh = ax[hedge].copy(), ay[hedge].copy(), ah[hedge].copy()
-            upto = int(round(hedge_horizon / DT)) + 1
-            t = DT * np.arange(upto)[None, :]
-            v = agents.speed[hedge, -1].astype(float)[:, None]
-            hx[:, :upto] = ax[hedge, :1] + v * t * np.cos(ah[hedge, :1])
-            hy[:, :upto] = ay[hedge, :1] + v * t * np.sin(ah[hedge, :1])
-            slow = v[:, 0] <= HEDGE_MIN_SPEED  # hedge_stopped: on their displacement instead
-            if slow.any():
-                hx[slow, :upto] = ax[hedge, :1][slow] + hvx[hedge][slow, None] * t
-                hy[slow, :upto] = ay[hedge, :1][slow] + hvy[hedge][slow, None] * t
+            upto = future_x.shape[1]
+            hx[:, :upto] = future_x[hedge]
+            hy[:, :upto] = future_y[hedge]
             hh[:, :upto] = ah[hedge, :1]
             ax, ay, ah = np.vstack([ax, hx]), np.vstack([ay, hy]), np.vstack([ah, hh])
             half_length = np.vstack([half_length, half_length[hedge]])
