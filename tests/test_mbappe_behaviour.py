@@ -932,3 +932,60 @@ def test_hedge_stopped_keeps_a_parked_car_where_it_stands_when_its_forecast_drif
     xs, ego, met = drive(True)
     assert not met and xs[-1] - EGO_LENGTH / 2 > 60.0 + 2.25
     assert np.all(road_map.distance_outside(ego) <= 0.3)
+
+
+class MovingOffPredictor:
+    """Constant velocity, except that vehicles below 1 m/s are forecast to pull away at 1.5 m/s^2
+    (a bus crawling into a roundabout forecast to enter it): the slow vehicle's hedge
+    (``hedge_stopped``) then keeps it crawling where its last 0.5 s took it."""
+
+    name = "moving_off"
+
+    def __init__(self):
+        from mbappe.predictors.constant_velocity import ConstantVelocityPredictor
+
+        self._cv = ConstantVelocityPredictor()
+
+    def initialize(self, context):
+        self._cv.initialize(context)
+
+    def predict(self, observation, num_steps=80):
+        from mbappe.types import DT
+
+        prediction = self._cv.predict(observation, num_steps)
+        agents = observation.agents
+        slow = agents.speed[:, -1] < 1.0
+        t = DT * np.arange(1, num_steps + 1)[None, :]
+        heading = agents.heading[slow, -1][:, None]
+        prediction.x[slow] += 0.75 * t * t * np.cos(heading)
+        prediction.y[slow] += 0.75 * t * t * np.sin(heading)
+        prediction.speed[slow] += 1.5 * t
+        return prediction
+
+
+def test_the_headway_gap_is_kept_to_a_crawling_buss_forecast_not_to_its_hedge(straight_net):
+    """Design item 15 (real: bologna_acosta Costa_70_646, a bus crawling into a roundabout). The
+    ego stands 2.5 m behind a bus crawling at 0.6 m/s whose forecast pulls away; ``hedge_stopped``
+    also keeps the bus crawling. With the hedge copy in the headway test (``hedge_close=all``)
+    most moving branches are close to the crawling copy and the ego falls back (2 m in 5 s while
+    the bus crawls 3 m; on the real scene it waited); with ``hedge_close=ttc`` the gap is kept to
+    the forecast and the copy stays a collision test: the ego keeps up with the bus as it really
+    goes (crawling), never nearer than 1.5 m."""
+    road_map = RoadMap.load(straight_net)
+    bus_length, gap = 12.0, 2.5
+    bus_x = 20.0 + EGO_LENGTH / 2 + gap + bus_length / 2
+
+    def follow(hedge_close):
+        planner = MbappePlanner(predictor="test_mbappe_behaviour:MovingOffPredictor", hedge_close=hedge_close)
+        planner.initialize(scenes.context(road_map, ("E0",), controller="perfect"))
+        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 0.0), ("E0",),
+                                 [AgentSpec("bus", bus_x, -1.6, 0.0, 0.6, length=bus_length, width=2.5)])
+        observations, _ = scenes.closed_loop(planner, obs, ticks=50)
+        xs = np.array([o.ego.x for o in observations])
+        bus_rear = bus_x - bus_length / 2 + 0.6 * 0.1 * np.arange(len(xs))
+        return xs[-1] - xs[0], float(np.min(bus_rear - (xs + EGO_LENGTH / 2)))
+
+    lagged, _ = follow("all")
+    moved, closest = follow("ttc")
+    assert lagged < 2.5 and moved > 2.8  # the bus crawls 3 m in the 5 s
+    assert closest > 1.5

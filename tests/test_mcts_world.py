@@ -205,6 +205,7 @@ def test_hedge_stopped_follows_where_a_stopped_car_went_not_its_speed(junction):
     assert list(plain.agent_ids) == ["shifting", "drifting", "parked"]
     hedged = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, hedge_horizon=2.0, hedge_stopped=True)
     assert list(hedged.agent_ids) == ["shifting", "drifting", "parked", "shifting", "drifting"]
+    assert hedged.num_forecast_agents == 3 and plain.num_forecast_agents == 3  # the copies come after
     np.testing.assert_allclose(hedged.agent_y[:3], plain.agent_y)
     assert hedged.agent_y[3, 20] == pytest.approx(1.6 + 1.0)  # on sideways at 0.5 m/s
     assert hedged.agent_x[3, 20] == pytest.approx(-20.0)

@@ -21,6 +21,7 @@ TERMINAL_NAMES = ("collision", "offroad", "offroute")
 DRIVABLE_CHECKS = ("corners", "centre")
 BACKUPS = ("mean", "max", "best")
 TRACKED_OUTPUTS = ("off", "tracked", "compensated")
+HEDGE_CLOSE = ("all", "ttc", "none")
 CENTRELINES = ("route", "all")
 SPEED_LIMITS = ("lane", "legal")
 STEERING_GRIDS = ("uniform", "curvature", "lane")
@@ -136,6 +137,9 @@ class MctsConfig:
                                          "velocity of its last 0.5 s of positions that long, when its "
                                          "forecast leaves it (a car shifted sideways at a standstill, a "
                                          "forecast drifting a parked car)")
+    hedge_close: str = _option("all", "which 'close' tests count the hedge copies: `all` (headway and "
+                                     "TTC), `ttc` (TTC only), `none` (collisions only: the gap is kept "
+                                     "to the forecast)")
     lateral_growth: float = _option(0.0, "m/s^2: against moving agents the ego's half width grows by "
                                          "0.5 g t^2 (t: forecast time, max 0.8 m), a hedge on lateral moves "
                                          "the forecast does not show (a car cutting in)")
@@ -261,6 +265,7 @@ class MctsConfig:
                 raise MbappeError(f"mbappe planner: {name}={value!r}, expected one of {', '.join(allowed)}")
 
         choice("prior", self.prior, PRIORS)
+        choice("hedge_close", self.hedge_close, HEDGE_CLOSE)
         choice("constraints", self.constraints, CONSTRAINTS)
         choice("select", self.select, SELECTS)
         choice("prior_kernel", self.prior_kernel, KERNELS)

@@ -243,6 +243,9 @@ def pack_parameters(
     ip[S.I_STEER_MODE] = S.STEER_LANE if config.steering_grid == "lane" else S.STEER_ANGLE
     ip[S.I_RAMP_STEPS] = config.ramp_steps
     ip[S.I_RECOVER_DEPTH] = config.recover_depth
+    forecasts = world.num_forecast_agents  # hedge copies follow the forecasts in the agent arrays
+    ip[S.I_HEADWAY_AGENTS] = forecasts if config.hedge_close in ("ttc", "none") else -1
+    ip[S.I_TTC_AGENTS] = forecasts if config.hedge_close == "none" else -1
     fp[S.F_MAX_ACCEL] = config.max_accel
     fp[S.F_TRACK_OMEGA] = config.track_omega
     fp[S.F_TRACK_ZETA] = config.track_zeta

@@ -308,6 +308,9 @@ class WorldModel:
     default_speed_limit: float  # m/s, of the ego's lane (when a pose finds no lane)
     seg_route: np.ndarray  # (S,) uint8, 1 for centreline segments of the route (preferred)
     map_index: MapIndex
+    # the agents before this index are forecasts, the rest hedge copies of some of them (-1: all
+    # forecasts); the hedge_close option keeps the copies out of the headway / TTC tests
+    num_forecast_agents: int = -1
 
     def kernel_agents(self) -> Agents:
         """The agents' arrays grouped as the compiled search takes them."""
@@ -634,6 +637,7 @@ def build_world(
         ax = ax + 0.5 * stretch * np.cos(ah)
         ay = ay + 0.5 * stretch * np.sin(ah)
         half_length = half_length + 0.5 * stretch
+    num_forecasts = len(ax)
     if hedge_horizon > 0 and len(ax):
         hedge, future_x, future_y = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon,
                                                              hedge_stopped)
@@ -692,4 +696,5 @@ def build_world(
         if centreline == "route"
         else np.zeros(len(index.seg), np.uint8),
         map_index=index,
+        num_forecast_agents=int(keep[:num_forecasts].sum()),
     )

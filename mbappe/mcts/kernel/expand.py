@@ -55,6 +55,7 @@ from mbappe.mcts.kernel.layout import (
     F_WRONG_WAY,
     I_BACKUP,
     I_DRIVABLE_CORNERS,
+    I_HEADWAY_AGENTS,
     I_MAX_DEPTH,
     I_NODE_ACCEL_BINS,
     I_NODE_CONSTRAINT,
@@ -69,6 +70,7 @@ from mbappe.mcts.kernel.layout import (
     I_STEER_MODE,
     I_STEPS,
     I_TERMINAL_MASK,
+    I_TTC_AGENTS,
     LATERAL_GROWTH_MAX,
     NUM_ACCEL,
     NUM_STEER,
@@ -190,6 +192,8 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
         )
         & 1
     ) != 0
+    headway_agents = ip[I_HEADWAY_AGENTS]
+    ttc_agents = ip[I_TTC_AGENTS]
     ttc_check = fp[F_TTC_PENALTY] != 0.0
     ttc_straight = fp[F_TTC_STRAIGHT] > 0.0
     # nuPlan scores TTC once per scenario: a branch that already paid for being close pays no more
@@ -265,7 +269,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                 gy = cy + 0.5 * gap * math.sin(yaw)
                 close = (
                     collision(gx, gy, yaw, ti, ghl, hw, math.sqrt(ghl * ghl + hw * hw), agents, rear_ok, 0.0,
-                              headway_cos)[0] == 1
+                              headway_cos, headway_agents)[0] == 1
                 )
             if ttc_check and not close and hit == 0 and step % 5 == 4:
                 # nuPlan's time-to-collision: the ego projected straight along its heading at its
@@ -280,9 +284,9 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                     py = cy + travel * math.sin(yaw)
                     if ttc_straight:
                         met = collides_projected(px, py, yaw, ti, 0.3 * k, dt, hl, hw, ego_radius, agents,
-                                                 rear_ok)
+                                                 rear_ok, ttc_agents)
                     else:
-                        met = collides(px, py, yaw, tk, hl, hw, ego_radius, agents, rear_ok)
+                        met = collides(px, py, yaw, tk, hl, hw, ego_radius, agents, rear_ok, 0.0, ttc_agents)
                     if met == 1:
                         close = True
                         break

@@ -165,26 +165,28 @@ SAME_WAY_COS = 0.707  # cos of the heading difference under which an agent goes 
 
 
 @njit(cache=True)
-def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0):
+def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0, upto=-1):
     """Ego box (centre cx, cy, heading ch) against every agent at future time index ``ti``:
     circle broad phase, then the separating-axis test on the 4 box axes.
     Returns 0 none, CAUSE_COLLISION (vehicle / VRU) or CAUSE_COLLISION_STATIC; a moving agent wins.
     ``rear_ok``: a moving agent whose centre is behind the ego's, in line with it, does not count
     (it runs into the ego from behind: not the ego's fault in nuPlan, and in a non-reactive log
     replay the agents that followed the expert drive through an ego that is ahead of it).
-    ``grow``: metres added to the ego's half width against moving agents only."""
-    return collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok, grow)[0]
+    ``grow``: metres added to the ego's half width against moving agents only. ``upto``: only the
+    first ``upto`` agents (-1: all; the world model's hedge copies come after its forecasts)."""
+    return collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok, grow, -2.0, upto)[0]
 
 
 @njit(cache=True)
-def collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0, min_cos=-2.0):
+def collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0, min_cos=-2.0, upto=-1):
     """``collides`` and the agent it found: (result, agent index; -1 with none). ``min_cos``: moving
     agents headed more than acos(min_cos) off ``ch`` are not counted (the headway's leads)."""
     result = 0
     found = -1
     ec = math.cos(ch)
     es = math.sin(ch)
-    for a in range(agents.x.shape[1]):
+    count = agents.x.shape[1] if upto < 0 else min(upto, agents.x.shape[1])
+    for a in range(count):
         dx = agents.x[ti, a] - cx
         dy = agents.y[ti, a] - cy
         moving = agents.static[a] == 0
@@ -230,15 +232,17 @@ def crossing_speed(ti, a, ch, dt, agents):
 
 
 @njit(cache=True)
-def collides_projected(cx, cy, ch, ti, lead, dt, hl, hw, ego_radius, agents, rear_ok=False):
+def collides_projected(cx, cy, ch, ti, lead, dt, hl, hw, ego_radius, agents, rear_ok=False, upto=-1):
     """As ``collides`` at time index ``ti``, with every moving agent moved ``lead`` seconds straight
     along its heading at its speed there (estimated over the forecast's last 0.3 s): nuPlan's
     time-to-collision projection, which extends the ego and the agents alike. Against the
     forecast's later poses instead, a straight ego projection in a turn meets the car turning
-    beside it in the next lane. Returns 0 or CAUSE_COLLISION (static objects: 0)."""
+    beside it in the next lane. Returns 0 or CAUSE_COLLISION (static objects: 0). ``upto``: as
+    ``collides``."""
     ec = math.cos(ch)
     es = math.sin(ch)
-    for a in range(agents.x.shape[1]):
+    count = agents.x.shape[1] if upto < 0 else min(upto, agents.x.shape[1])
+    for a in range(count):
         if agents.static[a] != 0 or ti == 0:
             continue
         vx, vy = forecast_velocity(ti, a, dt, agents)

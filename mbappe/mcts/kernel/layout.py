@@ -121,8 +121,10 @@ REF_JUNCTION = 4
     I_STEER_MODE,  # STEER_ANGLE: the grid is steering angles; STEER_LANE: lateral offsets (m)
     I_RAMP_STEPS,  # 0: actions held (paper); k: ramp from the parent's value to the child's in k steps
     I_RECOVER_DEPTH,  # 0: old rule; d: an off-route / off-road root must be back by decision d
-) = range(20)
-NUM_I = 20
+    I_HEADWAY_AGENTS,  # the headway test counts the first this many agents (-1: all; hedge copies come last)
+    I_TTC_AGENTS,  # the same for the time-to-collision test
+) = range(22)
+NUM_I = 22
 
 BACKUP_MEAN, BACKUP_MAX, BACKUP_BEST = 0, 1, 2
 STEER_ANGLE, STEER_LANE = 0, 1
