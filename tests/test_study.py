@@ -303,3 +303,54 @@ def test_mbappe_opt_is_a_study_setting_that_resume_checks(tiny, cache, tmp_path,
     assert "different settings (mbappe_options)" in capsys.readouterr().err
     assert main(_argv(cache, out, "--resume", "--only", "replay", "--mbappe-opt", "preset=paper")) == 0
     assert "replay: done already, skipped" in capsys.readouterr().out
+
+
+TINY_MBAPPE = Study(
+    name="tiny-mbappe", title="A test prior ablation", description="MBAPPE with and without a prior",
+    configs=(StudyConfig("prior-both", "both", "mbappe", {"predictor": "constant_velocity", "prior": "both"}),
+             StudyConfig("prior-none", "none", "mbappe", {"predictor": "constant_velocity", "prior": "none"})),
+    reference="prior-both", paper_source="test")
+
+
+def test_a_finished_run_of_the_same_resolved_configuration_is_reused_not_rerun(monkeypatch, cache, tmp_path,
+                                                                               capsys):
+    """``--reuse CONFIG=RUN``: the default's run (no option: prior=both is the preset's) stands for
+    the study's prior-both row, copied in and recorded; a run of another prior, seed or code is
+    refused with the difference named, and nothing is copied."""
+    monkeypatch.setitem(studies.STUDIES, "tiny-mbappe", TINY_MBAPPE)
+    run = tmp_path / "default-run"
+    common = ["--split", "smoke", "--cache-dir", cache, "--max-ticks", "5", "--controller", "perfect",
+              "--no-progress"]
+    assert main(["run", "--planner", "mbappe", "--planner-opt", "predictor=constant_velocity", *common,
+                 "--out", str(run)]) == 0
+    capsys.readouterr()
+
+    def study(out, *extra):
+        return main(["study", "tiny-mbappe", *common, "--out", str(out), *extra])
+
+    refused = tmp_path / "refused"
+    assert study(refused, "--reuse", f"prior-none={run}") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot be reused as 'prior-none'" in err[0] and "prior='both' (study: 'none')" in err[0]
+    assert not (refused / "prior-none").exists()
+    assert study(tmp_path / "s3", "--seed", "3", "--reuse", f"prior-both={run}") == 2
+    assert "seed 0 (study: 3)" in capsys.readouterr().err
+    assert study(tmp_path / "s4", "--reuse", f"prior-both={tmp_path / 'nowhere'}") == 2
+    assert "not a run folder" in capsys.readouterr().err
+
+    out = tmp_path / "study"
+    assert study(out, "--only", "prior-both", "--reuse", f"prior-both={run}") == 0
+    printed = capsys.readouterr().out
+    assert f"prior-both: reused {run}" in printed and "[1/1] prior-both: done already, skipped" in printed
+    assert (pd.read_parquet(out / "prior-both" / "results.parquet")["score"].values
+            == pd.read_parquet(run / "results.parquet")["score"].values).all()
+    recorded = json.loads((out / "study.json").read_text())["reused"]
+    assert recorded["prior-both"]["source"] == str(run)
+    assert "reused with `--reuse`" in (out / "study.md").read_text()
+
+    # another code version is refused unless allowed
+    run_json = json.loads((run / "run.json").read_text())
+    run_json["provenance"]["code_version"] = "0000000000000000"
+    (run / "run.json").write_text(json.dumps(run_json))
+    assert study(tmp_path / "s5", "--only", "prior-both", "--reuse", f"prior-both={run}") == 2
+    assert "pass --allow-code-change" in capsys.readouterr().err

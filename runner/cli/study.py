@@ -48,6 +48,11 @@ def register(subparsers) -> None:
              "new ones (--only) added")
     add("--allow-code-change", action="store_true",
         help="let --resume finish a configuration's run with another code version than its start")
+    add("--reuse", action="append", default=[], metavar="CONFIG=RUN",
+        help="take configuration CONFIG from the finished run folder RUN (copied in) instead of running "
+             "it, when RUN ran the same planner with the same resolved options on the same scenarios, "
+             "agents, controller, seed and catalogue (repeatable; recorded in study.json; a run of other "
+             "code needs --allow-code-change)")
     add("--dry-run", action="store_true", help="print the configurations and exit")
     add("--report-only", action="store_true",
         help="write the report from the run folders already in --out (nothing runs)")
@@ -132,8 +137,15 @@ def dry_run(study, configs, args) -> int:
 def write_report(study, out: Path, settings: dict) -> dict:
     from reports.study import write_study_report
 
+    notes = tuple(study.notes)
+    study_json = out / "study.json"
+    reused = _read_json(study_json).get("reused", {}) if study_json.is_file() else {}
+    notes += tuple(f"`{name}`: the rows of the run `{record['source']}` (code version "
+                   f"{record['code_version']}), reused with `--reuse`: the same planner, resolved "
+                   f"options, scenarios and catalogue"
+                   for name, record in sorted(reused.items()))
     return write_study_report(out, study.title, _entries_for(study, settings.get("agents", "non-reactive")),
-                              settings, reference=study.reference, notes=study.notes,
+                              settings, reference=study.reference, notes=notes,
                               paper_source=study.paper_source, description=study.description,
                               curve=study.curve)
 
@@ -160,6 +172,76 @@ def _finished(run_dir: Path, ids: list[str]) -> bool:
         return False
     config = _read_json(run_json).get("config", {})
     return config.get("scenario_ids") == ids and set(ids) <= finished_ids(run_dir)
+
+
+def _resolved(planner: str, options: dict) -> dict:
+    """What a planner's options amount to: for MBAPPE the resolved search configuration (the
+    preset's values under the options given, the preset's name aside) and the predictor, so that
+    ``prior=both`` and no option compare equal; any other planner's options as given."""
+    if planner != "mbappe":
+        return {k: str(v) for k, v in sorted(options.items())}
+    from dataclasses import asdict
+
+    from mbappe.planners.mbappe_planner import MbappePlanner
+
+    built = MbappePlanner(**options)
+    resolved = {k: v for k, v in asdict(built.config).items() if k != "preset"}
+    resolved.update(predictor=built.predictor_name, predictor_checkpoint=built.predictor_checkpoint)
+    return resolved
+
+
+def reuse_runs(specs: list[str], configs, out: Path, ids: list[str], args, catalogue: str) -> dict:
+    """``--reuse CONFIG=RUN``: copy each finished run folder RUN into ``out/CONFIG`` after checking
+    it is what the study would run (the planner and its resolved options, the scenarios, agents,
+    controller, seed, run limits, catalogue, and the code unless --allow-code-change). Returns
+    {config: record} for study.json. A refusal is an MbappeError naming RUN and the difference."""
+    import shutil
+
+    from runner.batch.runfolder import code_version
+
+    by_name = {c.name: c for c in configs}
+    records = {}
+    for spec in specs:
+        name, sep, source = spec.partition("=")
+        if not sep or not name or not source:
+            raise MbappeError(f"--reuse {spec!r}: expected CONFIG=RUN_FOLDER")
+        if name not in by_name:
+            raise MbappeError(f"--reuse {spec!r}: '{name}' is not among the configurations this call runs "
+                              f"({', '.join(by_name)})")
+        config, src = by_name[name], Path(source)
+        if not (src / "run.json").is_file():
+            raise MbappeError(f"{src}: not a run folder (no run.json), cannot be reused as '{name}'")
+        if not _finished(src, ids):
+            raise MbappeError(f"{src}: not a finished run of this study's {len(ids)} scenarios, cannot be "
+                              f"reused as '{name}'")
+        recorded = _read_json(src / "run.json")
+        ran, provenance = recorded.get("config", {}), recorded.get("provenance", {})
+        wanted = {"planner": config.planner, "agents": args.agents, "controller": args.controller,
+                  "seed": args.seed, "max_ticks": args.max_ticks, "planner_timeout": args.planner_timeout}
+        differ = [f"{k} {ran.get(k)!r} (study: {v!r})" for k, v in wanted.items() if ran.get(k) != v]
+        if provenance.get("catalogue_version") != catalogue:
+            differ.append(f"catalogue {provenance.get('catalogue_version')} (study: {catalogue})")
+        if not differ:
+            theirs = _resolved(config.planner, dict(ran.get("planner_options") or {}))
+            ours = _resolved(config.planner, dict(config.options))
+            differ += [f"{k}={theirs.get(k)!r} (study: {ours.get(k)!r})"
+                       for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k)]
+        if differ:
+            raise MbappeError(f"{src}: cannot be reused as '{name}': it ran {'; '.join(differ)}")
+        here = code_version()
+        if provenance.get("code_version") != here and not args.allow_code_change:
+            raise MbappeError(f"{src}: ran code version {provenance.get('code_version')}, this is {here}: "
+                              f"pass --allow-code-change to reuse it as '{name}' anyway")
+        dest = out / name
+        if dest.exists():
+            if _finished(dest, ids):
+                continue  # reused (or run) already
+            raise MbappeError(f"{dest}: already holds an unfinished run; remove it to reuse {src}")
+        shutil.copytree(src, dest, ignore=shutil.ignore_patterns(".lock"))
+        records[name] = {"source": str(src), "code_version": provenance.get("code_version"),
+                         "reused_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        print(f"{name}: reused {src} (same planner, options, scenarios and catalogue)", flush=True)
+    return records
 
 
 def report_only(study, args) -> int:
@@ -253,6 +335,12 @@ def handle(args: argparse.Namespace) -> int:
                 raise MbappeError(f"{out} already holds run folders ({', '.join(held)}): pass --resume, "
                                   f"or choose another --out")
             _write_json(study_json, record)
+        if args.reuse:
+            reused = reuse_runs(args.reuse, configs, out, ids, args, version)
+            if reused:
+                recorded = _read_json(study_json)
+                recorded.setdefault("reused", {}).update(reused)
+                _write_json(study_json, recorded)
         timings_file = out / "timings.json"
         timings = _read_json(timings_file) if timings_file.exists() else {}
         run = RunConfig(agents=args.agents, controller=args.controller, seed=args.seed,
