@@ -275,3 +275,23 @@ def test_brake_decel_sets_which_leads_count_as_braking(junction):
     # at 8 s: the forecast is 24 m on, holding -1 m/s^2 stops after 4.5 m: the stretch is capped
     assert eased[0, -1] == pytest.approx(10.0)
     assert eased[0, 10] == pytest.approx(3.0 - (3.0 - 0.5), abs=1e-6)  # 1 s: 3.0 m against 2.5 m
+
+
+def test_a_car_behind_the_ego_on_its_turning_path_is_a_follower():
+    """The ego's path turns right through 90 degrees on a 6 m radius, the ego (rear axle) at its
+    end heading -90 degrees. A car on the path 7.8 m of arc back, heading along it, is over 2 m to
+    the side of the ego's own heading, so only the path finds it a follower; a car as far back but
+    crossing the path, one beside the path 3 m off it, and one ahead of the ego are not."""
+    from mbappe.mcts.world import followers_on_path
+
+    angle = np.linspace(np.pi / 2, 0.0, 60)  # the arc from (0, 6) to (6, 0) round (0, 0), clockwise
+    path = np.stack([6.0 * np.cos(angle), 6.0 * np.sin(angle), angle - np.pi / 2], axis=1)
+    back = path[10]  # 7.8 m of arc (75 degrees of the turn) before the ego's rear axle
+    x = np.array([back[0], back[0], back[0] + 3.0 * np.cos(back[2] + np.pi / 2), 6.0])
+    y = np.array([back[1], back[1], back[1] + 3.0 * np.sin(back[2] + np.pi / 2), -6.0])
+    heading = np.array([back[2], back[2] + np.pi / 2, back[2], -np.pi / 2])
+    found = followers_on_path(path, x, y, heading, np.full(4, 4.5), 4.6, 1.5)
+    assert found.tolist() == [True, False, False, False]
+    ego_heading = path[-1, 2]
+    lat = -(x[0] - path[-1, 0]) * np.sin(ego_heading) + (y[0] - path[-1, 1]) * np.cos(ego_heading)
+    assert abs(lat) > 2.0  # the heading-based test alone would keep it

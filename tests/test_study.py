@@ -308,7 +308,8 @@ def test_mbappe_opt_is_a_study_setting_that_resume_checks(tiny, cache, tmp_path,
 TINY_MBAPPE = Study(
     name="tiny-mbappe", title="A test prior ablation", description="MBAPPE with and without a prior",
     configs=(StudyConfig("prior-both", "both", "mbappe", {"predictor": "constant_velocity", "prior": "both"}),
-             StudyConfig("prior-none", "none", "mbappe", {"predictor": "constant_velocity", "prior": "none"})),
+             StudyConfig("prior-none", "none", "mbappe",
+                         {"predictor": "constant_velocity", "prior": "none"})),
     reference="prior-both", paper_source="test")
 
 
@@ -331,7 +332,8 @@ def test_a_finished_run_of_the_same_resolved_configuration_is_reused_not_rerun(m
     refused = tmp_path / "refused"
     assert study(refused, "--reuse", f"prior-none={run}") == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "cannot be reused as 'prior-none'" in err[0] and "prior='both' (study: 'none')" in err[0]
+    assert len(err) == 1 and "cannot be reused as 'prior-none'" in err[0]
+    assert "prior='both' (study: 'none')" in err[0]
     assert not (refused / "prior-none").exists()
     assert study(tmp_path / "s3", "--seed", "3", "--reuse", f"prior-both={run}") == 2
     assert "seed 0 (study: 3)" in capsys.readouterr().err

@@ -137,6 +137,9 @@ class MctsConfig:
                                          "velocity of its last 0.5 s of positions that long, when its "
                                          "forecast leaves it (a car shifted sideways at a standstill, a "
                                          "forecast drifting a parked car)")
+    path_followers: bool = _option(False, "with ignore_followers: a vehicle behind the ego on its route path "
+                                          "(within 2 m, within 30 deg) is a follower too, not only one "
+                                          "behind it along its heading (a turn)")
     hedge_close: str = _option("all", "which 'close' tests count the hedge copies: `all` (headway and "
                                      "TTC), `ttc` (TTC only), `none` (collisions only: the gap is kept "
                                      "to the forecast)")

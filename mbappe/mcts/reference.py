@@ -96,6 +96,21 @@ class ReferencePath:
         table = path_table(resample(np.vstack([path, tail])))
         self.table = np.column_stack([table, junction_rows(self.road_map, table[:, :2])])
 
+    def behind(self, x: float, y: float, heading: float, distance: float = 30.0) -> np.ndarray | None:
+        """(P, 3) x, y, heading of the path from ``distance`` m behind the point nearest (x, y) up to
+        it (the last row), or None when (x, y) is more than ``replan_distance`` off the path (the
+        next ``window`` rebuilds it). Builds the path when there is none; moves nothing else."""
+        if self.table is None:
+            self._build(x, y, heading)
+            self.last_index = 0
+        lo = max(0, self.last_index - int(20.0 / SPACING))
+        hi = min(len(self.table), self.last_index + int(100.0 / SPACING))
+        distance_to = np.hypot(self.table[lo:hi, 0] - x, self.table[lo:hi, 1] - y)
+        nearest = lo + int(np.argmin(distance_to))
+        if distance_to[nearest - lo] > self.replan_distance:
+            return None
+        return self.table[max(0, nearest - int(distance / SPACING)):nearest + 1, :3]
+
     def window(self, x: float, y: float, heading: float, ahead: float, behind: float = 10.0) -> np.ndarray:
         """(P, 5) rows of the path from ``behind`` m before the point nearest (x, y) to ``ahead`` m
         after it; the path is rebuilt first when (x, y) is more than ``replan_distance`` off it."""

@@ -478,6 +478,21 @@ def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: 
     return (moving & finite & departs) | (slow & finite & drifts), cx, cy
 
 
+def followers_on_path(path: np.ndarray, x: np.ndarray, y: np.ndarray, heading: np.ndarray,
+                      length: np.ndarray, ego_length: float, rear_to_centre: float) -> np.ndarray:
+    """(A,) bool: the agents whose centre lies within 2 m of ``path`` (the ego's route path up to its
+    rear axle, last row at the ego), headed within 30 deg of the path there, and behind the ego's
+    box along it (their arc length to the ego's centre over half the two lengths)."""
+    d2 = (x[:, None] - path[None, :, 0]) ** 2 + (y[:, None] - path[None, :, 1]) ** 2  # (A, P)
+    nearest = np.argmin(d2, axis=1)
+    lateral = np.sqrt(d2[np.arange(len(x)), nearest])
+    step = np.hypot(*np.diff(path[:, :2], axis=0).T)
+    to_end = np.concatenate([np.cumsum(step[::-1])[::-1], [0.0]])  # arc length from each row to the ego
+    aligned = np.cos(heading - path[nearest, 2]) > math.cos(math.radians(30.0))
+    behind = to_end[nearest] + rear_to_centre > 0.5 * (ego_length + length)
+    return (lateral < 2.0) & aligned & behind & (nearest < len(path) - 1)
+
+
 def build_world(
     observation: Observation,
     prediction,
@@ -496,6 +511,7 @@ def build_world(
     hedge_horizon: float = 0.0,
     brake_decel: float = -BRAKING_ACCEL,
     hedge_stopped: bool = False,
+    path_behind: np.ndarray | None = None,
 ) -> WorldModel:
     """The world model of one tick (see the module docstring). ``red_light_wall``: behind a stop
     signal, the junction lanes of the stopped links are walls (``lane``, the paper's reading), or
@@ -527,7 +543,12 @@ def build_world(
     ``hedge_stopped``: with ``hedge_horizon``, a vehicle below 1 m/s is hedged on where it went
     over the last 0.5 s (a queued car SUMO shifts sideways while its speed reads 0, a parked one
     that does not move at all) when its forecast leaves that future by more than 0.2 m: the ego
-    does not pass close to a stopped car on the strength of a forecast that moves it away."""
+    does not pass close to a stopped car on the strength of a forecast that moves it away.
+    ``path_behind`` ((P, 3) x, y, heading of the ego's route path up to its rear axle, the last row
+    at the ego; with ``ignore_followers``): a vehicle on that path (within 2 m of it, its heading
+    within 30 deg of the path's there) and behind the ego along it is a follower too: in a turn the
+    car behind is 2-3 m to the side of the ego's heading, and its forecast, following the ego's
+    path, runs through the ego's box whatever the ego does."""
     road_map = observation.road_map
     index = map_index(road_map, res, lane_speed)
     ego = observation.ego
@@ -673,6 +694,9 @@ def build_world(
         lat = -(ax[:, 0] - ego.x) * s + (ay[:, 0] - ego.y) * c
         same_way = np.cos(ah[:, 0] - ego.heading) > math.cos(math.radians(30.0))
         follower = (lon < -0.5 * (vehicle.length + length)) & (np.abs(lat) < 2.0) & same_way & ~static
+        if path_behind is not None and len(path_behind) >= 2:
+            follower |= followers_on_path(path_behind, ax[:, 0], ay[:, 0], ah[:, 0], length,
+                                          vehicle.length, vehicle.rear_axle_to_center) & ~static
         keep &= ~(follower & (kind != AgentKind.PEDESTRIAN)) & ~passing
     return WorldModel(
         raster=np.ascontiguousarray(raster),

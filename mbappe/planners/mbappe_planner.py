@@ -196,6 +196,16 @@ class MbappePlanner:
         prediction = self.predictor.predict(observation, PLAN_STEPS)
         t1 = time.perf_counter()
         route = self.route_for(observation)
+        ego, vehicle = observation.ego, observation.vehicle
+        path_behind, table = None, None
+        if self.config.steering_grid == "lane":
+            if self.reference is None or self.reference.route_edges != route:
+                self.reference = ReferencePath(observation.road_map, route)
+            table = self.reference.table  # a path built from here on resets the offset (below)
+            if self.config.path_followers and self.config.ignore_followers:
+                r2c = vehicle.rear_axle_to_center
+                path_behind = self.reference.behind(ego.x - r2c * np.cos(ego.heading),
+                                                    ego.y - r2c * np.sin(ego.heading), ego.heading)
         world = build_world(
             observation,
             prediction,
@@ -214,6 +224,7 @@ class MbappePlanner:
             self.config.hedge_horizon,
             brake_decel=self.config.brake_decel,
             hedge_stopped=self.config.hedge_stopped,
+            path_behind=path_behind,
         )
         t2 = time.perf_counter()
         ego = observation.ego
@@ -221,11 +232,8 @@ class MbappePlanner:
         steerings = self.steerings(ego.speed, vehicle.wheelbase)
         reference = None
         if self.config.steering_grid == "lane":
-            if self.reference is None or self.reference.route_edges != route:
-                self.reference = ReferencePath(observation.road_map, route)
             r2c = vehicle.rear_axle_to_center
             ahead = reach_radius(ego.speed, world.default_speed_limit, self.config.horizon) + 20.0
-            table = self.reference.table
             reference = self.reference.window(ego.x - r2c * np.cos(ego.heading),
                                               ego.y - r2c * np.sin(ego.heading), ego.heading, ahead=ahead)
             if self.reference.table is not table:
