@@ -35,11 +35,11 @@ def main() -> int:
     search = {name: [] for name in VARIANTS}
     for obs in observations:
         best = dict.fromkeys(VARIANTS, np.inf)
-        for planner in planners.values():
-            planner.initialize(scenes.context(obs.road_map, obs.route_edges, controller="lqr"))
-            planner.plan(obs)  # caches warm
         for _ in range(args.reps):
             for name, planner in planners.items():
+                # the same problem every time: a fresh scenario state, caches warm, then the timed call
+                planner.initialize(scenes.context(obs.road_map, obs.route_edges, controller="lqr"))
+                planner.plan(obs)
                 planner.plan(obs)
                 best[name] = min(best[name], planner.last_timing["search_ms"])
         for name in VARIANTS:

@@ -330,11 +330,11 @@ def test_a_finished_run_of_the_same_resolved_configuration_is_reused_not_rerun(m
         return main(["study", "tiny-mbappe", *common, "--out", str(out), *extra])
 
     refused = tmp_path / "refused"
-    assert study(refused, "--reuse", f"prior-none={run}") == 2
+    assert study(refused, "--reuse", f"prior-both={run}", "--reuse", f"prior-none={run}") == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot be reused as 'prior-none'" in err[0]
     assert "prior='both' (study: 'none')" in err[0]
-    assert not (refused / "prior-none").exists()
+    assert not refused.exists()  # checked before anything is written: prior-both not copied either
     assert study(tmp_path / "s3", "--seed", "3", "--reuse", f"prior-both={run}") == 2
     assert "seed 0 (study: 3)" in capsys.readouterr().err
     assert study(tmp_path / "s4", "--reuse", f"prior-both={tmp_path / 'nowhere'}") == 2
@@ -349,6 +349,21 @@ def test_a_finished_run_of_the_same_resolved_configuration_is_reused_not_rerun(m
     recorded = json.loads((out / "study.json").read_text())["reused"]
     assert recorded["prior-both"]["source"] == str(run)
     assert "reused with `--reuse`" in (out / "study.md").read_text()
+
+    # a run still being written is refused
+    from runner.batch.runfolder import RunLock
+
+    with RunLock(run):
+        assert study(tmp_path / "s6", "--only", "prior-both", "--reuse", f"prior-both={run}") == 2
+    assert "another mbappe run is writing to it" in capsys.readouterr().err
+    # a run whose predictor was another one (its provenance) is refused
+    original = (run / "run.json").read_text()
+    run_json = json.loads(original)
+    run_json["provenance"]["planner_record"]["predictor"] = "oracle"
+    (run / "run.json").write_text(json.dumps(run_json))
+    assert study(tmp_path / "s7", "--only", "prior-both", "--reuse", f"prior-both={run}") == 2
+    assert "'predictor': 'oracle'" in capsys.readouterr().err
+    (run / "run.json").write_text(original)
 
     # another code version is refused unless allowed
     run_json = json.loads((run / "run.json").read_text())

@@ -139,7 +139,7 @@ class MctsConfig:
                                          "forecast drifting a parked car)")
     path_followers: bool = _option(False, "with ignore_followers: a vehicle behind the ego on its route path "
                                           "(within 2 m, within 30 deg) is a follower too, not only one "
-                                          "behind it along its heading (a turn)")
+                                          "behind it along its heading (a turn; steering_grid=lane only)")
     hedge_close: str = _option("all", "which 'close' tests count the hedge copies: `all` (headway and "
                                      "TTC), `ttc` (TTC only), `none` (collisions only: the gap is kept "
                                      "to the forecast)")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -174,33 +175,64 @@ def _finished(run_dir: Path, ids: list[str]) -> bool:
     return config.get("scenario_ids") == ids and set(ids) <= finished_ids(run_dir)
 
 
-def _resolved(planner: str, options: dict) -> dict:
-    """What a planner's options amount to: for MBAPPE the resolved search configuration (the
-    preset's values under the options given, the preset's name aside) and the predictor, so that
-    ``prior=both`` and no option compare equal; any other planner's options as given."""
+def _resolved(planner: str, options: dict, source: Path | None = None) -> dict:
+    """What a planner's options amount to under this code: for MBAPPE the resolved search
+    configuration (the preset's values under the options given, the preset's name aside), so that
+    ``prior=both`` and no option compare equal; any other planner's options as given (JSON
+    values). The predictor is compared by what ran (``planner_record``), not here."""
     if planner != "mbappe":
-        return {k: str(v) for k, v in sorted(options.items())}
+        return {k: json.dumps(v, sort_keys=True, default=str) for k, v in sorted(options.items())}
     from dataclasses import asdict
 
-    from mbappe.planners.mbappe_planner import MbappePlanner
+    from mbappe.mcts.config import MctsConfig
 
-    built = MbappePlanner(**options)
-    resolved = {k: v for k, v in asdict(built.config).items() if k != "preset"}
-    resolved.update(predictor=built.predictor_name, predictor_checkpoint=built.predictor_checkpoint)
-    return resolved
+    options = {k: v for k, v in options.items() if k not in ("predictor", "predictor_checkpoint", "seed")}
+    try:
+        config = MctsConfig.from_options(**options)
+    except MbappeError as exc:
+        where = f"{source}/run.json: its planner options do not build here: " if source else ""
+        raise MbappeError(f"{where}{exc}") from exc
+    return {k: v for k, v in asdict(config).items() if k != "preset"}
 
 
-def reuse_runs(specs: list[str], configs, out: Path, ids: list[str], args, catalogue: str) -> dict:
-    """``--reuse CONFIG=RUN``: copy each finished run folder RUN into ``out/CONFIG`` after checking
-    it is what the study would run (the planner and its resolved options, the scenarios, agents,
-    controller, seed, run limits, catalogue, and the code unless --allow-code-change). Returns
-    {config: record} for study.json. A refusal is an MbappeError naming RUN and the difference."""
-    import shutil
+def _planner_record_for(config) -> dict:
+    """The predictor a configuration would run with (after any fallback, with its checkpoint's
+    sha256), as ``mbappe run`` records it in run.json's provenance."""
+    from mbappe.planning import make_planner, planner_record, preflight_planner
 
+    planner = make_planner(config.planner, dict(config.options))
+    preflight_planner(planner)
+    return planner_record(planner)
+
+
+def _locked(folder: Path) -> bool:
+    """Whether an mbappe run holds ``folder``'s lock (it is still writing there)."""
+    import fcntl
+
+    lock = folder / ".lock"
+    if not lock.exists():
+        return False
+    fd = os.open(lock, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+
+
+def check_reuse(specs: list[str], configs, out: Path, ids: list[str], args, catalogue: str) -> list:
+    """``--reuse CONFIG=RUN``, checked before anything is written: each RUN must be a finished run,
+    not being written, of what the study would run for CONFIG (the planner, its resolved options
+    and the predictor it ran, the scenarios, agents, controller, seed, run limits, catalogue, and
+    the code unless --allow-code-change). Returns [(config name, RUN, its run.json)] to copy; a
+    refusal is an MbappeError naming RUN and each difference."""
     from runner.batch.runfolder import code_version
 
     by_name = {c.name: c for c in configs}
-    records = {}
+    planned, seen = [], set()
     for spec in specs:
         name, sep, source = spec.partition("=")
         if not sep or not name or not source:
@@ -208,9 +240,14 @@ def reuse_runs(specs: list[str], configs, out: Path, ids: list[str], args, catal
         if name not in by_name:
             raise MbappeError(f"--reuse {spec!r}: '{name}' is not among the configurations this call runs "
                               f"({', '.join(by_name)})")
+        if name in seen:
+            raise MbappeError(f"--reuse {spec!r}: '{name}' is given twice")
+        seen.add(name)
         config, src = by_name[name], Path(source)
         if not (src / "run.json").is_file():
             raise MbappeError(f"{src}: not a run folder (no run.json), cannot be reused as '{name}'")
+        if _locked(src):
+            raise MbappeError(f"{src}: another mbappe run is writing to it; wait for it before reusing it")
         if not _finished(src, ids):
             raise MbappeError(f"{src}: not a finished run of this study's {len(ids)} scenarios, cannot be "
                               f"reused as '{name}'")
@@ -222,10 +259,14 @@ def reuse_runs(specs: list[str], configs, out: Path, ids: list[str], args, catal
         if provenance.get("catalogue_version") != catalogue:
             differ.append(f"catalogue {provenance.get('catalogue_version')} (study: {catalogue})")
         if not differ:
-            theirs = _resolved(config.planner, dict(ran.get("planner_options") or {}))
+            theirs = _resolved(config.planner, dict(ran.get("planner_options") or {}), src)
             ours = _resolved(config.planner, dict(config.options))
             differ += [f"{k}={theirs.get(k)!r} (study: {ours.get(k)!r})"
                        for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k)]
+        if not differ and "planner_record" in provenance:
+            would = _planner_record_for(config)
+            if provenance["planner_record"] != would:
+                differ.append(f"{provenance['planner_record']} (study: {would})")
         if differ:
             raise MbappeError(f"{src}: cannot be reused as '{name}': it ran {'; '.join(differ)}")
         here = code_version()
@@ -233,14 +274,33 @@ def reuse_runs(specs: list[str], configs, out: Path, ids: list[str], args, catal
             raise MbappeError(f"{src}: ran code version {provenance.get('code_version')}, this is {here}: "
                               f"pass --allow-code-change to reuse it as '{name}' anyway")
         dest = out / name
-        if dest.exists():
-            if _finished(dest, ids):
-                continue  # reused (or run) already
-            raise MbappeError(f"{dest}: already holds an unfinished run; remove it to reuse {src}")
-        shutil.copytree(src, dest, ignore=shutil.ignore_patterns(".lock"))
-        records[name] = {"source": str(src), "code_version": provenance.get("code_version"),
-                         "reused_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-        print(f"{name}: reused {src} (same planner, options, scenarios and catalogue)", flush=True)
+        if dest.exists() and not (_finished(dest, ids) and _read_json(dest / "run.json") == recorded):
+            raise MbappeError(f"{dest}: already holds another run; remove it to reuse {src}")
+        planned.append((name, src, recorded))
+    return planned
+
+
+def copy_reused(planned: list, out: Path, recorded_before: dict) -> dict:
+    """Copy each checked RUN into ``out/CONFIG`` (through a temporary folder, so an interrupted
+    copy leaves no half run folder behind). Returns {config: record} for study.json."""
+    import shutil
+
+    from runner.batch.runfolder import LOCK_FILES
+
+    records = {}
+    for name, src, recorded in planned:
+        dest = out / name
+        record = {"source": str(src), "code_version": recorded.get("provenance", {}).get("code_version")}
+        if dest.exists():  # the same run copied by an earlier call: recorded if that call was not
+            if name not in recorded_before:
+                records[name] = {**record, "reused_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+            continue
+        partial = out / f".{name}.partial-{os.getpid()}"
+        shutil.rmtree(partial, ignore_errors=True)
+        shutil.copytree(src, partial, ignore=shutil.ignore_patterns(*LOCK_FILES))
+        os.replace(partial, dest)
+        records[name] = {**record, "reused_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        print(f"{name}: reused {src} (same planner, options, predictor, scenarios and catalogue)", flush=True)
     return records
 
 
@@ -274,6 +334,8 @@ def handle(args: argparse.Namespace) -> int:
     configs = study.select(args.only)
     if args.dry_run and args.report_only:
         raise MbappeError("--dry-run and --report-only exclude each other")
+    if args.reuse and (args.dry_run or args.report_only):
+        raise MbappeError("--reuse runs nothing to check with --dry-run or --report-only: leave it out")
     if args.dry_run:
         return dry_run(study, configs, args)
     if args.report_only:
@@ -304,6 +366,8 @@ def handle(args: argparse.Namespace) -> int:
     if is_run_folder(out):
         raise MbappeError(f"{out}: a run folder (run.json or rows/), not a study folder: choose another "
                           f"--out (a study keeps one run folder per configuration inside its own)")
+    planned_reuse = check_reuse(args.reuse, configs, out, ids, args,
+                                catalogue_version(args.cache_dir)) if args.reuse else []
     writable_dir(out, "study")
     with RunLock(out):
         study_json = out / "study.json"
@@ -335,8 +399,9 @@ def handle(args: argparse.Namespace) -> int:
                 raise MbappeError(f"{out} already holds run folders ({', '.join(held)}): pass --resume, "
                                   f"or choose another --out")
             _write_json(study_json, record)
-        if args.reuse:
-            reused = reuse_runs(args.reuse, configs, out, ids, args, version)
+        if planned_reuse:
+            before = _read_json(study_json).get("reused", {})
+            reused = copy_reused(planned_reuse, out, before)
             if reused:
                 recorded = _read_json(study_json)
                 recorded.setdefault("reused", {}).update(reused)
