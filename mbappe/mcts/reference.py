@@ -96,6 +96,15 @@ class ReferencePath:
         table = path_table(resample(np.vstack([path, tail])))
         self.table = np.column_stack([table, junction_rows(self.road_map, table[:, :2])])
 
+    def _nearest(self, x: float, y: float) -> tuple[int, float]:
+        """The path row nearest (x, y) and its distance, searched near last tick's row (a route that
+        passes close to itself must not jump ahead)."""
+        lo = max(0, self.last_index - int(20.0 / SPACING))
+        hi = min(len(self.table), self.last_index + int(100.0 / SPACING))
+        distance = np.hypot(self.table[lo:hi, 0] - x, self.table[lo:hi, 1] - y)
+        nearest = int(np.argmin(distance))
+        return lo + nearest, float(distance[nearest])
+
     def behind(self, x: float, y: float, heading: float, distance: float = 30.0) -> np.ndarray | None:
         """(P, 3) x, y, heading of the path from ``distance`` m behind the point nearest (x, y) up to
         it (the last row), or None when (x, y) is more than ``replan_distance`` off the path (the
@@ -103,11 +112,8 @@ class ReferencePath:
         if self.table is None:
             self._build(x, y, heading)
             self.last_index = 0
-        lo = max(0, self.last_index - int(20.0 / SPACING))
-        hi = min(len(self.table), self.last_index + int(100.0 / SPACING))
-        distance_to = np.hypot(self.table[lo:hi, 0] - x, self.table[lo:hi, 1] - y)
-        nearest = lo + int(np.argmin(distance_to))
-        if distance_to[nearest - lo] > self.replan_distance:
+        nearest, distance_to = self._nearest(x, y)
+        if distance_to > self.replan_distance:
             return None
         return self.table[max(0, nearest - int(distance / SPACING)):nearest + 1, :3]
 
@@ -118,12 +124,8 @@ class ReferencePath:
             if self.table is None:
                 self._build(x, y, heading)
                 self.last_index = 0
-            # near last tick's point (a route that passes close to itself must not jump ahead)
-            lo = max(0, self.last_index - int(20.0 / SPACING))
-            hi = min(len(self.table), self.last_index + int(100.0 / SPACING))
-            distance = np.hypot(self.table[lo:hi, 0] - x, self.table[lo:hi, 1] - y)
-            nearest = lo + int(np.argmin(distance))
-            if distance[nearest - lo] <= self.replan_distance or attempt == 1:
+            nearest, distance = self._nearest(x, y)
+            if distance <= self.replan_distance or attempt == 1:
                 break
             self.table = None
         self.last_index = nearest

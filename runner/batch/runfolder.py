@@ -74,6 +74,22 @@ class RunLock:
             self._fd = None
 
 
+def is_locked(folder: Path) -> bool:
+    """Whether a ``RunLock`` is held on ``folder`` (an mbappe run is writing there); reads only."""
+    lock = Path(folder) / ".lock"
+    if not lock.exists():
+        return False
+    fd = os.open(lock, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+
+
 WORKERS_LOCK = ".workers.lock"
 
 

@@ -195,41 +195,15 @@ def _resolved(planner: str, options: dict, source: Path | None = None) -> dict:
     return {k: v for k, v in asdict(config).items() if k != "preset"}
 
 
-def _planner_record_for(config) -> dict:
-    """The predictor a configuration would run with (after any fallback, with its checkpoint's
-    sha256), as ``mbappe run`` records it in run.json's provenance."""
-    from mbappe.planning import make_planner, planner_record, preflight_planner
-
-    planner = make_planner(config.planner, dict(config.options))
-    preflight_planner(planner)
-    return planner_record(planner)
-
-
-def _locked(folder: Path) -> bool:
-    """Whether an mbappe run holds ``folder``'s lock (it is still writing there)."""
-    import fcntl
-
-    lock = folder / ".lock"
-    if not lock.exists():
-        return False
-    fd = os.open(lock, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return False
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(fd)
-
-
 def check_reuse(specs: list[str], configs, out: Path, ids: list[str], args, catalogue: str) -> list:
     """``--reuse CONFIG=RUN``, checked before anything is written: each RUN must be a finished run,
     not being written, of what the study would run for CONFIG (the planner, its resolved options
     and the predictor it ran, the scenarios, agents, controller, seed, run limits, catalogue, and
     the code unless --allow-code-change). Returns [(config name, RUN, its run.json)] to copy; a
     refusal is an MbappeError naming RUN and each difference."""
-    from runner.batch.runfolder import code_version
+    from runner.batch.run import _planner_record
+    from runner.batch.runfolder import code_version, is_locked
+    from runner.batch.spec import BatchSpec
 
     by_name = {c.name: c for c in configs}
     planned, seen = [], set()
@@ -246,7 +220,7 @@ def check_reuse(specs: list[str], configs, out: Path, ids: list[str], args, cata
         config, src = by_name[name], Path(source)
         if not (src / "run.json").is_file():
             raise MbappeError(f"{src}: not a run folder (no run.json), cannot be reused as '{name}'")
-        if _locked(src):
+        if is_locked(src):
             raise MbappeError(f"{src}: another mbappe run is writing to it; wait for it before reusing it")
         if not _finished(src, ids):
             raise MbappeError(f"{src}: not a finished run of this study's {len(ids)} scenarios, cannot be "
@@ -264,7 +238,7 @@ def check_reuse(specs: list[str], configs, out: Path, ids: list[str], args, cata
             differ += [f"{k}={theirs.get(k)!r} (study: {ours.get(k)!r})"
                        for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k)]
         if not differ and "planner_record" in provenance:
-            would = _planner_record_for(config)
+            would = _planner_record(BatchSpec(config.planner, dict(config.options)))
             if provenance["planner_record"] != would:
                 differ.append(f"{provenance['planner_record']} (study: {would})")
         if differ:
