@@ -166,6 +166,10 @@ class MctsConfig:
     headway_time: float = _option(1.0, "s, the gap kept ahead: min gap + v x this (with headway_penalty)")
     headway_min_gap: float = _option(2.0, "m, the headway gap's constant part")
     headway_penalty: float = _option(0.0, "reward of a segment that enters that gap behind an agent (0: off)")
+    headway_closing: float = _option(-1.0, "m/s: an agent in the headway gap counts only when the ego "
+                                           "closes on it faster than this (its forecast speed along "
+                                           "the ego's heading; a lead crawling ahead as fast or pulling "
+                                           "away is no time-to-collision risk); -1: every agent in it")
     headway_same_way: bool = _option(False, "the headway gap counts only agents going the ego's way (within "
                                             "45 degrees), not those a turn's stretched box sweeps")
     ttc_penalty: float = _option(0.0, "reward of a segment on course to meet an agent within 0.9 s (0: off)")

@@ -267,6 +267,7 @@ def pack_parameters(
     fp[S.F_HEADWAY_TIME] = config.headway_time
     fp[S.F_HEADWAY_MIN_GAP] = config.headway_min_gap
     fp[S.F_HEADWAY_PENALTY] = config.headway_penalty
+    fp[S.F_HEADWAY_CLOSING] = config.headway_closing
     fp[S.F_TTC_PENALTY] = config.ttc_penalty
     fp[S.F_TTC_STRAIGHT] = float(config.ttc_agents == "straight")
     fp[S.F_CLOSE_ONCE] = float(config.close_once)

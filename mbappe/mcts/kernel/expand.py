@@ -15,6 +15,7 @@ from numba import njit
 from mbappe.mcts.kernel.geometry import (
     SAME_WAY_COS,
     centreline,
+    closing_lead,
     collides,
     collides_projected,
     collision,
@@ -32,6 +33,7 @@ from mbappe.mcts.kernel.layout import (
     F_FORFEIT_DECISIONS,
     F_HALF_LENGTH,
     F_HALF_WIDTH,
+    F_HEADWAY_CLOSING,
     F_HEADWAY_MIN_GAP,
     F_HEADWAY_PENALTY,
     F_HEADWAY_SAME_WAY,
@@ -181,6 +183,7 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
     # headway_same_way: the gap is kept behind cars going the ego's way, not to cars crossing or
     # waiting beside the path that the stretched box sweeps in a turn
     headway_cos = SAME_WAY_COS if fp[F_HEADWAY_SAME_WAY] > 0.0 else -2.0
+    headway_closing = fp[F_HEADWAY_CLOSING]
     # the tail looks for the road's end at the box front: unless the front is already off the
     # road (a corner off the road at the root, e.g. after a tracking error, must not disable it)
     front_heading = state[0, ST_YAW]
@@ -267,10 +270,15 @@ def expand(node, n_nodes, fp, ip, grid, nodes, root_flags, agents, raster, lanes
                 ghl = hl + 0.5 * gap
                 gx = cx + 0.5 * gap * math.cos(yaw)
                 gy = cy + 0.5 * gap * math.sin(yaw)
-                close = (
-                    collision(gx, gy, yaw, ti, ghl, hw, math.sqrt(ghl * ghl + hw * hw), agents, rear_ok, 0.0,
-                              headway_cos, headway_agents)[0] == 1
-                )
+                if headway_closing < 0.0:
+                    close = (
+                        collision(gx, gy, yaw, ti, ghl, hw, math.sqrt(ghl * ghl + hw * hw), agents, rear_ok,
+                                  0.0, headway_cos, headway_agents)[0] == 1
+                    )
+                else:
+                    close = closing_lead(gx, gy, yaw, ti, ghl, hw, math.sqrt(ghl * ghl + hw * hw), agents,
+                                         rear_ok, headway_cos, headway_agents, controls[c, step, 0],
+                                         headway_closing, dt)
             if ttc_check and not close and hit == 0 and step % 5 == 4:
                 # nuPlan's time-to-collision: the ego projected straight along its heading at its
                 # speed, against the agents' forecasts, at 0.3, 0.6 and 0.9 s (bound 0.95 s)

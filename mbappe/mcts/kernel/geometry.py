@@ -208,6 +208,38 @@ def collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.
 
 
 @njit(cache=True)
+def closing_lead(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok, min_cos, upto, ego_speed, min_closing,
+                 dt):
+    """The headway test with ``headway_closing``: True when a moving agent overlaps the (stretched)
+    ego box at time index ``ti`` and the ego closes on it, its speed above the agent's forecast
+    speed along the ego's heading by more than ``min_closing`` (m/s). A lead the ego does not
+    gain on (crawling ahead as fast, or pulling away) is no time-to-collision risk, which is what
+    the gap stands for; the same filters as ``collision`` otherwise."""
+    ec = math.cos(ch)
+    es = math.sin(ch)
+    count = agents.x.shape[1] if upto < 0 else min(upto, agents.x.shape[1])
+    for a in range(count):
+        if agents.static[a] != 0:
+            continue
+        dx = agents.x[ti, a] - cx
+        dy = agents.y[ti, a] - cy
+        r = ego_radius + agents.radius[ti, a]
+        if dx * dx + dy * dy > r * r:
+            continue
+        if min_cos > -1.0 and agents.cos[ti, a] * ec + agents.sin[ti, a] * es < min_cos:
+            continue
+        if rear_ok and dx * ec + dy * es < 0.0 and abs(-dx * es + dy * ec) < hw:
+            continue
+        if boxes_separated(dx, dy, ec, es, hl, hw, agents.cos[ti, a], agents.sin[ti, a],
+                           agents.half_length[ti, a], agents.half_width[a]):
+            continue
+        vx, vy = forecast_velocity(ti, a, dt, agents)
+        if ego_speed - (vx * ec + vy * es) > min_closing:
+            return True
+    return False
+
+
+@njit(cache=True)
 def forecast_velocity(ti, a, dt, agents):
     """Agent ``a``'s velocity (vx, vy) at time index ``ti``, from its forecast's last 0.3 s
     (0, 0 at ti = 0)."""

@@ -88,8 +88,9 @@ RASTER_DRIVABLE, RASTER_ROUTE = 1, 2
     F_TAIL_CONTACT,  # 1: the tail's doom test at the refined contact (agent or wall), no 2 m margin
     F_FORFEIT_DECISIONS,  # terminal_forfeit: at most this many remaining decisions lost (0: all)
     F_JERK_RISE,  # m/s^3, the acceleration rises at most this fast (0: F_JERK_LIMIT; start_jerk_rise)
-) = range(56)
-NUM_F = 56
+    F_HEADWAY_CLOSING,  # m/s: the headway gap counts a lead only when the ego gains on it faster (<0: all)
+) = range(57)
+NUM_F = 57
 # wrong_way_m: the road lane nearest the ego centre counts when its centreline is this close (m;
 # about half a lane: the lane the centre is on, as the metric assigns it)
 WRONG_WAY_REACH = 2.0
