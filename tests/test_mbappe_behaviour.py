@@ -989,3 +989,53 @@ def test_the_headway_gap_is_kept_to_a_crawling_buss_forecast_not_to_its_hedge(st
     moved, closest = follow("ttc")
     assert lagged < 2.5 and moved > 2.8  # the bus crawls 3 m in the 5 s
     assert closest > 1.5
+
+
+def test_the_headway_gap_counts_a_crawling_bus_only_when_the_ego_gains_on_it(straight_net):
+    """``headway_closing`` (the same scene as the test above: a bus crawling at 0.6 m/s 2.5 m ahead,
+    its forecast pulling away, its hedge copy crawling): with the hedge copy in the headway test as
+    the default has it, the gap counts the copy only when the ego closes on it, so the ego crawls
+    behind the bus as it really goes instead of falling back, and never nearer than 1.5 m."""
+    road_map = RoadMap.load(straight_net)
+    bus_length, gap = 12.0, 2.5
+    bus_x = 20.0 + EGO_LENGTH / 2 + gap + bus_length / 2
+
+    def follow(headway_closing):
+        planner = MbappePlanner(predictor="test_mbappe_behaviour:MovingOffPredictor",
+                                headway_closing=headway_closing)
+        planner.initialize(scenes.context(road_map, ("E0",), controller="perfect"))
+        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 0.0), ("E0",),
+                                 [AgentSpec("bus", bus_x, -1.6, 0.0, 0.6, length=bus_length, width=2.5)])
+        observations, _ = scenes.closed_loop(planner, obs, ticks=50)
+        xs = np.array([o.ego.x for o in observations])
+        bus_rear = bus_x - bus_length / 2 + 0.6 * 0.1 * np.arange(len(xs))
+        return xs[-1] - xs[0], float(np.min(bus_rear - (xs + EGO_LENGTH / 2)))
+
+    lagged, _ = follow(-1.0)
+    moved, closest = follow(0.5)
+    assert lagged < 2.5 and moved > 2.6  # the bus crawls 3 m in the 5 s
+    assert closest > 1.5
+
+
+def test_with_headway_closing_the_ego_still_stops_behind_a_stopped_car(straight_net):
+    """``headway_closing`` lets the ego into the gap of a lead it does not gain on; a stopped car is
+    one it gains on whenever it moves, so the ego coming at it at 8 m/s still brakes to a stop
+    behind it and never touches it. It stops nearer than without the option (the gap's 2 m rather
+    than 3: standing in the gap costs nothing, creeping into it costs the penalty either way)."""
+    road_map = RoadMap.load(straight_net)
+    car_x = 60.0
+
+    def approach(headway_closing):
+        planner = MbappePlanner(predictor="constant_velocity", headway_closing=headway_closing)
+        planner.initialize(scenes.context(road_map, ("E0",), controller="perfect"))
+        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 8.0), ("E0",),
+                                 [AgentSpec("car", car_x, -1.6, 0.0, 0.0)])
+        observations, _ = scenes.closed_loop(planner, obs, ticks=150)
+        front = np.array([o.ego.x for o in observations]) + EGO_LENGTH / 2
+        return float(car_x - 4.5 / 2 - front.max()), observations[-1].ego.speed  # AgentSpec: 4.5 m
+
+    gap_off, speed_off = approach(-1.0)
+    for margin in (0.0, 0.5):
+        gap_on, speed_on = approach(margin)
+        assert speed_off < 0.05 and speed_on < 0.2
+        assert 1.0 < gap_on <= gap_off + 0.01
