@@ -107,6 +107,14 @@ def planner_record(planner: Planner) -> dict[str, str]:
     return {str(k): "" if v is None else str(v) for k, v in dict(record()).items()}
 
 
+def planner_nondeterminism(planner: Planner) -> str | None:
+    """Why the planner's results are not the same for the same seed, from its optional
+    ``nondeterminism()`` method (MBAPPE with ``time_budget_ms``: the search stops on the wall
+    clock); None when they are. A run prints it as a warning and keeps it in run.json."""
+    check = getattr(planner, "nondeterminism", None)
+    return None if check is None else (check() or None)
+
+
 def preflight_planner(planner: Planner) -> None:
     """Load now what the planner's options name (a predictor, a checkpoint), so a bad option
     fails once, in the parent, before any worker starts. Planners opt in with a ``preflight()``

@@ -202,6 +202,8 @@ def write_report(run_dirs: list[str], out: Path, by: str = "type",
         f"Score: {' / '.join(score_names) or 'n/a'} (nuPlan closed-loop score, x100). CR: share of "
         "scenarios with an at-fault collision; DA: share failing drivable-area compliance; EP: mean "
         "progress ratio along the expert route. Failed scenarios count 0 in every metric.\n",
+        *([f"Not reproducible for the same seed: {run.name} ({run.config['not_reproducible']}).\n"
+           for run in runs if run.config.get("not_reproducible")]),
         *([f"Replays: [the run viewer]({index_link})"
            " (each scenario id below opens its replay, every configuration side by side).\n"]
           if viewer is not None else []),

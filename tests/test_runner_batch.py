@@ -108,3 +108,22 @@ def test_cli_runs_a_split(scenarios, tmp_path):
     assert main(["run", "--planner", "nope", "--split", "smoke", "--cache-dir", cache]) == 2
     bad_option = ["run", "--planner", "idm", "--split", "smoke", "--cache-dir", cache, "--planner-opt", "x=1"]
     assert main(bad_option) == 2
+
+
+def test_a_time_budget_run_says_it_is_not_reproducible(scenarios, tmp_path, capsys):
+    """MBAPPE with ``time_budget_ms`` stops its search on the wall clock: the run warns, run.json
+    keeps why, and the report says so (a run without a budget carries no such note)."""
+    from reports.cli import write_report
+
+    spec = BatchSpec("mbappe", {"time_budget_ms": 5.0, "predictor": "constant_velocity"},
+                     RunConfig(max_ticks=3, controller="perfect"), metrics=True)
+    run_batch(scenarios[:1], spec, tmp_path / "budget", workers=1, progress=False)
+    assert "not reproducible for the same seed: time_budget_ms=5" in capsys.readouterr().err
+    run = json.loads((tmp_path / "budget" / "run.json").read_text())
+    assert "wall clock" in run["not_reproducible"]
+    plain = BatchSpec("log_replay", {}, RunConfig(max_ticks=3, controller="perfect"), metrics=True)
+    run_batch(scenarios[:1], plain, tmp_path / "plain", workers=1, progress=False)
+    assert "not_reproducible" not in json.loads((tmp_path / "plain" / "run.json").read_text())
+    files = write_report([str(tmp_path / "budget"), str(tmp_path / "plain")], tmp_path / "report")
+    text = files["markdown"].read_text()
+    assert text.count("Not reproducible for the same seed") == 1 and "budget (time_budget_ms=5" in text

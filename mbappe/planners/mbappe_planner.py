@@ -169,6 +169,13 @@ class MbappePlanner:
         return {"predictor": self.predictor_name, "predictor_fallback": self.predictor_fallback,
                 "predictor_checkpoint_sha256": getattr(self.predictor, "checkpoint_sha256", "")}
 
+    def nondeterminism(self) -> str | None:
+        """Why the same seed can give other results (``mbappe.planning.planner_nondeterminism``)."""
+        if self.config.time_budget_ms > 0:
+            return (f"time_budget_ms={self.config.time_budget_ms:g}: the search stops on the wall clock, so "
+                    f"how many simulations a tick runs, and the plan, depend on the machine's speed and load")
+        return None
+
     def _make_predictor(self):
         kwargs = {}
         if self.predictor_checkpoint and self.predictor_name == "learned":

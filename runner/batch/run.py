@@ -122,11 +122,17 @@ def _catalogue_version(scenarios: list[Scenario]) -> str:
 
 def _planner_record(spec: BatchSpec) -> dict[str, str]:
     """``mbappe.planning.planner_record`` of the batch's planner, built (and preflighted) here."""
-    from mbappe.planning import make_planner, planner_record, preflight_planner
+    return _planner_facts(spec)[0]
+
+
+def _planner_facts(spec: BatchSpec) -> tuple[dict[str, str], str | None]:
+    """The batch's planner, built (and preflighted) once: its record and why it is not
+    reproducible (None when it is)."""
+    from mbappe.planning import make_planner, planner_nondeterminism, planner_record, preflight_planner
 
     planner = make_planner(spec.planner, dict(spec.planner_options))
     preflight_planner(planner)
-    return planner_record(planner)
+    return planner_record(planner), planner_nondeterminism(planner)
 
 
 def _selection(config: dict) -> str:
@@ -192,7 +198,9 @@ def _run_locked(scenarios, spec, out: Path, workers, resume, progress, run_info,
                           f"or choose another --out")
     config = {**spec.run.as_dict(), "planner": spec.planner, "planner_options": spec.planner_options,
               "workers": workers, "scenario_ids": ids, **(run_info or {})}
-    record = _planner_record(spec)
+    record, nondeterminism = _planner_facts(spec)
+    if nondeterminism:
+        print(f"mbappe: warning: not reproducible for the same seed: {nondeterminism}", file=sys.stderr)
     provenance = {"code_version": code_version(), "catalogue_version": _catalogue_version(scenarios),
                   "options_hash": options_hash(json_safe(config)), "planner_record": record}
     spec = replace(spec, provenance={k: provenance[k] for k in PROVENANCE_COLUMNS}, planner_record=record)
@@ -207,7 +215,8 @@ def _run_locked(scenarios, spec, out: Path, workers, resume, progress, run_info,
         write_json_atomic(run_json, previous)
     else:
         write_json_atomic(run_json, {"config": config, "seed": spec.run.seed, "versions": package_versions(),
-                                     "provenance": provenance, **started})
+                                     "provenance": provenance, **started,
+                                     **({"not_reproducible": nondeterminism} if nondeterminism else {})})
     for scenario_id, problem in corrupt.items():  # no valid result: run it again (the row is replaced)
         print(f"mbappe: {problem.split(';')[0]}: running {scenario_id} again", file=sys.stderr)
     done = set(rows)
