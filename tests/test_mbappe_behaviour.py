@@ -16,7 +16,7 @@ EGO_LENGTH, EGO_WIDTH = 5.0, 1.8
 
 
 def planner_for(road_map, route, controller="perfect", **options):
-    planner = MbappePlanner(predictor="constant_velocity", **options)
+    planner = MbappePlanner(**{"predictor": "constant_velocity", **options})
     planner.initialize(scenes.context(road_map, route, controller=controller))
     return planner
 
@@ -851,6 +851,26 @@ def test_tail_contact_does_not_doom_a_crawl_towards_a_road_end(straight_net):
     assert plan.x.max() + EGO_LENGTH / 2 <= 300.3
 
 
+def _follow_crawling_bus(road_map, planner):
+    """The ego standing 2.5 m behind a 12 m bus crawling at 0.6 m/s, 5 s in closed loop with
+    ``planner`` (initialised on route E0): how far the ego moved, and its closest gap to where the
+    bus really is."""
+    bus_length, gap = 12.0, 2.5
+    bus_x = 20.0 + EGO_LENGTH / 2 + gap + bus_length / 2
+    obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 0.0), ("E0",),
+                             [AgentSpec("bus", bus_x, -1.6, 0.0, 0.6, length=bus_length, width=2.5)])
+    observations, _ = scenes.closed_loop(planner, obs, ticks=50)
+    xs = np.array([o.ego.x for o in observations])
+    bus_rear = bus_x - bus_length / 2 + 0.6 * 0.1 * np.arange(len(xs))
+    return xs[-1] - xs[0], float(np.min(bus_rear - (xs + EGO_LENGTH / 2)))
+
+
+def _moving_off_planner(road_map, **options):
+    """MBAPPE whose forecast pulls the bus away (``MovingOffPredictor``), on route E0."""
+    options = {"predictor": "test_mbappe_behaviour:MovingOffPredictor", **options}
+    return planner_for(road_map, ("E0",), **options)
+
+
 def test_follows_a_crawling_bus_instead_of_waiting_for_it_to_leave(straight_net):
     """Design item 13. The ego stands 2.5 m behind a bus that crawls away at 0.6 m/s (a queue
     moving off, a bus entering a roundabout). The headway box is the ego stretched forward by
@@ -859,21 +879,9 @@ def test_follows_a_crawling_bus_instead_of_waiting_for_it_to_leave(straight_net)
     default 1 m the ego creeps after the bus (over 5 s, about two thirds of the bus's 3 m) and
     still never closes the gap."""
     road_map = RoadMap.load(straight_net)
-    bus_length, gap = 12.0, 2.5
-    bus_x = 20.0 + EGO_LENGTH / 2 + gap + bus_length / 2
-
-    def follow(**options):
-        planner = planner_for(road_map, ("E0",), **options)
-        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 0.0), ("E0",),
-                                 [AgentSpec("bus", bus_x, -1.6, 0.0, 0.6, length=bus_length, width=2.5)])
-        observations, _ = scenes.closed_loop(planner, obs, ticks=50)
-        xs = np.array([o.ego.x for o in observations])
-        bus_rear = bus_x - bus_length / 2 + 0.6 * 0.1 * np.arange(len(xs))
-        return xs[-1] - xs[0], float(np.min(bus_rear - (xs + EGO_LENGTH / 2)))
-
-    moved, closest = follow()
+    moved, closest = _follow_crawling_bus(road_map, planner_for(road_map, ("E0",)))
     assert moved > 1.8 and closest > 2.0
-    old_moved, _ = follow(headway_min_gap=2.0)
+    old_moved, _ = _follow_crawling_bus(road_map, planner_for(road_map, ("E0",), headway_min_gap=2.0))
     assert old_moved < moved - 0.6
 
 
@@ -972,21 +980,8 @@ def test_the_headway_gap_is_kept_to_a_crawling_buss_forecast_not_to_its_hedge(st
     the forecast and the copy stays a collision test: the ego keeps up with the bus as it really
     goes (crawling), never nearer than 1.5 m."""
     road_map = RoadMap.load(straight_net)
-    bus_length, gap = 12.0, 2.5
-    bus_x = 20.0 + EGO_LENGTH / 2 + gap + bus_length / 2
-
-    def follow(hedge_close):
-        planner = MbappePlanner(predictor="test_mbappe_behaviour:MovingOffPredictor", hedge_close=hedge_close)
-        planner.initialize(scenes.context(road_map, ("E0",), controller="perfect"))
-        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 0.0), ("E0",),
-                                 [AgentSpec("bus", bus_x, -1.6, 0.0, 0.6, length=bus_length, width=2.5)])
-        observations, _ = scenes.closed_loop(planner, obs, ticks=50)
-        xs = np.array([o.ego.x for o in observations])
-        bus_rear = bus_x - bus_length / 2 + 0.6 * 0.1 * np.arange(len(xs))
-        return xs[-1] - xs[0], float(np.min(bus_rear - (xs + EGO_LENGTH / 2)))
-
-    lagged, _ = follow("all")
-    moved, closest = follow("ttc")
+    lagged, _ = _follow_crawling_bus(road_map, _moving_off_planner(road_map, hedge_close="all"))
+    moved, closest = _follow_crawling_bus(road_map, _moving_off_planner(road_map, hedge_close="ttc"))
     assert lagged < 2.5 and moved > 2.8  # the bus crawls 3 m in the 5 s
     assert closest > 1.5
 
@@ -997,22 +992,8 @@ def test_the_headway_gap_counts_a_crawling_bus_only_when_the_ego_gains_on_it(str
     the default has it, the gap counts the copy only when the ego closes on it, so the ego crawls
     behind the bus as it really goes instead of falling back, and never nearer than 1.5 m."""
     road_map = RoadMap.load(straight_net)
-    bus_length, gap = 12.0, 2.5
-    bus_x = 20.0 + EGO_LENGTH / 2 + gap + bus_length / 2
-
-    def follow(headway_closing):
-        planner = MbappePlanner(predictor="test_mbappe_behaviour:MovingOffPredictor",
-                                headway_closing=headway_closing)
-        planner.initialize(scenes.context(road_map, ("E0",), controller="perfect"))
-        obs = scenes.observation(road_map, (20.0, -1.6, 0.0, 0.0), ("E0",),
-                                 [AgentSpec("bus", bus_x, -1.6, 0.0, 0.6, length=bus_length, width=2.5)])
-        observations, _ = scenes.closed_loop(planner, obs, ticks=50)
-        xs = np.array([o.ego.x for o in observations])
-        bus_rear = bus_x - bus_length / 2 + 0.6 * 0.1 * np.arange(len(xs))
-        return xs[-1] - xs[0], float(np.min(bus_rear - (xs + EGO_LENGTH / 2)))
-
-    lagged, _ = follow(-1.0)
-    moved, closest = follow(0.5)
+    lagged, _ = _follow_crawling_bus(road_map, _moving_off_planner(road_map, headway_closing=-1.0))
+    moved, closest = _follow_crawling_bus(road_map, _moving_off_planner(road_map, headway_closing=0.5))
     assert lagged < 2.5 and moved > 2.6  # the bus crawls 3 m in the 5 s
     assert closest > 1.5
 
