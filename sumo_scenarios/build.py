@@ -19,6 +19,7 @@ from mbappe.errors import MbappeError
 from sumo_scenarios import data, perturb, schema
 from sumo_scenarios.catalogue import (
     MAX_PER_TYPE,
+    build_version,
     load_split,
     mine_log_dir,
     resolve_cache,
@@ -233,10 +234,12 @@ def no_scenario_reason(cache_dir: Path, specs: list) -> str:
 
 
 def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int | None,
-                         jobs: int = 1, progress=None, require_scenarios: bool = False) -> list:
+                         jobs: int = 1, progress=None, require_scenarios: bool = False,
+                         chosen_ids: list[str] | None = None) -> list:
     """Ensure every log of ``specs``, rewrite the catalogue, write ``splits/<split>.txt``.
     With ``require_scenarios`` (imports), logs that give no scenario at all are an error: the
-    logs recorded here are removed and neither catalogue nor split is written."""
+    logs recorded here are removed and neither catalogue nor split is written. With
+    ``chosen_ids`` (a shipped split) the split is those ids, each of which the logs must give."""
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
     synthetic_maps = sorted({s.map_id for s in specs if isinstance(s, (LogSpec, PerturbedLogSpec))})
@@ -289,12 +292,33 @@ def build_logs_and_split(cache_dir: Path, specs: list, split: str, per_type: int
             shutil.rmtree(log_dir(cache, s.log_id), ignore_errors=True)
         raise MbappeError(reason)
     write_catalogue(cache)
-    if split == "perturbed":
+    if chosen_ids is not None:
+        chosen = _shipped_choice(split, chosen_ids, everything)
+    elif split == "perturbed":
         chosen = select_perturbed(cache, specs, by_log, per_type)
     else:
         chosen = everything if per_type is None else select_split(everything, per_type, order)
     write_split(cache, split, chosen)
     return load_split(split, cache)
+
+
+def _shipped_choice(split: str, ids: list[str], everything: list) -> list:
+    """The shipped ids' scenarios, in the shipped order; an id these logs do not give means the
+    catalogue is not the one the split was drawn on (its .json names that one)."""
+    by_id = {sc.scenario_id: sc for sc in everything}
+    missing = [i for i in ids if i not in by_id]
+    if missing:
+        drawn_on = "?"
+        meta = SHIPPED_SPLITS_DIR / f"{split}.json"
+        try:
+            drawn_on = json.loads(meta.read_text()).get("catalogue_version", "?")
+        except (OSError, ValueError):
+            pass
+        raise MbappeError(f"{SHIPPED_SPLITS_DIR / (split + '.txt')}: {len(missing)} of {len(ids)} ids are "
+                          f"not scenarios of this catalogue (e.g. {missing[0]}): the split was drawn on "
+                          f"catalogue {drawn_on}, this code builds {build_version()}; draw it again with "
+                          f"`mbappe scenarios select-hard` (docs/scenarios.md)")
+    return [by_id[i] for i in ids]
 
 
 def select_perturbed(cache: Path, specs: list, by_log: dict[str, list], per_type: int) -> list:
@@ -332,20 +356,52 @@ def split_specs(split: str, cache_dir: Path | None = None) -> list:
                 seen.add(s.log_id)
                 out.append(s)
         return out
-    raise MbappeError(f"unknown split '{split}' (known: {', '.join(schema.SPLITS)})")
+    raise MbappeError(f"unknown split '{split}' (known: {', '.join(schema.BUILDABLE_SPLITS)})")
+
+
+SHIPPED_SPLITS_DIR = Path(__file__).resolve().parent / "splits"
+
+
+def shipped_split_ids(split: str) -> list[str]:
+    """The scenario ids of a shipped split (``sumo_scenarios/splits/<split>.txt``), in file order."""
+    path = SHIPPED_SPLITS_DIR / f"{split}.txt"
+    try:
+        ids = [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MbappeError(f"{path}: the shipped split '{split}' cannot be read ({exc})") from None
+    if not ids:
+        raise MbappeError(f"{path}: the shipped split '{split}' lists no scenario")
+    return ids
+
+
+def _shipped_log_specs(split: str, ids: list[str]) -> list:
+    """The logs of the source split that a shipped split's ids come from (an id is
+    ``<log_id>-<ego>-<step>``), in the source split's order."""
+    wanted = {i.split("-", 1)[0] for i in ids}
+    specs = [s for s in split_specs(schema.SHIPPED_SPLITS[split]) if s.log_id in wanted]
+    unknown = sorted(wanted - {s.log_id for s in specs})
+    if unknown:
+        raise MbappeError(f"{SHIPPED_SPLITS_DIR / (split + '.txt')}: ids of logs that split "
+                          f"'{schema.SHIPPED_SPLITS[split]}' does not record (e.g. {unknown[0]})")
+    return specs
 
 
 def build_split(split: str, cache_dir=None, jobs: int = 1, progress: bool = False) -> list:
     """Build what ``split`` needs into the cache and return its scenarios (see module doc)."""
     cache = resolve_cache(cache_dir)
-    specs = split_specs(split, cache)
+    chosen_ids = None
+    if split in schema.SHIPPED_SPLITS:
+        chosen_ids = shipped_split_ids(split)
+        specs = _shipped_log_specs(split, chosen_ids)
+    else:
+        specs = split_specs(split, cache)
     for city in REAL_CITIES:
         if any(isinstance(s, ImportLogSpec) and s.map_id == city.name for s in specs):
             inputs = parse_sumocfg(city.sumocfg)
             inputs.name = city.name
             copy_inputs(inputs, cache)
-    return build_logs_and_split(cache, specs, split, PER_TYPE[split], jobs=max(1, int(jobs)),
-                                progress=progress)
+    return build_logs_and_split(cache, specs, split, PER_TYPE.get(split), jobs=max(1, int(jobs)),
+                                progress=progress, chosen_ids=chosen_ids)
 
 
 def log_stats(cache_dir=None) -> list[dict]:

@@ -351,8 +351,8 @@ def load_split(split: str, cache_dir=None) -> list[Scenario]:
         raise MbappeError(f"{path}: the split file is a folder; `mbappe scenarios build --split {split}` "
                           f"rewrites it")
     if not path.is_file():
-        if split not in schema.SPLITS:
-            raise MbappeError(f"unknown split '{split}' (known: {', '.join(schema.SPLITS)})")
+        if split not in schema.SPLITS and split not in schema.SHIPPED_SPLITS:
+            raise MbappeError(f"unknown split '{split}' (known: {', '.join(schema.BUILDABLE_SPLITS)})")
         raise MbappeError(f"split '{split}' is not built in {cache} "
                           f"(run: mbappe scenarios build --split {split})")
     try:

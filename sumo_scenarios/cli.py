@@ -8,7 +8,7 @@ import os
 import sys
 
 from mbappe.errors import MbappeError
-from sumo_scenarios.schema import SCENARIO_TYPES, SPLITS
+from sumo_scenarios.schema import BUILDABLE_SPLITS, SCENARIO_TYPES
 
 LIST_COLUMNS = ["scenario_id", "scenario_type", "map", "ego_id", "start_time", "duration"]
 
@@ -23,7 +23,7 @@ def register(subparsers) -> None:
                        help="cache folder (default: $MBAPPE_CACHE_DIR or ~/.cache/mbappe)")
 
     b = sub.add_parser("build", help="build the maps, logs and scenarios of a split")
-    b.add_argument("--split", default="smoke", help=f"one of {', '.join(SPLITS)} (default smoke)")
+    b.add_argument("--split", default="smoke", help=f"one of {', '.join(BUILDABLE_SPLITS)} (default smoke)")
     default_jobs = min(4, os.cpu_count() or 1)
     b.add_argument("--jobs", type=int, default=default_jobs,
                    help=f"worker processes (default: cores, at most 4; here {default_jobs})")
@@ -103,8 +103,8 @@ def cmd_build(args: argparse.Namespace) -> int:
     from sumo_scenarios.build import build_split
     from sumo_scenarios.catalogue import resolve_cache
 
-    if args.split not in SPLITS:
-        raise MbappeError(f"unknown split '{args.split}' (known: {', '.join(SPLITS)})")
+    if args.split not in BUILDABLE_SPLITS:
+        raise MbappeError(f"unknown split '{args.split}' (known: {', '.join(BUILDABLE_SPLITS)})")
     if args.jobs < 1:
         raise MbappeError(f"--jobs must be at least 1, got {args.jobs}")
     writable_dir(resolve_cache(args.cache_dir), "cache")

@@ -60,6 +60,12 @@ AGENT_COLUMNS = {
 LIGHT_COLUMNS = {"step": "int32", "tls_id": "string", "state": "string"}
 
 SPLITS = ("smoke", "val14", "real", "test14", "full", "perturbed", "pool")
+# Splits that ship as a list of ids drawn from a built-in split (sumo_scenarios/splits/<name>.txt,
+# how they were drawn in <name>.json): `mbappe scenarios build --split hard14` records only the pool
+# logs they come from and writes the shipped ids into the cache. `select-hard --name hard14`
+# may draw it again into a cache (from runs of the pool); a build writes the shipped list back.
+SHIPPED_SPLITS = {"hard14": "pool"}
+BUILDABLE_SPLITS = SPLITS + tuple(SHIPPED_SPLITS)  # what `mbappe scenarios build --split` takes
 
 SCENARIO_TYPES = (
     "starting_left_turn",

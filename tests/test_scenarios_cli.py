@@ -303,3 +303,43 @@ def test_real_and_test14_logs_are_disjoint_windows_of_both_cities():
         spans = sorted((s.begin_s + s.warmup_s, s.begin_s + s.duration_s)
                        for s in real + test14 if s.map_id == city)
         assert len(spans) == 3 and all(a[1] <= b[0] + 20.0 for a, b in zip(spans, spans[1:], strict=False))
+
+
+def test_hard14_ships_as_ids_of_pool_logs_and_is_known_before_it_is_built(tmp_path):
+    """hard14 runs on a fresh clone: its ids ship with the project, each from a pool log, and an
+    unbuilt cache says how to build it rather than that the split is unknown."""
+    from mbappe.errors import MbappeError
+    from sumo_scenarios import build
+
+    ids = build.shipped_split_ids("hard14")
+    assert len(ids) == 280 == len(set(ids))
+    specs = build._shipped_log_specs("hard14", ids)
+    pool = {s.log_id for s in build.split_specs("pool")}
+    assert {s.log_id for s in specs} <= pool and len(specs) < len(pool)
+    with pytest.raises(MbappeError, match=r"mbappe scenarios build --split hard14"):
+        load_split("hard14", tmp_path / "empty")
+    with pytest.raises(MbappeError, match="does not record"):
+        build._shipped_log_specs("hard14", ["val14_only.s1-veh1-10"])
+
+
+def test_a_shipped_split_is_built_in_its_own_order_and_a_foreign_id_writes_nothing(smoke_cache, tmp_path,
+                                                                                    monkeypatch):
+    """A shipped split's build writes exactly its ids, in the shipped order; one id that this
+    catalogue does not have is an error naming the shipped file and the catalogue it was drawn
+    on, and the cache's split file stays as it was."""
+    from mbappe.errors import MbappeError
+    from sumo_scenarios import build, schema
+
+    smoke = [s.scenario_id for s in load_split("smoke", smoke_cache)]
+    chosen = [smoke[5], smoke[0], smoke[9]]
+    monkeypatch.setitem(schema.SHIPPED_SPLITS, "mini", "smoke")
+    monkeypatch.setattr(build, "SHIPPED_SPLITS_DIR", tmp_path)
+    (tmp_path / "mini.txt").write_text("".join(i + "\n" for i in chosen))
+    (tmp_path / "mini.json").write_text(json.dumps({"catalogue_version": "v0-test"}))
+    assert [s.scenario_id for s in build_split("mini", smoke_cache)] == chosen
+    assert [s.scenario_id for s in load_split("mini", smoke_cache)] == chosen
+    log_id = chosen[0].split("-", 1)[0]
+    (tmp_path / "mini.txt").write_text(f"{chosen[1]}\n{log_id}-nobody-1\n")
+    with pytest.raises(MbappeError, match=r"mini\.txt: 1 of 2 ids .*drawn on catalogue v0-test"):
+        build_split("mini", smoke_cache)
+    assert [s.scenario_id for s in load_split("mini", smoke_cache)] == chosen
