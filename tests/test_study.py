@@ -243,7 +243,9 @@ def test_the_anytime_study_crosses_every_prior_with_every_budget():
     assert len(study.configs) == len(grid) and study.curve == ("prior", "time_budget_ms")
     assert study.studied_options() == {"prior", "time_budget_ms"}
     # the paper preset can be laid over it, the studied options cannot
-    assert study.with_mbappe_options({"preset": "paper"}).configs[0].options["preset"] == "paper"
+    paper = study.with_mbappe_options({"preset": "paper"})
+    assert paper.configs[0].options["preset"] == "paper"
+    assert "default preset" in paper.description and "`--mbappe-opt preset=paper`" in paper.description
     with pytest.raises(studies.MbappeError, match="time_budget_ms"):
         study.with_mbappe_options({"time_budget_ms": 7})
 

@@ -88,7 +88,11 @@ class Study:
                               f"across its rows; set another option")
         configs = tuple(replace(c, options={**c.options, **extra}) if c.planner == "mbappe" else c
                         for c in self.configs)
-        return replace(self, configs=configs)
+        # The description names the default preset; the report must not contradict its own rows.
+        given = " ".join(f"{k}={v}" for k, v in extra.items())
+        description = (f"{self.description} Run here with `--mbappe-opt {given}` on every MBAPPE row, "
+                       "which overrides what this sentence says of the preset and options.")
+        return replace(self, configs=configs, description=description)
 
     def select(self, only: str | None) -> list[StudyConfig]:
         """The configurations named by ``--only a,b`` (in the study's order), or all."""
