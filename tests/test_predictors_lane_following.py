@@ -75,10 +75,7 @@ def test_lane_following_keeps_pedestrians_and_wrong_way_cars_at_constant_velocit
 def test_lane_following_on_the_curve_net(curve_net):
     from mbappe.map import RoadMap
 
-    try:
-        road_map = RoadMap.load(curve_net)
-    except NotImplementedError:
-        pytest.skip("RoadMap not implemented yet")
+    road_map = RoadMap.load(curve_net)
     lane_id = next(lid for lid, lane in road_map.lanes.items()
                    if lane.allows_car and not lane.is_internal and len(lane.shape) > 0)
     shape = np.asarray(road_map.lanes[lane_id].shape, dtype=float)

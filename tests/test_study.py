@@ -22,8 +22,8 @@ ALL_CONFIGS = [(study.name, config) for study in STUDIES.values() for config in 
 
 @pytest.mark.parametrize(("study_name", "config"), ALL_CONFIGS, ids=[f"{s}:{c.name}" for s, c in ALL_CONFIGS])
 def test_every_study_configuration_is_a_valid_planner(study_name, config):
-    if config.planner not in BUILTIN_PLANNERS:
-        pytest.skip(f"planner '{config.planner}' is not registered in mbappe.planning.BUILTIN_PLANNERS yet")
+    # a study row whose planner is not registered would fail every scenario of the study
+    assert config.planner in BUILTIN_PLANNERS, f"planner '{config.planner}' is not registered"
     planner = check_config(config, preflight=False)
     if config.planner == "mbappe":
         # the project's default preset with only the studied options over it
