@@ -11,7 +11,8 @@ plan's x and y): an optimisation that should change nothing must print "equal N/
     python scripts/bench_ab.py --rev 0fb49a0 --split val14 --ticks 40
     python scripts/bench_ab.py --rev HEAD~1 --split val14 --planner-opt stop_over_failure=true
 
-Needs the split's scenarios in the cache ($MBAPPE_CACHE_DIR). Pins itself to one core (--cpu).
+Needs the split's scenarios in the cache ($MBAPPE_CACHE_DIR). Pins itself to one core (--cpu). numba
+compiles both kernels into a temporary cache of its own, so the working tree's cache stays clean.
 """
 
 from __future__ import annotations
@@ -71,6 +72,12 @@ def main() -> int:
     args = parser.parse_args()
     if args.cpu >= 0 and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.cpu})
+    # numba's caches in a folder of their own: the two planners share each observation's road map
+    # and the per-map arrays cached on it, so the working tree's kernel is compiled for the other
+    # package's structures too, and such an entry in the tree's own cache fails to load afterwards
+    # (No module named 'mbappe_at_...'). Both kernels compile from scratch (a minute or two).
+    numba_cache = tempfile.TemporaryDirectory(prefix="bench-ab-numba-")
+    os.environ["NUMBA_CACHE_DIR"] = numba_cache.name
     sys.path.insert(0, str(ROOT))
     from mbappe.mcts import scenes
     from mbappe.planners.mbappe_planner import MbappePlanner
@@ -85,9 +92,10 @@ def main() -> int:
         planners = {"old": old_class(), "new": MbappePlanner(**parse_options(args.planner_opt))}
         best = {k: [] for k in planners}
         search = {k: [] for k in planners}
+        kernel = {k: [] for k in planners}  # the compiled run_search alone (Tree.search_ms)
         equal = 0
         for obs in observations:
-            ticks, searches, digests = {}, {}, {}
+            ticks, searches, kernels, digests = {}, {}, {}, {}
             for key, planner in planners.items():
                 planner.initialize(scenes.context(obs.road_map, obs.route_edges, controller="lqr"))
                 planner.plan(obs)  # caches warm (the first tick of a scenario builds them)
@@ -99,21 +107,25 @@ def main() -> int:
                     elapsed = 1e3 * (time.perf_counter() - started)
                     if elapsed < ticks[key]:
                         ticks[key], searches[key] = elapsed, planner.last_timing["search_ms"]
+                        kernels[key] = planner.last_tree.search_ms
                     digests[key] = digest(planner, trajectory)
             equal += digests["old"] == digests["new"]
             for key in planners:
                 best[key].append(ticks[key])
                 search[key].append(searches[key])
+                kernel[key].append(kernels[key])
     old, new = np.array(best["old"]), np.array(best["new"])
     print(f"{len(old)} ticks of {args.split}, {args.rev} against the working tree, min of {args.reps} each, "
           f"in turn, one process")
     print(f"  trees and plans equal {equal}/{len(old)}")
     for key, values in (("old", old), ("new", new)):
         print(f"  {key}: per tick median {np.median(values):.1f} ms, p95 {np.percentile(values, 95):.1f} ms, "
-              f"mean {values.mean():.1f} ms; search mean {np.mean(search[key]):.1f} ms")
+              f"mean {values.mean():.1f} ms; search mean {np.mean(search[key]):.1f} ms "
+              f"(compiled run_search {np.mean(kernel[key]):.1f} ms)")
     search_ratio = np.sum(search["new"]) / np.sum(search["old"])
+    kernel_ratio = np.sum(kernel["new"]) / np.sum(kernel["old"])
     print(f"  new / old: total {new.sum() / old.sum():.3f}, search {search_ratio:.3f}, "
-          f"median per-tick ratio {np.median(new / old):.3f}")
+          f"run_search {kernel_ratio:.3f}, median per-tick ratio {np.median(new / old):.3f}")
     return 0
 
 

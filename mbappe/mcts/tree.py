@@ -9,6 +9,7 @@ copies, so the planner can keep its last tree for explanations).
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -95,7 +96,25 @@ class Tree:
         return np.asarray(path, dtype=np.int64)
 
 
+_BUFFERS = threading.local()  # the node arrays of this thread's last search, reused
+
+
 def _allocate(max_nodes: int) -> S.Nodes:
+    """The node arrays for up to ``max_nodes`` nodes (1 + 169 per simulation: ~30 MB at the default's
+    256). They are reused from one tick to the next: allocated afresh, the pages a search touches
+    are mapped and zeroed by the kernel during the search, about a tenth of its time. The search
+    writes every field of a node it creates; visits, Q and done start at 0 as it expects."""
+    cached = getattr(_BUFFERS, "nodes", None)
+    if cached is not None and cached.parent.shape[0] == max_nodes:
+        cached.visits.fill(0)
+        cached.q.fill(0.0)
+        cached.done.fill(0)
+        return cached
+    _BUFFERS.nodes = _new_nodes(max_nodes)
+    return _BUFFERS.nodes
+
+
+def _new_nodes(max_nodes: int) -> S.Nodes:
     return S.Nodes(
         parent=np.empty(max_nodes, np.int32),
         depth=np.empty(max_nodes, np.int32),

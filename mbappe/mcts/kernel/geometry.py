@@ -2,6 +2,13 @@
 the ego box against the agents (collisions), the nearest centreline, and where a point lies along
 the reference path. They are the inner loops of an expansion (~21 children x 10 poses each), so
 they take the grouped arrays (``layout.Agents``, ``Raster``, ``Lanes``) and allocate nothing.
+
+The per-pose checks (``raster_bits``, ``off_drivable``, ``centreline``, ``collides`` / ``collision``
+and their ``boxes_separated``) are inlined into their callers (``inline="always"``): a compiled call
+takes each array of a structure apart and counts a reference to it on the way in and out, which
+for a check that is a few multiplications cost more than the check (the search ran 0.65x of the
+time without those calls, the same trees; docs/benchmarks.md). The price is compile time, paid
+once per install into numba's cache (~3 min cold on a busy 2-core machine, against ~1.5).
 """
 
 from __future__ import annotations
@@ -51,7 +58,7 @@ def wrap(angle):
     return math.pi - ((math.pi - angle) % (2.0 * math.pi))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def raster_bits(raster, x, y):
     """The raster's bits at (x, y); 0 outside it."""
     ix = int(math.floor((x - raster.x0) / raster.res))
@@ -62,7 +69,7 @@ def raster_bits(raster, x, y):
     return bits[iy, ix]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def off_drivable(raster, cx, cy, yaw, hl, hw, corners):
     """Whether the box (centre, heading, half sizes) leaves the drivable bit: its centre only, or
     any of its 4 corners (``corners``; the caller shrinks the box by the allowed margin)."""
@@ -78,7 +85,7 @@ def off_drivable(raster, cx, cy, yaw, hl, hw, corners):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def centreline(lanes, x, y, heading):
     """Distance to the nearest centreline segment whose direction is within 90 deg of ``heading``,
     |sin| of the heading difference and that lane's speed limit (-1 when none within reach).
@@ -138,7 +145,7 @@ def centreline(lanes, x, y, heading):
     return math.sqrt(best_d2), best_sin, best_speed, against
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def boxes_separated(dx, dy, ec, es, hl, hw, ac, asn, ahl, ahw):
     """Separating-axis test of two boxes: the ego (half sizes hl, hw, heading cosine/sine ec, es)
     and an agent whose centre is (dx, dy) from the ego's (half sizes ahl, ahw, heading ac, asn).
@@ -164,7 +171,7 @@ CROSSING_COS = 0.866  # |cos| of the heading difference under which an agent cro
 SAME_WAY_COS = 0.707  # cos of the heading difference under which an agent goes the ego's way (45 degrees)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0, upto=-1):
     """Ego box (centre cx, cy, heading ch) against every agent at future time index ``ti``:
     circle broad phase, then the separating-axis test on the 4 box axes.
@@ -177,7 +184,7 @@ def collides(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0
     return collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok, grow, -2.0, upto)[0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def collision(cx, cy, ch, ti, hl, hw, ego_radius, agents, rear_ok=False, grow=0.0, min_cos=-2.0, upto=-1):
     """``collides`` and the agent it found: (result, agent index; -1 with none). ``min_cos``: moving
     agents headed more than acos(min_cos) off ``ch`` are not counted (the headway's leads)."""
