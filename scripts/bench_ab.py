@@ -75,7 +75,7 @@ def main() -> int:
     # numba's caches in a folder of their own: the two planners share each observation's road map
     # and the per-map arrays cached on it, so the working tree's kernel is compiled for the other
     # package's structures too, and such an entry in the tree's own cache fails to load afterwards
-    # (No module named 'mbappe_at_...'). Both kernels compile from scratch (a minute or two).
+    # (No module named 'mbappe_at_...'). Both kernels compile from scratch (~3 min on 2 busy cores).
     numba_cache = tempfile.TemporaryDirectory(prefix="bench-ab-numba-")
     os.environ["NUMBA_CACHE_DIR"] = numba_cache.name
     sys.path.insert(0, str(ROOT))

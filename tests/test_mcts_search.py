@@ -215,6 +215,27 @@ def test_same_seed_same_tree(road):
     assert np.array_equal(ta.x, tb.x)
 
 
+
+@pytest.mark.parametrize("preset", ["paper", "default"])
+def test_reused_node_arrays_give_the_tree_of_fresh_ones(road, preset):
+    """The search reuses the last search's node arrays (tree._allocate): a tree grown on arrays
+    another, different search has just filled equals the tree grown on new arrays."""
+    from mbappe.mcts import tree as tree_module
+
+    agents = [AgentSpec("car", 80.0, -1.6, 0.0, 3.0),
+              AgentSpec("ped", 70.0, 1.0, -np.pi / 2, 1.0, kind=AgentKind.PEDESTRIAN)]
+    other = [AgentSpec("cone", 58.0, -1.6, 0.0, 0.0, kind=AgentKind.STATIC)]
+    tree_module._BUFFERS.__dict__.pop("nodes", None)
+    fresh, fresh_plan = plan(road, (50.0, -1.6, 0.0, 8.0), agents, preset=preset)
+    plan(road, (40.0, -1.0, 0.1, 12.0), other, preset=preset)  # leaves its own values behind
+    assert getattr(tree_module._BUFFERS, "nodes", None) is not None
+    reused, reused_plan = plan(road, (50.0, -1.6, 0.0, 8.0), agents, preset=preset)
+    for name in ("parent", "action", "visits", "q", "prior", "reward", "terms", "cause", "done", "poses",
+                 "chosen"):
+        assert np.array_equal(getattr(fresh.last_tree, name), getattr(reused.last_tree, name)), name
+    assert np.array_equal(fresh_plan.x, reused_plan.x)
+
+
 def test_trajectory_is_81_poses_over_8_s(road):
     _, trajectory = plan(road, (50.0, -1.6, 0.0, 8.0))
     trajectory.validate()

@@ -102,13 +102,11 @@ _BUFFERS = threading.local()  # the node arrays of this thread's last search, re
 def _allocate(max_nodes: int) -> S.Nodes:
     """The node arrays for up to ``max_nodes`` nodes (1 + 169 per simulation: ~30 MB at the default's
     256). They are reused from one tick to the next: allocated afresh, the pages a search touches
-    are mapped and zeroed by the kernel during the search, about a tenth of its time. The search
-    writes every field of a node it creates; visits, Q and done start at 0 as it expects."""
+    are mapped and zeroed by the kernel during the search, about a tenth of its time. Nothing is
+    cleared: the search writes every field of a node it creates before it reads it (a test grows
+    a tree on arrays another search has filled and compares it with one grown on new arrays)."""
     cached = getattr(_BUFFERS, "nodes", None)
     if cached is not None and cached.parent.shape[0] == max_nodes:
-        cached.visits.fill(0)
-        cached.q.fill(0.0)
-        cached.done.fill(0)
         return cached
     _BUFFERS.nodes = _new_nodes(max_nodes)
     return _BUFFERS.nodes

@@ -6,9 +6,10 @@ they take the grouped arrays (``layout.Agents``, ``Raster``, ``Lanes``) and allo
 The per-pose checks (``raster_bits``, ``off_drivable``, ``centreline``, ``collides`` / ``collision``
 and their ``boxes_separated``) are inlined into their callers (``inline="always"``): a compiled call
 takes each array of a structure apart and counts a reference to it on the way in and out, which
-for a check that is a few multiplications cost more than the check (the search ran 0.65x of the
-time without those calls, the same trees; docs/benchmarks.md). The price is compile time, paid
-once per install into numba's cache (~3 min cold on a busy 2-core machine, against ~1.5).
+for a check that is a few multiplications cost more than the check (with the node arrays reused
+as well, ``tree._allocate``, the search ran 0.64x of the time, the same trees; docs/benchmarks.md).
+The price is compile time, paid once per install into numba's cache (175 s cold against 91 s,
+on a busy 2-core machine).
 """
 
 from __future__ import annotations
