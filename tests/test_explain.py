@@ -76,3 +76,30 @@ def test_explain_says_why_a_tree_is_small():
                             num_children=np.array([3] + [0] * 9), cause=np.zeros(10, np.int8), simulations=9,
                             chosen=np.array([1, 4]))
     assert "small because" not in tree_summary(grown)
+
+
+def test_explain_says_when_the_chosen_decision_fails_although_another_does_not():
+    """Worked by hand: the root's children are 1 (off the road at once, Q -1.7) and 2 (live:
+    reward -0.7 with a -1 TTC penalty, its one child 3 collides, reward -4.4). backup=best makes
+    child 2 worth -0.7 - 4.4 = -5.1, below the road exit, and the tree took the exit: the
+    summary's second line says so, with what child 2's path pays."""
+    from types import SimpleNamespace
+
+    from mbappe.explain.export import chosen_failure
+    from mbappe.mcts.search import CAUSE_COLLISION, CAUSE_OFFROAD
+    from runner.cli.explain import tree_summary
+
+    terms = np.zeros((4, 5))
+    terms[2, 1], terms[3, 1] = -1.0, -5.0
+    tree = SimpleNamespace(parent=np.array([-1, 0, 0, 2]), first_child=np.array([1, -1, 3, -1]),
+                           num_children=np.array([2, 0, 1, 0]),
+                           cause=np.array([0, CAUSE_OFFROAD, 0, CAUSE_COLLISION], dtype=np.int8),
+                           q=np.array([0.0, -1.7, -5.1, -4.4]), reward=np.array([0.0, -1.7, -0.7, -4.4]),
+                           terms=terms, simulations=2, chosen=np.array([1]))
+    line = chosen_failure(tree)
+    assert line.startswith("chosen: a first decision that ends in offroad (Q -1.70) over 1 that do not fail")
+    assert ("best Q -5.10: -5.10 over its 2 searched decisions, -6.00 of it for collisions and being close "
+            "(headway / TTC), 0.00 from the tail value") in line
+    assert tree_summary(tree).splitlines()[1] == line
+    tree.chosen = np.array([2, 3])  # the live child chosen: nothing to say
+    assert chosen_failure(tree) is None and "\n" not in tree_summary(tree)

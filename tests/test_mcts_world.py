@@ -213,6 +213,41 @@ def test_hedge_stopped_follows_where_a_stopped_car_went_not_its_speed(junction):
     assert hedged.agent_x[4, 21] == pytest.approx(-30.0 + 0.5 * 2.1)  # the forecast again after 2 s
 
 
+def test_hedge_turn_keeps_a_car_on_a_bend_on_its_bend(junction):
+    """An oncoming car on a bend (radius 20 m at 5 m/s: turning 0.25 rad/s over its whole
+    history), forecast along the bend. Its straight-line hedge leaves the bend by about
+    v^2 t^2 / 2R = 2.5 m in 2 s (into the next lane): hedged. With ``hedge_turn`` the hedge keeps
+    the turn rate, follows the bend to within centimetres of the forecast and adds nothing: no
+    copy. A car angling off a straight lane (heading 0.2 rad off its forecast, not turning) is
+    hedged either way, on the same straight line."""
+    radius, speed, centre = 20.0, 5.0, (-20.0, 21.6)
+    rate = speed / radius
+
+    def bend(times):  # clockwise about the centre, at the bottom of the circle (heading west) at t = 0
+        phase = -0.5 * np.pi - rate * times
+        return (centre[0] + radius * np.cos(phase), centre[1] + radius * np.sin(phase), np.pi - rate * times)
+
+    specs = [AgentSpec("bend", -20.0, 1.6, np.pi, speed), AgentSpec("angling", -30.0, -4.8, 0.2, speed)]
+    agents = scenes.agents_history(specs)
+    x, y, h = agents.x.copy(), agents.y.copy(), agents.heading.copy()
+    x[0], y[0], h[0] = bend(0.1 * np.arange(1 - x.shape[1], 1))
+    agents = AgentsHistory(agents.ids, agents.kind, agents.length, agents.width, x, y, h, agents.speed,
+                           agents.valid)
+    obs = scenes.observation(junction, (-60.0, -1.6, 0.0, 0.0), ROUTE, agents)
+    t = 0.1 * np.arange(1, 81)
+    bx, by, bh = bend(t)
+    prediction = Prediction(x=np.stack([bx, -30.0 + speed * t]), y=np.stack([by, np.full(80, -4.8)]),
+                            heading=np.stack([bh, np.zeros(80)]), speed=np.full((2, 80), speed))
+    straight = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, hedge_horizon=2.0)
+    assert list(straight.agent_ids) == ["bend", "angling", "bend", "angling"]
+    turning = build_world(obs, prediction, ROUTE, 0.5, 8.0, False, hedge_horizon=2.0, hedge_turn=True)
+    assert list(turning.agent_ids) == ["bend", "angling", "angling"]
+    off = np.hypot(straight.agent_x[2, 20] - bx[19], straight.agent_y[2, 20] - by[19])
+    assert off == pytest.approx(2.5, abs=0.15)  # the chord's distance from the arc at 2 s
+    np.testing.assert_allclose(turning.agent_x[2], straight.agent_x[3])
+    np.testing.assert_allclose(turning.agent_y[2], straight.agent_y[3])
+
+
 def test_slivers_between_route_lane_polygons_stay_route(junction_net, tmp_path, monkeypatch):
     """Lane polygons drawn one by one need not meet: on the imported cities (internal lanes
     redrawn smooth) slivers of a few decimetres were left between neighbours and at joints, and a

@@ -53,8 +53,42 @@ def tree_to_dict(tree: Tree, visited_only: bool = False, meta: dict | None = Non
         "num_nodes": int(tree.num_nodes),
         "root_pose": [round(float(v), 3) for v in tree.root_center],
         "chosen": [int(n) for n in tree.chosen],
+        "failure_chosen": chosen_failure(tree),
         "nodes": nodes,
     }
+
+
+def chosen_failure(tree: Tree) -> str | None:
+    """When the chosen first decision ends its branch in a failure (a collision, off the road or
+    the route) although a child of the root does not fail: one line on what that child's branch
+    pays, else None. With ``backup=best`` a failed child is worth its own reward, while a live
+    branch sums its rewards over the horizon: the headway / TTC penalty paid in every decision
+    beside a car can outweigh leaving the road once (docs/mbappe.md, "Known limits")."""
+    if not len(tree.chosen) or tree.first_child[0] < 0 or not tree.num_children[0]:
+        return None
+    first = int(tree.chosen[0])
+    cause = int(tree.cause[first])
+    if cause == 0:
+        return None
+    start = int(tree.first_child[0])
+    live = [c for c in range(start, start + int(tree.num_children[0])) if tree.cause[c] == 0]
+    if not live:
+        return None
+    best = max(live, key=lambda c: float(tree.q[c]))
+    close, rewards, decisions, node = 0.0, 0.0, 0, best
+    while True:  # the best live child's own best path: its rewards and what it pays for being close
+        close += min(0.0, float(tree.terms[node, 1]))
+        rewards += float(tree.reward[node])
+        decisions += 1
+        if tree.first_child[node] < 0 or not tree.num_children[node]:
+            break
+        kids = range(int(tree.first_child[node]), int(tree.first_child[node]) + int(tree.num_children[node]))
+        node = max(kids, key=lambda c: float(tree.q[c]))
+    tail = float(tree.q[best]) - rewards
+    return (f"chosen: a first decision that ends in {CAUSE_NAMES[cause]} (Q {float(tree.q[first]):.2f}) over "
+            f"{len(live)} that do not fail (best Q {float(tree.q[best]):.2f}: {rewards:.2f} over its "
+            f"{decisions} searched decisions, {close:.2f} of it for collisions and being close "
+            f"(headway / TTC), {tail:.2f} from the tail value of the horizon after them)")
 
 
 def _action(tree: Tree, node: int, steerings) -> dict:

@@ -22,7 +22,7 @@ from PIL import Image, ImageDraw
 from mbappe.errors import MbappeError
 from mbappe.geometry import box_corners, boxes_overlap
 from mbappe.mcts.kernel.layout import Agents, Lanes, MapArrays, agents_from_rows
-from mbappe.types import DT, PLAN_STEPS, AgentKind, Observation, VehicleParameters
+from mbappe.types import DT, PLAN_STEPS, AgentKind, Observation, VehicleParameters, wrap_angle
 
 TILE_SIZE = 64.0  # m, raster tiles are cached per map (drivable) and per route
 GRID_CELL = 4.0  # m, centreline segment grid cell
@@ -432,6 +432,9 @@ HEDGE_MIN_OFFSET = 0.5  # m: a constant-velocity future closer than this to the 
 # 2 s); a forecast that leaves that future by more than HEDGE_STOPPED_OFFSET is hedged
 HEDGE_DISPLACEMENT_S = 0.5
 HEDGE_STOPPED_OFFSET = 0.2  # m
+# hedge_turn: the turn rate is read over the same HEDGE_DISPLACEMENT_S of headings, and capped (a
+# car on a 10 m radius at 5 m/s turns 0.5 rad/s; a heading glitch must not curl the hedge round)
+HEDGE_MAX_TURN_RATE = 0.6  # rad/s
 
 
 def displacement_velocity(agents) -> tuple[np.ndarray, np.ndarray]:
@@ -447,15 +450,28 @@ def displacement_velocity(agents) -> tuple[np.ndarray, np.ndarray]:
     return vx, vy
 
 
-def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: bool = False
-                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(hedged (A,), x (A, U), y (A, U)): which vehicles get a second box, and where that box is
-    at the first U = horizon / DT + 1 times (their hedge future). A moving vehicle (above
-    ``HEDGE_MIN_SPEED``) is hedged on its current speed and heading when that future leaves its
-    forecast's path by more than ``HEDGE_MIN_OFFSET`` sideways (measured across the forecast's
-    heading); with ``stopped``, a slower one on its displacement over the last
-    ``HEDGE_DISPLACEMENT_S`` when its forecast leaves that future by more than
-    ``HEDGE_STOPPED_OFFSET``."""
+def turn_rates(agents) -> np.ndarray:
+    """(A,) rad/s: each agent's mean turn rate over the last HEDGE_DISPLACEMENT_S of its headings,
+    capped at HEDGE_MAX_TURN_RATE (0 where it was not observed then)."""
+    k = int(round(HEDGE_DISPLACEMENT_S / DT))
+    if agents.heading.shape[1] <= k:
+        return np.zeros(agents.num_agents)
+    seen = agents.valid[:, -1] & agents.valid[:, -1 - k]
+    change = wrap_angle(np.nan_to_num(agents.heading[:, -1] - agents.heading[:, -1 - k]))
+    return np.where(seen, np.clip(change / (k * DT), -HEDGE_MAX_TURN_RATE, HEDGE_MAX_TURN_RATE), 0.0)
+
+
+def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: bool = False,
+                             turn: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(hedged (A,), x (A, U), y (A, U), heading (A, U)): which vehicles get a second box, and
+    where that box is at the first U = horizon / DT + 1 times (their hedge future). A moving
+    vehicle (above ``HEDGE_MIN_SPEED``) is hedged on its current speed and heading when that
+    future leaves its forecast's path by more than ``HEDGE_MIN_OFFSET`` sideways (measured across
+    the forecast's heading); with ``turn``, on its speed and its turn rate of the last
+    ``HEDGE_DISPLACEMENT_S`` (``turn_rates``): a car that follows a bend keeps following it, where
+    its straight line would cut across the next lane. With ``stopped``, a slower one on its
+    displacement over the last ``HEDGE_DISPLACEMENT_S`` when its forecast leaves that future by
+    more than ``HEDGE_STOPPED_OFFSET``."""
     upto = min(int(round(horizon / DT)) + 1, ax.shape[1])
     v = agents.speed[:, -1].astype(float)
     vehicle = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
@@ -463,9 +479,22 @@ def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: 
     slow = (v <= HEDGE_MIN_SPEED) & vehicle if stopped else np.zeros_like(moving)
     t = DT * np.arange(upto)[None, :]
     if not (moving | slow).any():
-        return moving | slow, np.zeros((len(v), upto)), np.zeros((len(v), upto))
-    cx = ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1])
-    cy = ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1])
+        zero = np.zeros((len(v), upto))
+        return moving | slow, zero, zero.copy(), zero.copy()
+    ch = np.repeat(ah[:, :1], upto, axis=1)
+    if turn:
+        # constant turn rate: heading h0 + w t, position the exact arc (a straight line where w = 0)
+        w = turn_rates(agents)[:, None]
+        ch = ah[:, :1] + w * t
+        straight = np.abs(w) < 1e-6
+        safe = np.where(straight, 1.0, w)
+        cx = ax[:, :1] + np.where(straight, v[:, None] * t * np.cos(ah[:, :1]),
+                                  v[:, None] / safe * (np.sin(ch) - np.sin(ah[:, :1])))
+        cy = ay[:, :1] + np.where(straight, v[:, None] * t * np.sin(ah[:, :1]),
+                                  -v[:, None] / safe * (np.cos(ch) - np.cos(ah[:, :1])))
+    else:
+        cx = ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1])
+        cy = ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1])
     if slow.any():  # on their displacement instead of their speed and heading
         vx, vy = displacement_velocity(agents)
         cx = np.where(slow[:, None], ax[:, :1] + vx[:, None] * t, cx)
@@ -475,7 +504,9 @@ def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: 
     departs = np.max(np.nan_to_num(side), axis=1) > HEDGE_MIN_OFFSET
     drift = np.hypot(cx - ax[:, :upto], cy - ay[:, :upto])
     drifts = np.max(np.nan_to_num(drift), axis=1) > HEDGE_STOPPED_OFFSET
-    return (moving & finite & departs) | (slow & finite & drifts), cx, cy
+    if slow.any():
+        ch = np.where(slow[:, None], ah[:, :1], ch)  # a slow vehicle's box keeps its heading
+    return (moving & finite & departs) | (slow & finite & drifts), cx, cy, ch
 
 
 def followers_on_path(path: np.ndarray, x: np.ndarray, y: np.ndarray, heading: np.ndarray,
@@ -511,6 +542,7 @@ def build_world(
     hedge_horizon: float = 0.0,
     brake_decel: float = -BRAKING_ACCEL,
     hedge_stopped: bool = False,
+    hedge_turn: bool = False,
     path_behind: np.ndarray | None = None,
 ) -> WorldModel:
     """The world model of one tick (see the module docstring). ``red_light_wall``: behind a stop
@@ -544,6 +576,9 @@ def build_world(
     over the last 0.5 s (a queued car SUMO shifts sideways while its speed reads 0, a parked one
     that does not move at all) when its forecast leaves that future by more than 0.2 m: the ego
     does not pass close to a stopped car on the strength of a forecast that moves it away.
+    ``hedge_turn``: with ``hedge_horizon``, a moving vehicle's hedge keeps its turn rate of the last
+    0.5 s instead of its heading (an oncoming car on a bend: its straight line crosses the ego's
+    lane, the bend it is driving keeps it in its own).
     ``path_behind`` ((P, 3) x, y, heading of the ego's route path up to its rear axle, the last row
     at the ego; with ``ignore_followers``): a vehicle on that path (within 2 m of it, its heading
     within 30 deg of the path's there) and behind the ego along it is a follower too: in a turn the
@@ -660,14 +695,14 @@ def build_world(
         half_length = half_length + 0.5 * stretch
     num_forecasts = len(ax)
     if hedge_horizon > 0 and len(ax):
-        hedge, future_x, future_y = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon,
-                                                             hedge_stopped)
+        hedge, future_x, future_y, future_h = constant_velocity_hedges(
+            agents, ax, ay, ah, kind, hedge_horizon, hedge_stopped, hedge_turn)
         if hedge.any():
             hx, hy, hh = ax[hedge].copy(), ay[hedge].copy(), ah[hedge].copy()
             upto = future_x.shape[1]
             hx[:, :upto] = future_x[hedge]
             hy[:, :upto] = future_y[hedge]
-            hh[:, :upto] = ah[hedge, :1]
+            hh[:, :upto] = future_h[hedge]
             ax, ay, ah = np.vstack([ax, hx]), np.vstack([ay, hy]), np.vstack([ah, hh])
             half_length = np.vstack([half_length, half_length[hedge]])
             length, width = np.concatenate([length, length[hedge]]), np.concatenate([width, width[hedge]])

@@ -231,6 +231,7 @@ class MbappePlanner:
             self.config.hedge_horizon,
             brake_decel=self.config.brake_decel,
             hedge_stopped=self.config.hedge_stopped,
+            hedge_turn=self.config.hedge_turn,
             path_behind=path_behind,
         )
         t2 = time.perf_counter()

@@ -48,7 +48,16 @@ def register(subparsers) -> None:
 
 def tree_summary(tree) -> str:
     """One line on the tree's size, and why it is small when it is (a root whose children all
-    end at once, a root that is itself in a failure, a search stopped early)."""
+    end at once, a root that is itself in a failure, a search stopped early); a second line when
+    the chosen first decision fails although another does not (``chosen_failure``)."""
+    from mbappe.explain.export import chosen_failure
+
+    line = _size_line(tree)
+    failure = chosen_failure(tree) if hasattr(tree, "q") else None
+    return f"{line}\n{failure}" if failure else line
+
+
+def _size_line(tree) -> str:
     from collections import Counter
 
     from mbappe.mcts.search import CAUSE_NAMES
