@@ -207,7 +207,8 @@ def _options_label(options) -> str:
         except json.JSONDecodeError:
             return options
     if isinstance(options, dict):
-        return ",".join(f"{k}={options[k]}" for k in sorted(options))
+        # None is how `--planner-opt prior=none` arrives (parse_options): shown as the word typed
+        return ",".join(f"{k}={'none' if options[k] is None else options[k]}" for k in sorted(options))
     return str(options)
 
 

@@ -230,3 +230,11 @@ def test_paired_to_an_unknown_run_fails_before_writing(finished_run, tmp_path, c
     assert main(["report", str(finished_run), "--out", str(out), "--paired-to", "nosuch"]) == 2
     assert "--paired-to nosuch: no run or configuration of that name" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_an_option_given_as_the_word_none_is_labelled_so():
+    """`--planner-opt prior=none` is stored as null (parse_options turns the word into None); the
+    report labelled that run `mbappe(prior=None)`, which no command line spells."""
+    row = pd.Series({"planner": "mbappe", "planner_options": json.dumps({"prior": None, "simulations": 64}),
+                     "agents": "non-reactive", "controller": "lqr"})
+    assert aggregate.config_label(row) == "mbappe(prior=none,simulations=64) [non-reactive, lqr]"
