@@ -213,13 +213,12 @@ def test_hedge_stopped_follows_where_a_stopped_car_went_not_its_speed(junction):
     assert hedged.agent_x[4, 21] == pytest.approx(-30.0 + 0.5 * 2.1)  # the forecast again after 2 s
 
 
-def test_hedge_turn_keeps_a_car_on_a_bend_on_its_bend(junction):
+def test_hedge_turn_leaves_a_car_on_a_bend_unhedged(junction):
     """An oncoming car on a bend (radius 20 m at 5 m/s: turning 0.25 rad/s over its whole
-    history), forecast along the bend. Its straight-line hedge leaves the bend by about
-    v^2 t^2 / 2R = 2.5 m in 2 s (into the next lane): hedged. With ``hedge_turn`` the hedge keeps
-    the turn rate, follows the bend to within centimetres of the forecast and adds nothing: no
-    copy. A car angling off a straight lane (heading 0.2 rad off its forecast, not turning) is
-    hedged either way, on the same straight line."""
+    history), forecast along the bend. Its straight line leaves the bend by about v^2 t^2 / 2R =
+    2.5 m in 2 s (into the next lane): hedged. With ``hedge_turn`` its turn rate explains the
+    forecast (the arc it drives is the bend): no copy. A car angling off a straight lane (heading
+    0.2 rad off its forecast, not turning) is hedged either way, on the same straight line."""
     radius, speed, centre = 20.0, 5.0, (-20.0, 21.6)
     rate = speed / radius
 

@@ -137,10 +137,9 @@ class MctsConfig:
                                          "velocity of its last 0.5 s of positions that long, when its "
                                          "forecast leaves it (a car shifted sideways at a standstill, a "
                                          "forecast drifting a parked car)")
-    hedge_turn: bool = _option(False, "with hedge_horizon: a moving vehicle's hedge keeps its turn rate of "
-                                      "the last 0.5 s (constant turn rate and speed), not its heading: a "
-                                      "car following a bend stays in its lane, where its straight line "
-                                      "cuts across the ego's")
+    hedge_turn: bool = _option(False, "with hedge_horizon: no hedge for a moving vehicle whose turn rate "
+                                      "of the last 0.5 s explains its forecast (a car following a bend, "
+                                      "whose straight line leaves the bend across the next lane)")
     path_followers: bool = _option(False, "with ignore_followers: a vehicle behind the ego on its route path "
                                           "(within 2 m, within 30 deg) is a follower too, not only one "
                                           "behind it along its heading (a turn; steering_grid=lane only)")

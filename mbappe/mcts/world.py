@@ -461,17 +461,23 @@ def turn_rates(agents) -> np.ndarray:
     return np.where(seen, np.clip(change / (k * DT), -HEDGE_MAX_TURN_RATE, HEDGE_MAX_TURN_RATE), 0.0)
 
 
+def _sideways(px, py, ax, ay, ah) -> np.ndarray:
+    """(A, U) metres across the forecast's heading from each forecast pose to (px, py)."""
+    return np.abs(-(px - ax) * np.sin(ah) + (py - ay) * np.cos(ah))
+
+
 def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: bool = False,
-                             turn: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(hedged (A,), x (A, U), y (A, U), heading (A, U)): which vehicles get a second box, and
-    where that box is at the first U = horizon / DT + 1 times (their hedge future). A moving
-    vehicle (above ``HEDGE_MIN_SPEED``) is hedged on its current speed and heading when that
-    future leaves its forecast's path by more than ``HEDGE_MIN_OFFSET`` sideways (measured across
-    the forecast's heading); with ``turn``, on its speed and its turn rate of the last
-    ``HEDGE_DISPLACEMENT_S`` (``turn_rates``): a car that follows a bend keeps following it, where
-    its straight line would cut across the next lane. With ``stopped``, a slower one on its
-    displacement over the last ``HEDGE_DISPLACEMENT_S`` when its forecast leaves that future by
-    more than ``HEDGE_STOPPED_OFFSET``."""
+                             turn: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(hedged (A,), x (A, U), y (A, U)): which vehicles get a second box, and where that box is
+    at the first U = horizon / DT + 1 times (their hedge future). A moving vehicle (above
+    ``HEDGE_MIN_SPEED``) is hedged on its current speed and heading when that future leaves its
+    forecast's path by more than ``HEDGE_MIN_OFFSET`` sideways (measured across the forecast's
+    heading). With ``turn``, not when its turn rate of the last ``HEDGE_DISPLACEMENT_S``
+    explains the forecast (that constant-turn-rate future stays within ``HEDGE_MIN_OFFSET`` of
+    it): a car following a bend is forecast along the bend, and its straight line, which leaves
+    every bend, cuts across the next lane. With ``stopped``, a slower one on its displacement
+    over the last ``HEDGE_DISPLACEMENT_S`` when its forecast leaves that future by more than
+    ``HEDGE_STOPPED_OFFSET``."""
     upto = min(int(round(horizon / DT)) + 1, ax.shape[1])
     v = agents.speed[:, -1].astype(float)
     vehicle = (kind != AgentKind.STATIC) & (kind != AgentKind.PEDESTRIAN)
@@ -479,34 +485,33 @@ def constant_velocity_hedges(agents, ax, ay, ah, kind, horizon: float, stopped: 
     slow = (v <= HEDGE_MIN_SPEED) & vehicle if stopped else np.zeros_like(moving)
     t = DT * np.arange(upto)[None, :]
     if not (moving | slow).any():
-        zero = np.zeros((len(v), upto))
-        return moving | slow, zero, zero.copy(), zero.copy()
-    ch = np.repeat(ah[:, :1], upto, axis=1)
-    if turn:
-        # constant turn rate: heading h0 + w t, position the exact arc (a straight line where w = 0)
-        w = turn_rates(agents)[:, None]
-        ch = ah[:, :1] + w * t
-        straight = np.abs(w) < 1e-6
-        safe = np.where(straight, 1.0, w)
-        cx = ax[:, :1] + np.where(straight, v[:, None] * t * np.cos(ah[:, :1]),
-                                  v[:, None] / safe * (np.sin(ch) - np.sin(ah[:, :1])))
-        cy = ay[:, :1] + np.where(straight, v[:, None] * t * np.sin(ah[:, :1]),
-                                  -v[:, None] / safe * (np.cos(ch) - np.cos(ah[:, :1])))
-    else:
-        cx = ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1])
-        cy = ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1])
+        return moving | slow, np.zeros((len(v), upto)), np.zeros((len(v), upto))
+    cx = ax[:, :1] + v[:, None] * t * np.cos(ah[:, :1])
+    cy = ay[:, :1] + v[:, None] * t * np.sin(ah[:, :1])
     if slow.any():  # on their displacement instead of their speed and heading
         vx, vy = displacement_velocity(agents)
         cx = np.where(slow[:, None], ax[:, :1] + vx[:, None] * t, cx)
         cy = np.where(slow[:, None], ay[:, :1] + vy[:, None] * t, cy)
-    side = np.abs(-(cx - ax[:, :upto]) * np.sin(ah[:, :upto]) + (cy - ay[:, :upto]) * np.cos(ah[:, :upto]))
+    side = _sideways(cx, cy, ax[:, :upto], ay[:, :upto], ah[:, :upto])
     finite = np.all(np.isfinite(side), axis=1)
     departs = np.max(np.nan_to_num(side), axis=1) > HEDGE_MIN_OFFSET
+    if turn and (moving & departs).any():
+        # the constant-turn-rate future: heading h0 + w t, the exact arc (a line where w = 0)
+        w = turn_rates(agents)[:, None]
+        h = ah[:, :1] + w * t
+        straight = np.abs(w) < 1e-6
+        safe = np.where(straight, 1.0, w)
+        tx = ax[:, :1] + np.where(straight, v[:, None] * t * np.cos(ah[:, :1]),
+                                  v[:, None] / safe * (np.sin(h) - np.sin(ah[:, :1])))
+        ty = ay[:, :1] + np.where(straight, v[:, None] * t * np.sin(ah[:, :1]),
+                                  v[:, None] / safe * (np.cos(ah[:, :1]) - np.cos(h)))
+        turning = _sideways(tx, ty, ax[:, :upto], ay[:, :upto], ah[:, :upto])
+        explained = np.all(np.isfinite(turning), axis=1) & (np.max(np.nan_to_num(turning), axis=1)
+                                                            <= HEDGE_MIN_OFFSET)
+        departs &= ~(moving & explained)
     drift = np.hypot(cx - ax[:, :upto], cy - ay[:, :upto])
     drifts = np.max(np.nan_to_num(drift), axis=1) > HEDGE_STOPPED_OFFSET
-    if slow.any():
-        ch = np.where(slow[:, None], ah[:, :1], ch)  # a slow vehicle's box keeps its heading
-    return (moving & finite & departs) | (slow & finite & drifts), cx, cy, ch
+    return (moving & finite & departs) | (slow & finite & drifts), cx, cy
 
 
 def followers_on_path(path: np.ndarray, x: np.ndarray, y: np.ndarray, heading: np.ndarray,
@@ -576,9 +581,9 @@ def build_world(
     over the last 0.5 s (a queued car SUMO shifts sideways while its speed reads 0, a parked one
     that does not move at all) when its forecast leaves that future by more than 0.2 m: the ego
     does not pass close to a stopped car on the strength of a forecast that moves it away.
-    ``hedge_turn``: with ``hedge_horizon``, a moving vehicle's hedge keeps its turn rate of the last
-    0.5 s instead of its heading (an oncoming car on a bend: its straight line crosses the ego's
-    lane, the bend it is driving keeps it in its own).
+    ``hedge_turn``: with ``hedge_horizon``, a moving vehicle whose turn rate of the last 0.5 s
+    explains its forecast (a car following a bend) is not hedged: on a bend its straight line
+    crosses the next lane (an oncoming car's, the ego's), the bend it drives keeps it in its own.
     ``path_behind`` ((P, 3) x, y, heading of the ego's route path up to its rear axle, the last row
     at the ego; with ``ignore_followers``): a vehicle on that path (within 2 m of it, its heading
     within 30 deg of the path's there) and behind the ego along it is a follower too: in a turn the
@@ -695,14 +700,14 @@ def build_world(
         half_length = half_length + 0.5 * stretch
     num_forecasts = len(ax)
     if hedge_horizon > 0 and len(ax):
-        hedge, future_x, future_y, future_h = constant_velocity_hedges(
-            agents, ax, ay, ah, kind, hedge_horizon, hedge_stopped, hedge_turn)
+        hedge, future_x, future_y = constant_velocity_hedges(agents, ax, ay, ah, kind, hedge_horizon,
+                                                             hedge_stopped, hedge_turn)
         if hedge.any():
             hx, hy, hh = ax[hedge].copy(), ay[hedge].copy(), ah[hedge].copy()
             upto = future_x.shape[1]
             hx[:, :upto] = future_x[hedge]
             hy[:, :upto] = future_y[hedge]
-            hh[:, :upto] = future_h[hedge]
+            hh[:, :upto] = ah[hedge, :1]
             ax, ay, ah = np.vstack([ax, hx]), np.vstack([ay, hy]), np.vstack([ah, hh])
             half_length = np.vstack([half_length, half_length[hedge]])
             length, width = np.concatenate([length, length[hedge]]), np.concatenate([width, width[hedge]])
