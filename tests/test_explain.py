@@ -83,10 +83,12 @@ def test_explain_says_when_the_chosen_decision_fails_although_another_does_not()
     reward -0.7 with a -1 TTC penalty, its one child 3 collides, reward -4.4). backup=best makes
     child 2 worth -0.7 - 4.4 = -5.1, below the road exit, and the tree took the exit: the
     summary's second line says so, with what child 2's path pays."""
+    from functools import partial
     from types import SimpleNamespace
 
     from mbappe.explain.export import chosen_failure
     from mbappe.mcts.search import CAUSE_COLLISION, CAUSE_OFFROAD
+    from mbappe.mcts.tree import Tree
     from runner.cli.explain import tree_summary
 
     terms = np.zeros((4, 5))
@@ -96,6 +98,7 @@ def test_explain_says_when_the_chosen_decision_fails_although_another_does_not()
                            cause=np.array([0, CAUSE_OFFROAD, 0, CAUSE_COLLISION], dtype=np.int8),
                            q=np.array([0.0, -1.7, -5.1, -4.4]), reward=np.array([0.0, -1.7, -0.7, -4.4]),
                            terms=terms, simulations=2, chosen=np.array([1]))
+    tree.children = partial(Tree.children, tree)  # the Tree method, on these arrays
     line = chosen_failure(tree)
     assert line.startswith("chosen: a first decision that ends in offroad (Q -1.70) over 1 that do not fail")
     assert ("best Q -5.10: -5.10 over its 2 searched decisions, -6.00 of it for collisions and being close "

@@ -64,14 +64,13 @@ def chosen_failure(tree: Tree) -> str | None:
     pays, else None. With ``backup=best`` a failed child is worth its own reward, while a live
     branch sums its rewards over the horizon: the headway / TTC penalty paid in every decision
     beside a car can outweigh leaving the road once (docs/mbappe.md, "Known limits")."""
-    if not len(tree.chosen) or tree.first_child[0] < 0 or not tree.num_children[0]:
+    if not len(tree.chosen):
         return None
     first = int(tree.chosen[0])
     cause = int(tree.cause[first])
     if cause == 0:
         return None
-    start = int(tree.first_child[0])
-    live = [c for c in range(start, start + int(tree.num_children[0])) if tree.cause[c] == 0]
+    live = [int(c) for c in tree.children(0) if tree.cause[c] == 0]
     if not live:
         return None
     best = max(live, key=lambda c: float(tree.q[c]))
@@ -80,10 +79,10 @@ def chosen_failure(tree: Tree) -> str | None:
         close += min(0.0, float(tree.terms[node, 1]))
         rewards += float(tree.reward[node])
         decisions += 1
-        if tree.first_child[node] < 0 or not tree.num_children[node]:
+        kids = tree.children(node)
+        if not kids.size:
             break
-        kids = range(int(tree.first_child[node]), int(tree.first_child[node]) + int(tree.num_children[node]))
-        node = max(kids, key=lambda c: float(tree.q[c]))
+        node = int(max(kids, key=lambda c: float(tree.q[c])))
     tail = float(tree.q[best]) - rewards
     return (f"chosen: a first decision that ends in {CAUSE_NAMES[cause]} (Q {float(tree.q[first]):.2f}) over "
             f"{len(live)} that do not fail (best Q {float(tree.q[best]):.2f}: {rewards:.2f} over its "
